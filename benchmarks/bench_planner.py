@@ -1,0 +1,126 @@
+"""Planner timing: paper-baseline (SCP, cvxpy + Clarabel) against reference-nlp (CasADi +
+IPOPT), in the same run, on the same states, both from u = 0.
+
+For each size (M, N) with 2 sensing zones and 1 comm zone, a fixed set of random states is
+planned by both; printed are the median milliseconds per plan call, their ratio
+(baseline / reference; < 1 means SCP is faster), the median number of convex solves or IPOPT
+iterations, and the objective gap (baseline − reference) / reference, median and worst.
+
+    python benchmarks/bench_planner.py [--states 10] [--repeat 3] [--sizes 2x2,3x3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+import scp_dzone as sd
+
+SIZES = [(2, 2), (3, 3), (4, 2), (6, 6), (10, 10)]
+
+
+def make_scenario(M: int, N: int, seed: int = 0) -> sd.Scenario:
+    """M robots, N targets in a 6 x 6 field with 2 sensing zones and 1 comm zone."""
+    rng = np.random.default_rng(seed)
+    d = {
+        "name": f"bench-{M}x{N}",
+        "dt": 0.75,
+        "steps": 1,
+        "robots": {"start": rng.uniform(-3, 3, (M, 2)).tolist(), "u_max": 0.3, "comm_range": 1.2},
+        "targets": [
+            {
+                "start": rng.uniform(-2.5, 2.5, 2).tolist(),
+                "motion": "constant-velocity",
+                "velocity": [0.0, 0.0],
+            }
+            for _ in range(N)
+        ],
+        "sensing_zones": [
+            {"mean": [-1.0, 0.5], "cov": [[0.05, 0.01], [0.01, 0.04]], "radius": 0.8, "eps": 0.2},
+            {"mean": [1.2, -0.8], "cov": [[0.03, 0.0], [0.0, 0.06]], "radius": 0.6, "eps": 0.1},
+        ],
+        "comm_zones": [
+            {"mean": [0.3, 1.5], "cov": [[0.01, 0.0], [0.0, 0.01]], "delta": 0.6, "eps": 0.3}
+        ],
+    }
+    return sd.parse_scenario(d)
+
+
+def feasible_states(sc: sd.Scenario, count: int, seed: int = 1):
+    """Random states whose robots satisfy every deterministic constraint."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < count:
+        x = rng.uniform(-3, 3, (sc.M, 2))
+        if sd.planner.escape_control(sc, x)[1].any():
+            continue
+        z = np.stack([t.start for t in sc.targets]) + rng.normal(0, 0.3, (sc.N, 2))
+        P = np.repeat(np.eye(2)[None], sc.N, axis=0) * rng.uniform(0.3, 1.5)
+        out.append((x, z, P))
+    return out
+
+
+def time_planner(planner: sd.Planner, states, repeat: int):
+    ms, its, objs, ok = [], [], [], []
+    for x, z, P in states:
+        best = np.inf
+        for _ in range(repeat):
+            planner.reset()
+            t0 = time.perf_counter()
+            step = planner.plan(x, z, P, warm_start=False)
+            best = min(best, 1e3 * (time.perf_counter() - t0))
+        ms.append(best)
+        its.append(step.iterations)
+        objs.append(step.objective)
+        ok.append(step.status)
+    return ms, its, np.array(objs), ok
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--states", type=int, default=10)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--sizes", default=",".join(f"{m}x{n}" for m, n in SIZES))
+    ap.add_argument("--formulation", default="paper-baseline")
+    args = ap.parse_args(argv)
+    sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes.split(",")]
+    try:
+        sd.Planner(make_scenario(2, 2), formulation="reference-nlp").model  # noqa: B018
+        have_ref = True
+    except sd.MissingExtraError as exc:
+        print(f"reference-nlp unavailable ({exc}); timing {args.formulation} alone")
+        have_ref = False
+    header = (
+        f"{'size':>6} {'scp ms':>8} {'ipopt ms':>9} {'ratio':>6} {'scp it':>7} "
+        f"{'ipopt it':>9} {'gap med':>9} {'gap max':>9} {'status':>s}"
+    )
+    print(header)
+    for M, N in sizes:
+        sc = make_scenario(M, N)
+        states = feasible_states(sc, args.states)
+        base = sd.Planner(sc, formulation=args.formulation)
+        base.plan(*states[0])  # build the model and warm the solver outside the timing
+        b_ms, b_it, b_obj, b_st = time_planner(base, states, args.repeat)
+        line = f"{M:>3}x{N:<2} {statistics.median(b_ms):8.2f}"
+        if have_ref:
+            ref = sd.Planner(sc, formulation="reference-nlp")
+            ref.plan(*states[0])
+            r_ms, r_it, r_obj, r_st = time_planner(ref, states, args.repeat)
+            gap = (b_obj - r_obj) / np.abs(r_obj)
+            ratio = statistics.median(np.array(b_ms) / np.array(r_ms))
+            line += (
+                f" {statistics.median(r_ms):9.2f} {ratio:6.2f} {statistics.median(b_it):7.0f}"
+                f" {statistics.median(r_it):9.0f} {np.median(gap):9.1e} {gap.max():9.1e}"
+            )
+            bad = [s for s in b_st + r_st if s not in ("optimal", "max_iterations", "radius_min")]
+            line += f" {'ok' if not bad else ','.join(sorted(set(bad)))}"
+        else:
+            line += f" {'-':>9} {'-':>6} {statistics.median(b_it):7.0f}"
+        print(line, flush=True)
+
+
+if __name__ == "__main__":
+    main()

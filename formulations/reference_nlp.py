@@ -1,0 +1,399 @@
+"""``reference-nlp``: the original one-step NLP (eq. opt_approx) handed to CasADi + IPOPT.
+
+The peer every SCP formulation is compared against (DESIGN §3, §4): the same problem as
+``paper-baseline``, but with nothing convexified,
+
+    min_u  w1·Σ_j Tr(Y_j(x_{t+1})⁻¹) + w2·Σ_i ‖u_i‖₂
+    s.t.   x_{t+1} = Φ x_t + Λ u_t,  |u|∞ ≤ u_max                       (variable bounds)
+           ‖μ_l − x_i‖ − r_l − Φ⁻¹(1−ε₁)·√(a(x_i)ᵀΣ_l a(x_i)) ≥ 0    (eq. type_I_determin)
+           ‖μ_k − x_i‖ − Φ⁻¹(1−ε₂)·√(aᵀΣ_k a) − δ_k·min(‖x_i − x_j‖, c_max) ≥ 0
+                                                   (eqs. max_dist, type_II_determin, j ≠ i)
+
+with a(x) = (μ − x)/‖μ − x‖ evaluated at the *candidate* (not frozen), so aᵀ(μ − x) = ‖μ − x‖.
+The rows follow :func:`scp_dzone.restriction.row_layout` (for M = 1 the single comm row has
+j = i, c* = 0), so :meth:`ReferenceNLP.evaluate` reuses :func:`~scp_dzone.restriction.row_margins`.
+
+Details that keep the NLP the paper's problem:
+
+* Tr(Y_j⁻¹) = Tr(Y_j)/det(Y_j) (2×2), with the information of :mod:`scp_dzone.sensing`
+  written out symbolically, min-range guard d = √(‖p‖² + m²) included: it agrees with
+  :func:`scp_dzone.sensing.posterior_trace` to rounding.
+* The effort norm is non-smooth at u_i = 0, so it enters through its exact epigraph
+  (t_i ≥ 0, t_i² ≥ ‖u_i‖², minimise w2·Σ t_i): same optimum, no smoothing. With
+  ``effort="squared"`` the term is w2·Σ‖u_i‖² and there are no t. Where an optimal u_i is 0
+  (a robot held at a zone boundary) the epigraph row has a zero gradient there (no constraint
+  qualification), so IPOPT converges slowly on such steps (u_i ends ~1e-8; measured on
+  paper-mixed closed loop: median 39 iterations against 15 with the squared effort).
+* The authors' cap min(‖x_i − x_j‖, c_max) (CasADi ``fmin``) is non-smooth where a pair is at
+  exactly c_max; IPOPT treats it as piecewise smooth, which is what the cap is. It is the
+  non-convexity the SCP restriction removes; here it stays.
+* Two distances get a guard ``sqrt(s + DISTANCE_GUARD²)`` so no derivative is NaN: the
+  robot–zone-mean distance (singular only on the mean, which no feasible point reaches) and
+  the robot–robot distance (singular when two robots coincide). The guard moves a margin by
+  at most DISTANCE_GUARD²/(2·distance) (~5e-19 at distance 1); on the pair distance it errs
+  on the conservative side. Inside √(aᵀΣa) the same guard adds DISTANCE_GUARD²·Tr(Σ)/2 to
+  vᵀΣv, so γ stays smooth on the mean too.
+
+The solver is built once per scenario shape in :meth:`ReferenceNLP.build`, every per-step
+datum (x, ẑ, P⁻) being an NLP parameter; :meth:`ReferenceNLP.solve` only calls it. CasADi is
+an optional extra (``pip install 'scp_dzone[reference]'``), imported when the model is built.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from scp_dzone import sensing
+from scp_dzone.errors import MissingExtraError, SettingsError
+from scp_dzone.planner import StepState
+from scp_dzone.restriction import RowLayout, row_layout, row_margins
+from scp_dzone.scenario import Scenario
+from scp_dzone.scp import Evaluation, SCPResult, SCPSettings
+
+from .base import Formulation
+from .paper_baseline import FEASIBILITY_TOL
+
+__all__ = ["DISTANCE_GUARD", "NLPModel", "ReferenceNLP", "ReferenceNLPSettings"]
+
+#: Guard ε of the distances ``sqrt(‖v‖² + ε²)`` in the danger rows (module docstring).
+DISTANCE_GUARD = 1e-9
+#: IPOPT return statuses taken as a solution.
+_SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+#: IPOPT's linear solvers (``linear_solver`` option); only MUMPS ships with the CasADi wheels.
+_LINEAR_SOLVERS = (
+    "mumps",
+    "ma27",
+    "ma57",
+    "ma77",
+    "ma86",
+    "ma97",
+    "pardiso",
+    "pardisomkl",
+    "spral",
+    "wsmp",
+)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReferenceNLPSettings:
+    """Settings of ``reference-nlp``.
+
+    Parameters
+    ----------
+    effort : {"norm", "squared"}
+        w2·Σ‖u_i‖₂ as in the paper (exact epigraph), or w2·Σ‖u_i‖₂².
+    tol : float
+        IPOPT's convergence tolerance ``tol`` (also its ``constr_viol_tol``), in (0, 1e-2).
+    max_iter : int
+        IPOPT iteration cap.
+    linear_solver : str
+        IPOPT's ``linear_solver`` (MUMPS is the one bundled with CasADi).
+    """
+
+    effort: str = "norm"
+    tol: float = 1e-10
+    max_iter: int = 500
+    linear_solver: str = "mumps"
+
+    def __post_init__(self) -> None:
+        if self.effort not in ("norm", "squared"):
+            raise SettingsError("effort", self.effort, "must be 'norm' or 'squared'")
+        if (
+            isinstance(self.tol, bool)
+            or not isinstance(self.tol, float | int)
+            or not 0 < self.tol < 1e-2
+        ):
+            raise SettingsError("tol", self.tol, "must be a number in (0, 0.01)")
+        if (
+            isinstance(self.max_iter, bool)
+            or not isinstance(self.max_iter, int)
+            or self.max_iter < 1
+        ):
+            raise SettingsError("max_iter", self.max_iter, "must be an integer >= 1")
+        if self.linear_solver not in _LINEAR_SOLVERS:
+            raise SettingsError(
+                "linear_solver",
+                self.linear_solver,
+                f"must be one of IPOPT's: {', '.join(_LINEAR_SOLVERS)}",
+            )
+
+
+@dataclass(kw_only=True)
+class NLPModel:
+    """The NLP built once per shape: the IPOPT solver and its fixed bounds.
+
+    Decision ``w = [u (C order: u_1x, u_1y, u_2x, …), t (M, norm effort only)]``; parameter
+    ``p = [x (C order), ẑ (C order), P⁻ entries (00, 01, 11) per target]``; constraints
+    ``g = [danger-row margins (row_layout order), t_i² − ‖u_i‖² (norm effort only)]``, all ≥ 0.
+
+    Attributes
+    ----------
+    solver : casadi.Function
+        ``nlpsol`` with IPOPT.
+    lbx, ubx, lbg, ubg : ndarray
+        Bounds of ``w`` and ``g``.
+    objective, constraints : casadi.Function
+        ``(w, p) -> f`` and ``(w, p) -> g``, the exact expressions IPOPT sees (for tests).
+    n_u, n_t : int
+        Sizes of the u and t parts of ``w``.
+    """
+
+    solver: Any
+    lbx: np.ndarray
+    ubx: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    objective: Any
+    constraints: Any
+    n_u: int
+    n_t: int
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+def _casadi():
+    try:
+        import casadi
+    except ImportError:
+        raise MissingExtraError("reference-nlp", "reference", "casadi") from None
+    return casadi
+
+
+def _trace_expr(ca, x1: list, z_hat, P_entries, sensor: sensing.SensorModel):
+    """Σ_j Tr(Y_j(x1)⁻¹) symbolically, term by term as :mod:`scp_dzone.sensing` computes it."""
+    m2 = sensor.min_range**2
+    total = 0
+    for j in range(z_hat.shape[0] // 2):
+        P00, P01, P11 = P_entries[3 * j], P_entries[3 * j + 1], P_entries[3 * j + 2]
+        det = P00 * P11 - P01 * P01
+        Y00, Y01, Y11 = P11 / det, -P01 / det, P00 / det  # (P⁻)⁻¹, closed form
+        for xi, yi in x1:
+            px, py = xi - z_hat[2 * j], yi - z_hat[2 * j + 1]
+            d2 = px * px + py * py + m2  # min-range guard d = √(‖p‖² + m²)
+            d = ca.sqrt(d2)
+            f = sensor.range_peak * ca.exp(-sensor.range_decay * d) / d2
+            g = sensor.bearing_peak * ca.exp(-sensor.bearing_decay * d) / (d2 * d2)
+            Y00 = Y00 + f * px * px + g * py * py
+            Y01 = Y01 + (f - g) * px * py
+            Y11 = Y11 + f * py * py + g * px * px
+        total = total + (Y00 + Y11) / (Y00 * Y11 - Y01 * Y01)
+    return total
+
+
+def _row_exprs(ca, x1: list, lay: RowLayout) -> list:
+    """True margins of the danger rows at x1, direction a = a(x1) (not frozen)."""
+    eps2 = DISTANCE_GUARD**2
+    rows = []
+    for r in range(lay.n):
+        i, j = int(lay.robot[r]), int(lay.mate[r])
+        vx, vy = lay.mu[r, 0] - x1[i][0], lay.mu[r, 1] - x1[i][1]
+        vv = vx * vx + vy * vy
+        S = lay.Sigma[r]
+        vSv = S[0, 0] * vx * vx + (S[0, 1] + S[1, 0]) * vx * vy + S[1, 1] * vy * vy
+        # aᵀ(μ − x) = ‖v‖ and aᵀΣa = vᵀΣv/‖v‖² with a = v/‖v‖, guarded (module docstring).
+        gamma = lay.quantile[r] * ca.sqrt((vSv + eps2 * 0.5 * np.trace(S)) / (vv + eps2))
+        margin = ca.sqrt(vv + eps2) - lay.offset[r] - gamma
+        if lay.is_comm[r] and i != j:
+            dx, dy = x1[i][0] - x1[j][0], x1[i][1] - x1[j][1]
+            dist = ca.sqrt(dx * dx + dy * dy + eps2)
+            # The authors' cap c* = min(‖x_i − x_j‖, c_max): non-smooth at c_max.
+            margin = margin - lay.delta[r] * ca.fmin(dist, lay.c_max)
+        rows.append(margin)
+    return rows
+
+
+class ReferenceNLP(Formulation):
+    """The original one-step NLP of eq. opt_approx, solved by IPOPT (module docstring).
+
+    Not an SCP: :meth:`solve` replaces the engine, and :meth:`set_parameters` is unused.
+    """
+
+    name = "reference-nlp"
+    Settings = ReferenceNLPSettings
+
+    def __init__(self, scenario: Scenario, settings: ReferenceNLPSettings):
+        super().__init__(scenario, settings)
+        self.layout = row_layout(scenario)
+
+    # -- build once ----------------------------------------------------------------
+    def build(self, scenario: Scenario) -> NLPModel:
+        """Build the IPOPT solver for the scenario's shape (all step data are parameters).
+
+        Raises
+        ------
+        MissingExtraError
+            If CasADi is not installed.
+        """
+        ca = _casadi()
+        M, N, lay, s = scenario.M, scenario.N, self.layout, self.settings
+        u_max, w = scenario.robots.u_max, scenario.weights
+        Phi, Lam = scenario.dynamics.Phi, scenario.dynamics.Lambda
+        u = ca.SX.sym("u", 2 * M)
+        x = ca.SX.sym("x", 2 * M)
+        z_hat = ca.SX.sym("z_hat", 2 * N)
+        P_entries = ca.SX.sym("P_prior", 3 * N)
+        p = ca.vertcat(x, z_hat, P_entries)
+        # x_{t+1} = Φ x_t + Λ u_t per robot (eq. opt_approx_dynamics).
+        x1 = [
+            tuple(
+                sum(Phi[a, b] * x[2 * i + b] + Lam[a, b] * u[2 * i + b] for b in range(2))
+                for a in range(2)
+            )
+            for i in range(M)
+        ]
+        f = w.trace * _trace_expr(ca, x1, z_hat, P_entries, scenario.sensor)
+        g = _row_exprs(ca, x1, lay)
+        if s.effort == "norm":
+            t = ca.SX.sym("t", M)
+            dec = ca.vertcat(u, t)
+            f = f + w.effort * ca.sum1(t)
+            # Exact epigraph of ‖u_i‖₂: t_i ≥ 0 (bound), t_i² − ‖u_i‖² ≥ 0.
+            g += [t[i] ** 2 - u[2 * i] ** 2 - u[2 * i + 1] ** 2 for i in range(M)]
+            n_t = M
+        else:
+            dec = u
+            f = f + w.effort * ca.sumsqr(u)
+            n_t = 0
+        g_vec = ca.vertcat(*g) if g else ca.SX(0, 1)
+        opts = {
+            "print_time": False,
+            "error_on_fail": False,
+            "ipopt": {
+                "print_level": 0,
+                "sb": "yes",
+                "tol": float(s.tol),
+                # IPOPT's default 1e-4 would let rows end up visibly violated.
+                "constr_viol_tol": float(s.tol),
+                # No bound relaxation: rows end ≥ −constr_viol_tol, inside FEASIBILITY_TOL.
+                "bound_relax_factor": 0.0,
+                "max_iter": s.max_iter,
+                "linear_solver": s.linear_solver,
+                "hessian_approximation": "exact",
+            },
+        }
+        nlp = {"x": dec, "p": p, "f": f, "g": g_vec}
+        solver = ca.nlpsol("reference_nlp", "ipopt", nlp, opts)
+        t_max = math.sqrt(2.0) * u_max  # ‖u_i‖₂ ≤ √2·u_max under the box
+        lbx = np.concatenate([np.full(2 * M, -u_max), np.zeros(n_t)])
+        ubx = np.concatenate([np.full(2 * M, u_max), np.full(n_t, t_max)])
+        n_g = g_vec.shape[0]
+        return NLPModel(
+            solver=solver,
+            lbx=lbx,
+            ubx=ubx,
+            lbg=np.zeros(n_g),
+            ubg=np.full(n_g, np.inf),
+            objective=ca.Function("objective", [dec, p], [f]),
+            constraints=ca.Function("constraints", [dec, p], [g_vec]),
+            n_u=2 * M,
+            n_t=n_t,
+        )
+
+    def parameters(self, state: StepState) -> np.ndarray:
+        """The NLP parameter vector ``p`` of a step (layout in :class:`NLPModel`)."""
+        Pp = state.P_prior
+        return np.concatenate(
+            [
+                state.x.ravel(),
+                state.z_hat.ravel(),
+                np.stack([Pp[:, 0, 0], Pp[:, 0, 1], Pp[:, 1, 1]], axis=1).ravel(),
+            ]
+        )
+
+    def decision(self, u: np.ndarray) -> np.ndarray:
+        """The NLP decision ``w`` for controls ``u`` (t_i = ‖u_i‖ for the norm effort)."""
+        u = np.asarray(u, dtype=float).reshape(self.scenario.M, 2)
+        if self.settings.effort == "norm":
+            return np.concatenate([u.ravel(), np.linalg.norm(u, axis=1)])
+        return u.ravel().copy()
+
+    # -- hooks ---------------------------------------------------------------------
+    def set_parameters(self, model, state, iterate, evaluation) -> None:
+        raise NotImplementedError(
+            "reference-nlp is solved by IPOPT in solve(), not by the SCP engine; "
+            "it has no convex model to set parameters of"
+        )
+
+    def evaluate(self, state: StepState, iterate: np.ndarray) -> Evaluation:
+        """True objective (effort per the settings) and row violations at ``iterate`` = u."""
+        sc = self.scenario
+        u = np.asarray(iterate, dtype=float).reshape(sc.M, 2)
+        x1 = self.next_positions(state, u)
+        trace = sensing.posterior_trace(x1, state.z_hat, state.P_prior, sc.sensor)
+        effort = (
+            float(np.sum(np.linalg.norm(u, axis=1)))
+            if self.settings.effort == "norm"
+            else float(np.sum(u * u))
+        )
+        objective = sc.weights.trace * trace + sc.weights.effort * effort
+        aux: dict[str, Any] = {"x_next": x1, "trace": trace}
+        if self.layout.n:
+            margin = row_margins(self.layout, x1)
+            violation = np.where(margin < -FEASIBILITY_TOL, -margin, 0.0)
+            aux["margin"] = margin
+        else:
+            violation = np.zeros(0)
+        return Evaluation(objective=float(objective), violation=violation, aux=aux)
+
+    def solve(
+        self, model: NLPModel, state: StepState, iterate0: np.ndarray, settings: SCPSettings
+    ) -> SCPResult:
+        """Run IPOPT from ``iterate0``; never raises for solver trouble.
+
+        ``settings`` (the SCP engine's) does not apply. Status ``"converged"`` when IPOPT
+        reports Solve_Succeeded or Solved_To_Acceptable_Level, else ``"solver_failed"`` (the
+        planner then falls back to the escape or zero control) with ``iterate0`` returned.
+        """
+        M, u_max = self.scenario.M, self.scenario.robots.u_max
+        initial = self.evaluate(state, iterate0)
+        u0 = np.clip(np.asarray(iterate0, dtype=float).reshape(M, 2), -u_max, u_max)
+        t0 = time.perf_counter()
+        try:
+            sol = model.solver(
+                x0=self.decision(u0),
+                p=self.parameters(state),
+                lbx=model.lbx,
+                ubx=model.ubx,
+                lbg=model.lbg,
+                ubg=model.ubg,
+            )
+            stats = model.solver.stats()
+            ipopt_status = str(stats.get("return_status", "unknown"))
+            iterations = int(stats.get("iter_count", 0))
+            u = np.asarray(sol["x"], dtype=float).ravel()[: model.n_u].reshape(M, 2)
+            ok = ipopt_status in _SUCCESS and bool(np.all(np.isfinite(u)))
+        except RuntimeError as exc:  # CasADi evaluation errors surface as RuntimeError
+            ipopt_status, iterations, u, ok = f"error: {exc}".splitlines()[0], 0, u0, False
+        ms = 1e3 * (time.perf_counter() - t0)
+        if ok:
+            # IPOPT honours the box up to rounding; clip so |u|∞ ≤ u_max holds exactly.
+            u = np.clip(u, -u_max, u_max)
+            ev = self.evaluate(state, u)
+        else:
+            u, ev = u0, self.evaluate(state, u0)
+        record = {
+            "iteration": 0,
+            "solver": "IPOPT",
+            "solver_status": ipopt_status,
+            "solve_ms": ms,
+            "merit": initial.objective,
+            "objective": ev.objective,
+            "violation": ev.total_violation,
+            "accepted": ok,
+            "ipopt_iterations": iterations,
+            "step": float(np.max(np.abs(u - u0))) if u.size else 0.0,
+        }
+        return SCPResult(
+            iterate=u,
+            evaluation=ev,
+            status="converged" if ok else "solver_failed",
+            iterations=iterations,
+            solve_ms=ms,
+            records=[record],
+            solvers_used=["IPOPT"] if ok else [],
+            initial=initial,
+        )

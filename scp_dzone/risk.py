@@ -1,0 +1,516 @@
+"""Risk of the danger zones: exact disk probability, tangent half-space bounds, paper margins.
+
+A robot at x is inside a zone of radius r around an uncertain source x_S ~ N(μ, Σ) when
+‖w‖ ≤ r with w = x_S − x ~ N(μ − x, Σ) (eq. integral_prob_typeI, comm_prob_integrate).
+:func:`disk_probability` evaluates that probability exactly (DESIGN §2): the radial integral
+is done in closed form and the remaining periodic integral over the polar angle θ by the
+trapezoid rule, which converges geometrically for smooth periodic integrands. The paper's
+deterministic reformulations (eq. type_I_determin, type_II_determin) are
+:func:`sensing_margin` and :func:`comm_margin`; :func:`halfspace_probability` is the tangent
+bound they rest on (eq. prob_ub_typeI). Monte Carlo is kept as the paper's estimator.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from bisect import bisect_left
+from functools import lru_cache
+
+import numpy as np
+from scipy.special import erfc, ndtr, ndtri
+
+from scp_dzone.errors import SettingsError
+
+__all__ = [
+    "comm_margin",
+    "comm_radius",
+    "disk_probability",
+    "gamma",
+    "halfspace_probability",
+    "jamming_probability",
+    "monte_carlo_disk_probability",
+    "monte_carlo_standard_error",
+    "risk_quantile",
+    "sensing_margin",
+    "sensing_probability",
+]
+
+_SQRT_PI = math.sqrt(math.pi)
+_GRAD_SIGNS = np.array([1.0, 1.0, -1.0, -1.0, -1.0, -1.0])  # ∂P/∂r = +r∮f, ∇_m P = −r∮f u
+_TOL = 1e-12  # |P_N − P_2N| accepted; the 2N sum is then far more accurate still
+_COND_MAX = 1e8  # beyond this the node count 30·√cond explodes; Σ is numerically singular
+_FAR_T = -40.0  # Φ(−40) < 1e-348: the tangent bound already proves P == 0.0 in doubles
+_CHUNK = 1 << 13  # rows × nodes per block: temporaries stay in cache and below malloc's mmap
+# threshold (bigger ones page-fault on every allocation, measured 1.6× slower per node)
+# Half-grid sizes N are rounded up to a geometric ladder (ratio 2^⅛) so that a batch splits
+# into few groups and the node tables are cached; more nodes than the formula asks only helps.
+_LADDER = [2 * math.ceil(16 * 2 ** (j / 8)) for j in range(121)]  # 32 … ≈ 1.05e6
+_N_MAX = _LADDER[-1]
+
+
+# ---------------------------------------------------------------- validation (public entry)
+def _show(v):
+    """A short repr of an offending value for the one-line error."""
+    v = np.asarray(v)
+    return v.tolist() if v.size <= 8 else f"<array of shape {v.shape}>"
+
+
+def _vec2(name, value):
+    v = np.asarray(value, dtype=float)
+    if v.ndim < 1 or v.shape[-1] != 2:
+        raise SettingsError(name, _show(v), f"must have shape (..., 2), got {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise SettingsError(name, _show(v), "must be finite (no NaN or inf)")
+    return v
+
+
+def _positive(name, value, *, allow_zero=False, allow_inf=False):
+    v = np.asarray(value, dtype=float)
+    ok = ((v >= 0) if allow_zero else (v > 0)) & (np.isfinite(v) | allow_inf)
+    if not np.all(ok):  # NaN fails every comparison
+        rule = ("must be >= 0" if allow_zero else "must be > 0") + ("" if allow_inf else ", finite")
+        raise SettingsError(name, _show(v[~ok] if v.ndim else v), rule)
+    return v
+
+
+def _cov(name, value):
+    """(S11, S12, S22) of a batch of symmetric positive definite 2×2 matrices."""
+    S = np.asarray(value, dtype=float)
+    if S.ndim < 2 or S.shape[-2:] != (2, 2):
+        raise SettingsError(name, _show(S), f"must have shape (..., 2, 2), got {S.shape}")
+    if not np.all(np.isfinite(S)):
+        raise SettingsError(name, _show(S), "must be finite (no NaN or inf)")
+    S11, S12, S21, S22 = S[..., 0, 0], S[..., 0, 1], S[..., 1, 0], S[..., 1, 1]
+    asym = np.abs(S12 - S21) > 1e-10 * (np.abs(S11) + np.abs(S22))
+    if np.any(asym):
+        raise SettingsError(name, _show(S[asym][0] if S.ndim > 2 else S), "must be symmetric")
+    S12 = 0.5 * (S12 + S21)
+    det, lmax = S11 * S22 - S12 * S12, 0.5 * (S11 + S22) + np.hypot(0.5 * (S11 - S22), S12)
+    bad = ~((S11 > 0) & (det > 0) & (lmax * lmax <= _COND_MAX * det))  # λmax/λmin = λmax²/det
+    if np.any(bad):
+        rule = f"must be positive definite, condition number <= {_COND_MAX:.0e}"
+        raise SettingsError(name, _show(S[bad][0] if S.ndim > 2 else S), rule)
+    return S11, S12, S22
+
+
+def _unit(name, a):
+    n = np.linalg.norm(a, axis=-1, keepdims=True)
+    if np.any(n == 0):
+        raise SettingsError(name, _show(a), "must be a non-zero vector")
+    return a / n
+
+
+# ---------------------------------------------------------------- exact disk probability
+@lru_cache(maxsize=128)
+def _tables(n):
+    """Node tables for φ_k = 2πk/n, in the frame whose first axis points along the mean.
+
+    T stacks the functions every per-node quantity is linear in, so one matrix product gives
+    them for a whole block; W holds the summation weights: all nodes, every other node (the
+    N-grid inside the 2N-grid), and the same against cos φ and sin φ for the gradient.
+    """
+    phi = (2.0 * math.pi / n) * np.arange(n)
+    c, s = np.cos(phi), np.sin(phi)
+    T = np.stack([np.ones(n), np.cos(2 * phi), np.sin(2 * phi), c, s, s * s])
+    even = (np.arange(n) % 2 == 0).astype(float)
+    W = np.stack([np.ones(n), even, c, c * even, s, s * even], axis=1)
+    return T, np.ascontiguousarray(W[:, :2]), W
+
+
+def _frame(m1, m2, S11, S12, S22, r):
+    """Per-case constants of g(θ) in the frame rotated so that m = (‖m‖, 0).
+
+    Written with operators only, so it serves Python floats (scalar path) and arrays alike.
+    """
+    mn = (m1 * m1 + m2 * m2) ** 0.5
+    safe = mn + (mn == 0)
+    ct, st = m1 / safe + (mn == 0), m2 / safe  # m̂, e1 when m = 0
+    s11 = ct * ct * S11 + 2 * ct * st * S12 + st * st * S22  # Σ in the rotated frame
+    s22 = st * st * S11 - 2 * ct * st * S12 + ct * ct * S22
+    s12 = ct * st * (S22 - S11) + (ct * ct - st * st) * S12
+    lmax = 0.5 * (S11 + S22) + ((0.5 * (S11 - S22)) ** 2 + S12 * S12) ** 0.5
+    D = S11 * S22 - S12 * S12
+    lmin = D / lmax
+    N = 30 * (lmax / lmin) ** 0.5 + 10 * mn / lmin**0.5 + 32
+    # Rows of K against T = [1, cos2φ, sin2φ, cosφ, sinφ, sin²φ] (u = (cosφ, sinφ)):
+    # A = uᵀadj(Σ)u = D·α;  y0·√A = uᵀ adj(Σ) m/√(2D) (y0 = z0/√2);  −½ mn² sin²φ = −½κ·A.
+    k = 1.0 / (2.0 * D) ** 0.5
+    K = np.zeros((3, *np.shape(mn), 6))
+    K[0, ..., 0], K[0, ..., 1], K[0, ..., 2] = 0.5 * (s11 + s22), 0.5 * (s22 - s11), -s12
+    K[1, ..., 3], K[1, ..., 4], K[2, ..., 5] = k * mn * s22, -k * mn * s12, -0.5 * mn * mn
+    e0 = np.exp(-0.5 * mn * mn * s22 / D)  # e^{-κ/2}·e^{-z0²/2} = e^{-mᵀQm/2}, θ-free
+    live = (r - mn) / s11**0.5 >= _FAR_T  # else P is exactly 0.0 in double precision
+    return ct, st, K, k * r, e0, D**0.5, N, live
+
+
+def _grid(n, K, kr, e0, sqrtD, r, grad):
+    """Trapezoid sums of g(θ) (DESIGN §2) on n nodes and on every other node.
+
+    Works in y = z/√2 so that erfc and exp need no extra scaling. Returns (fine, coarse), each
+    (B, k) with columns P[, ∂P/∂r, ∇_m P in the rotated frame].
+    """
+    T, W2, W6 = _tables(n)
+    A, num, kq = (K.reshape(-1, 6) @ T).reshape(3, -1, n)
+    sA = np.sqrt(A)
+    y0 = num / sA
+    rho = kr * sA  # r√α/√2 = y1 + y0
+    my1 = y0 - rho  # −y1
+    t = kq / A  # −κ/2, κ = (m1 sinθ − m2 cosθ)²/(Dα): exact form, no mᵀQm − z0² cancelling
+    ek = np.exp(t)
+    e1 = np.exp(t - my1 * my1)  # e^{-(κ+z1²)/2} = 2π√D·f(r u)
+    # Φ(z1) − Φ(−z0) = Φ(z0) − Φ(−z1) = ½[erfc(nh) − erfc(nh + ρ)]: when z0 < 0 take the second
+    # form, whose arguments stay in the tail; the first would subtract two numbers ≈ 1.
+    nh = np.where(y0 >= 0, my1, -y0)
+    d2 = erfc(nh) - erfc(nh + rho)
+    g = (e0 - e1 + _SQRT_PI * (y0 * ek * d2)) / A
+    # ∫ g dθ ≈ (2π/n)Σg, and g carries the factor 1/(2π√D α) = √D/(2π A)
+    F = (g @ W2) * np.reshape(sqrtD / n, (-1, 1))
+    if grad:  # divergence theorem on the same nodes: ∇_m P = −r∮f u dθ, ∂P/∂r = r∮f dθ
+        v = np.reshape(r / (n * sqrtD), (-1, 1)) * _GRAD_SIGNS
+        F = np.concatenate([F, (e1 @ W6) * v], axis=1)
+    return F[:, 0::2], 2 * F[:, 1::2]
+
+
+def _error(fine, coarse):
+    """Fine-vs-coarse disagreement per case, scaled so that <= 1 means converged."""
+    d = np.abs(fine - coarse)
+    err = d[:, 0] / _TOL
+    if fine.shape[1] > 1:  # |∇_m P| <= ∂P/∂r, so ∂P/∂r sets the gradient's scale
+        scale = 1e-10 * np.maximum(1.0, np.abs(fine[:, 1]))
+        err = np.maximum(err, d[:, 1:].max(axis=1) / scale)
+    return err
+
+
+def _warn(count, n, err):
+    msg = f"disk_probability: N vs 2N sums still differ by {err * _TOL:.1e} > {_TOL:.0e}"
+    warnings.warn(f"{msg} for {count} case(s) at the cap of {n} nodes", RuntimeWarning, 4)
+
+
+def _result(res, ct, st, grad):
+    """(P clipped to [0, 1][, ∇_m P rotated back to the input frame, ∂P/∂r])."""
+    P = np.clip(res[..., 0], 0.0, 1.0)
+    if not grad:
+        return P
+    gx, gy = res[..., 2], res[..., 3]
+    return P, np.stack([ct * gx - st * gy, st * gx + ct * gy], axis=-1), res[..., 1]
+
+
+def _scalar(m1, m2, S11, S12, S22, r, grad):
+    """Lean path for one case: set-up in Python floats, only the node arrays in numpy."""
+    ct, st, K, kr, e0, sqrtD, N, live = _frame(m1, m2, S11, S12, S22, r)
+    if not live:
+        return (0.0, np.zeros(2), 0.0) if grad else 0.0
+    n = 2 * _LADDER[min(bisect_left(_LADDER, N), len(_LADDER) - 1)]
+    while True:
+        fine, coarse = _grid(n, K, kr, e0, sqrtD, r, grad)
+        err = float(_error(fine, coarse)[0])
+        if err <= 1 or n >= 2 * _N_MAX:
+            break
+        n *= 2
+    if err > 1:
+        _warn(1, n, err)
+    out = _result(fine[0], ct, st, grad)
+    return (float(out[0]), out[1], float(out[2])) if grad else float(out)
+
+
+def _batch(m1, m2, S11, S12, S22, r, grad):
+    """Flat batch (B,): group the cases by node count, evaluate groups in cache-sized blocks."""
+    ct, st, K, kr, e0, sqrtD, N, live = _frame(m1, m2, S11, S12, S22, r)
+    n_of = 2 * np.asarray(_LADDER)[np.minimum(np.searchsorted(_LADDER, N), len(_LADDER) - 1)]
+    res = np.zeros((len(r), 4 if grad else 1))
+    todo = [(n, np.flatnonzero(live & (n_of == n))) for n in np.unique(n_of[live])]
+    while todo:
+        n, rows = todo.pop()
+        failed, worst = [], 0.0
+        for k in range(0, len(rows), max(1, _CHUNK // n)):
+            i = rows[k : k + max(1, _CHUNK // n)]
+            res[i], coarse = _grid(n, K[:, i], kr[i, None], e0[i, None], sqrtD[i], r[i], grad)
+            err = _error(res[i], coarse)
+            failed.append(i[err > 1])
+            worst = max(worst, float(err.max()))
+        failed = np.concatenate(failed)
+        if failed.size and n < 2 * _N_MAX:  # the old fine grid is the new coarse one
+            todo.append((2 * n, failed))
+        elif failed.size:
+            _warn(failed.size, n, worst)
+    return _result(res, ct, st, grad)
+
+
+def _disk_probability_unchecked(mean, cov, radius, grad=False):
+    """:func:`disk_probability` without validation, for hot paths that validated once.
+
+    ``cov`` may also be the tuple (S11, S12, S22) returned by the validator.
+    """
+    if not isinstance(cov, tuple):
+        cov = (cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1])
+    m, r = np.asarray(mean, dtype=float), np.asarray(radius, dtype=float)
+    if m.ndim == 1 and r.ndim == 0 and np.ndim(cov[0]) == 0:
+        return _scalar(*m.tolist(), *(float(c) for c in cov), float(r), grad)
+    shape = np.broadcast_shapes(m.shape[:-1], np.shape(cov[0]), r.shape)
+    m = np.broadcast_to(m, (*shape, 2)).reshape(-1, 2)
+    out = _batch(m[:, 0], m[:, 1], *(np.broadcast_to(a, shape).ravel() for a in (*cov, r)), grad)
+    if not grad:
+        return out.reshape(shape)
+    return out[0].reshape(shape), out[1].reshape((*shape, 2)), out[2].reshape(shape)
+
+
+def _scalar_args(mean, cov, radius):
+    """Floats (m1, m2, S11, S12, S22, r) of a valid unbatched call, else None.
+
+    A cheap pure-Python screen; whatever it declines goes through the array validators, the
+    single source of the error messages.
+    """
+    if np.ndim(radius) != 0 or np.shape(mean) != (2,) or np.shape(cov) != (2, 2):
+        return None
+    (m1, m2), ((a, b), (c, d)) = np.asarray(mean).tolist(), np.asarray(cov).tolist()
+    v = m1, m2, a, b, c, d, r = [float(x) for x in (m1, m2, a, b, c, d, radius)]
+    det, lmax = a * d - b * c, 0.5 * (a + d) + math.hypot(0.5 * (a - d), b)
+    ok = all(map(math.isfinite, v)) and r > 0 and a > 0 and det > 0
+    if ok and abs(b - c) <= 1e-10 * (a + d) and lmax * lmax <= _COND_MAX * det:
+        return m1, m2, a, 0.5 * (b + c), d, r
+    return None
+
+
+def disk_probability(mean, cov, radius, *, grad=False):
+    """Exact probability P(‖w‖ ≤ r) of w ~ N(mean, cov) in 2-D (DESIGN §2).
+
+    ``P = ∫₀^{2π} g(θ) dθ`` with the radial integral g in closed form, by the periodic
+    trapezoid rule started at atan2(m2, m1) with 2N nodes, N ≈ 30√(λmax/λmin) + 10‖m‖/√λmin
+    + 32; the N-node sum (every other node) must agree to 1e-12, else N doubles. Absolute error
+    ≤ 1e-10; a disk more than 40 tangent-standard-deviations away returns exactly 0.0.
+
+    Parameters
+    ----------
+    mean : array_like, shape (..., 2)
+        Mean m of w (for a zone: μ − x, eq. integral_prob_typeI).
+    cov : array_like, shape (..., 2, 2)
+        Symmetric positive definite covariance Σ (condition number ≤ 1e8).
+    radius : float or array_like, shape (...)
+        Disk radius r > 0.
+    grad : bool, default False
+        Also return ∇_m P = −r∮f(ru)u dθ and ∂P/∂r = r∮f(ru) dθ (f the Gaussian density,
+        divergence theorem) from the same nodes.
+
+    Returns
+    -------
+    P : float or ndarray, shape (...)
+        Python float when every input is unbatched.
+    dP_dmean, dP_dradius : ndarray, shapes (..., 2) and (...)
+        Only with ``grad=True`` (dP_dradius a float when unbatched).
+    """
+    fast = _scalar_args(mean, cov, radius)
+    if fast is not None:
+        return _scalar(*fast, grad)
+    m, r = _vec2("mean", mean), _positive("radius", radius)
+    return _disk_probability_unchecked(m, _cov("cov", cov), r, grad)
+
+
+# ---------------------------------------------------------------- tangent bound and margins
+def _direction(direction, d):
+    """Unit a: the given direction, else d/‖d‖, else e1 where d = 0 (any unit a is valid)."""
+    if direction is not None:
+        return _unit("direction", _vec2("direction", direction))
+    n = np.linalg.norm(d, axis=-1, keepdims=True)
+    return np.where(n > 0, d / np.where(n > 0, n, 1.0), np.broadcast_to([1.0, 0.0], d.shape))
+
+
+def _quad(a, S11, S12, S22):
+    return a[..., 0] ** 2 * S11 + 2 * a[..., 0] * a[..., 1] * S12 + a[..., 1] ** 2 * S22
+
+
+def _out(v):
+    return float(v) if np.ndim(v) == 0 else v
+
+
+def halfspace_probability(mean, cov, radius, direction=None):
+    """Tangent half-space bound Φ((r − aᵀm)/√(aᵀΣa)) ≥ P(‖w‖ ≤ r) (eq. prob_ub_typeI).
+
+    Valid for every unit a, since {‖w‖ ≤ r} ⊂ {aᵀw ≤ r}. Default a = m/‖m‖ (the paper's
+    tangent); where m = 0 the default is a = e1, giving Φ(r/√Σ11), an equally valid bound.
+
+    Parameters
+    ----------
+    mean, cov, radius : array_like
+        As in :func:`disk_probability`.
+    direction : array_like, shape (..., 2), optional
+        Any non-zero vector a; normalised internally.
+
+    Returns
+    -------
+    float or ndarray, shape (...)
+    """
+    m, S, r = _vec2("mean", mean), _cov("cov", cov), _positive("radius", radius)
+    a = _direction(direction, m)
+    return _out(ndtr((r - np.sum(a * m, axis=-1)) / np.sqrt(_quad(a, *S))))
+
+
+def risk_quantile(eps):
+    """Φ⁻¹(1 − ε) = √2·erfinv(1 − 2ε), by ``scipy.special.ndtri``; negative for ε > ½.
+
+    Parameters
+    ----------
+    eps : float or array_like
+        Risk level in the open interval (0, 1) (DESIGN §1: the reformulation holds on all of it).
+
+    Returns
+    -------
+    float or ndarray
+    """
+    e = np.asarray(eps, dtype=float)
+    if not np.all((e > 0) & (e < 1)):  # NaN fails both comparisons
+        raise SettingsError("eps", _show(e), "must lie in the open interval (0, 1)")
+    # −Φ⁻¹(ε) equals Φ⁻¹(1 − ε) but keeps full precision for tiny ε, where 1 − ε rounds.
+    return _out(-ndtri(e))
+
+
+def gamma(direction, Sigma, eps):
+    """γ = Φ⁻¹(1 − ε)·√(aᵀΣa), a = direction/‖direction‖ (eq. chance, type_I_determin).
+
+    Parameters
+    ----------
+    direction : array_like, shape (..., 2)
+    Sigma : array_like, shape (..., 2, 2)
+    eps : float or array_like, shape (...)
+
+    Returns
+    -------
+    float or ndarray, shape (...)
+    """
+    a = _unit("direction", _vec2("direction", direction))
+    return _out(risk_quantile(eps) * np.sqrt(_quad(a, *_cov("Sigma", Sigma))))
+
+
+def _margin(x, mu, Sigma, offset, eps, direction):
+    d = _vec2("mu", mu) - _vec2("x", x)
+    a, S = _direction(direction, d), _cov("Sigma", Sigma)
+    return _out(np.sum(a * d, axis=-1) - offset - risk_quantile(eps) * np.sqrt(_quad(a, *S)))
+
+
+def sensing_margin(x, mu, Sigma, radius, eps, direction=None):
+    """g_S(x) = aᵀ(μ − x) − r − γ, the left side of eq. type_I_determin.
+
+    g_S(x) ≥ 0 ⇔ the tangent bound with this a is ≤ ε ⇒ P(x ∈ S) ≤ ε, for ANY fixed unit a;
+    with a frozen the margin is affine in x, which is what SCP linearises with.
+
+    Parameters
+    ----------
+    x : array_like, shape (..., 2)
+        Robot position(s); μ (..., 2), Σ (..., 2, 2) of the source broadcast against it.
+    mu, Sigma, radius, eps : array_like
+        Source N(μ, Σ), zone radius r > 0, risk ε₁ ∈ (0, 1).
+    direction : array_like, shape (..., 2), optional
+        Frozen a; default (μ − x)/‖μ − x‖, e1 where x = μ.
+
+    Returns
+    -------
+    float or ndarray, shape (...)
+    """
+    return _margin(x, mu, Sigma, _positive("radius", radius), eps, direction)
+
+
+def comm_margin(x, c_star, mu, Sigma, delta, eps, direction=None):
+    """h_C(x) = aᵀ(μ − x) − δ·c* − γ of eq. type_II_determin (≥ 0 ⇒ jamming risk ≤ ε₂).
+
+    Parameters
+    ----------
+    x, mu, Sigma, eps, direction : array_like
+        As in :func:`sensing_margin`, with the jammer's N(μ, Σ) and risk ε₂.
+    c_star : float or array_like, shape (...)
+        c*_i ≥ 0 from :func:`comm_radius` (eq. max_dist).
+    delta : float
+        Ratio δ₂ > 0 (eq. sj_ratio).
+
+    Returns
+    -------
+    float or ndarray, shape (...)
+    """
+    off = _positive("delta", delta) * _positive("c_star", c_star, allow_zero=True)
+    return _margin(x, mu, Sigma, off, eps, direction)
+
+
+def comm_radius(X, c_max):
+    """c*_i = min(max_{j≠i} ‖x_i − x_j‖, c_max) (eq. max_dist with the authors' cap).
+
+    X (..., M, 2) robot positions, c_max > 0 the communication range (inf: no cap); returns
+    shape (..., M), 0 for a lone robot (M = 1).
+    """
+    X = _vec2("X", X)
+    if X.ndim < 2:
+        raise SettingsError("X", _show(X), "must have shape (..., M, 2)")
+    c_max = _positive("c_max", c_max, allow_inf=True)
+    dist = np.linalg.norm(X[..., :, None, :] - X[..., None, :, :], axis=-1)
+    # ‖x_i − x_i‖ = 0 ≤ every other distance, so the max over all j is the max over j ≠ i.
+    return np.minimum(dist.max(axis=-1, initial=0.0), c_max)
+
+
+def sensing_probability(x, mu, Sigma, radius):
+    """Exact P(x ∈ S) = P(‖x_S − x‖ ≤ r), x_S ~ N(μ, Σ), i.e. w ~ N(μ − x, Σ).
+
+    eq. integral_prob_typeI; arguments as in :func:`sensing_margin`, result shape (...).
+    """
+    d = _vec2("mu", mu) - _vec2("x", x)
+    return _disk_probability_unchecked(d, _cov("Sigma", Sigma), _positive("radius", radius))
+
+
+def jamming_probability(X, mu, Sigma, delta, c_max):
+    """Exact P(‖x_C − x_i‖ < δ·c*_i) for every robot i (eq. comm_prob_integrate, max_dist).
+
+    X (M, 2) robots, jammer N(μ, Σ), ratio δ₂ > 0, range c_max; returns shape (M,), 0 where
+    c*_i = 0 (no teammate, nothing to jam). The paper's strict < gives the same probability.
+    """
+    c_star = comm_radius(X, c_max)
+    d = _vec2("mu", mu) - np.asarray(X, dtype=float)
+    S, rad = _cov("Sigma", Sigma), _positive("delta", delta) * c_star
+    shape = np.broadcast_shapes(d.shape[:-1], np.shape(S[0]), rad.shape)
+    P, pos = np.zeros(shape), np.broadcast_to(rad > 0, shape)
+    if np.any(pos):
+        sel = [np.broadcast_to(a, shape)[pos] for a in (*S, rad)]
+        P[pos] = _disk_probability_unchecked(
+            np.broadcast_to(d, (*shape, 2))[pos], (*sel[:3],), sel[3]
+        )
+    return P
+
+
+# ---------------------------------------------------------------- Monte Carlo (the paper's)
+def monte_carlo_disk_probability(mean, cov, radius, samples, rng):
+    """Sampling estimate of P(‖w‖ ≤ r), w ~ N(mean, cov): the paper's estimator (1000 samples).
+
+    Parameters
+    ----------
+    mean, cov, radius : array_like
+        As in :func:`disk_probability`, batched over leading dimensions.
+    samples : int
+        Samples per case, ≥ 1.
+    rng : numpy.random.Generator or int
+        Generator, or seed for :func:`numpy.random.default_rng`.
+
+    Returns
+    -------
+    float or ndarray, shape (...)
+        Fraction inside the disk; standard error in :func:`monte_carlo_standard_error`.
+    """
+    m, (S11, S12, S22), r = _vec2("mean", mean), _cov("cov", cov), _positive("radius", radius)
+    if isinstance(samples, bool) or not float(samples).is_integer() or samples < 1:
+        raise SettingsError("samples", samples, "must be a positive integer")
+    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    shape = np.broadcast_shapes(m.shape[:-1], S11.shape, r.shape)
+    L11 = np.sqrt(S11)  # Cholesky factor of the 2×2 Σ = L Lᵀ, written out
+    L21 = S12 / L11
+    L = [np.broadcast_to(a, shape).reshape(-1, 1) for a in (L11, L21, np.sqrt(S22 - L21 * L21))]
+    r2 = np.broadcast_to(r * r, shape).reshape(-1, 1)
+    m = np.broadcast_to(m, (*shape, 2)).reshape(-1, 1, 2)
+    hits, total = np.zeros(m.shape[0]), int(samples)
+    step = max(1, (1 << 19) // m.shape[0])  # bounded memory for 10⁷ samples
+    for k in range(0, total, step):
+        z = rng.standard_normal((m.shape[0], min(step, total - k), 2))
+        w1 = m[..., 0] + L[0] * z[..., 0]
+        w2 = m[..., 1] + L[1] * z[..., 0] + L[2] * z[..., 1]
+        hits += np.count_nonzero(w1 * w1 + w2 * w2 <= r2, axis=-1)
+    return _out((hits / total).reshape(shape))
+
+
+def monte_carlo_standard_error(p, samples):
+    """Standard error √(p(1 − p)/samples) of a Monte Carlo probability estimate."""
+    p = np.asarray(p, dtype=float)
+    return _out(np.sqrt(p * (1.0 - p) / samples))

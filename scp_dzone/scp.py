@@ -1,0 +1,462 @@
+"""Sequential convex programming: the trust-region engine and the protocol it drives.
+
+DESIGN §3. At iterate u^k a formulation builds a convex model (a cvxpy problem built once
+per shape, its :class:`cvxpy.Parameter` values set at u^k); the engine solves it inside a
+trust region ‖u − u^k‖∞ ≤ η and accepts or rejects the candidate by the ratio
+
+    ρ = (merit(u^k) − merit(u)) / (merit(u^k) − model(u)),   merit = objective + W·violation,
+
+(SCvx): ρ < ρ₀ reject and shrink, ρ < ρ₁ accept and shrink, ρ ≥ ρ₂ accept and grow. The
+merit is the formulation's *true* non-convex objective plus an exact L1 penalty on the true
+constraint violation, so a step the model over-promises is caught, whatever the model.
+
+Where the iterate violates a danger constraint (a robot starts inside a zone, noise pushed
+it in), the formulation lets that row take a non-negative slack priced by the same W
+(elastic mode), so the step moves it out as fast as the bounds allow. Solver trouble
+shrinks the region and retries, then falls back to the next solver; the engine itself
+never raises for it: it returns what it has, with the status and a record of every try.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+import warnings
+from dataclasses import dataclass, field, fields
+from typing import Any, Protocol, runtime_checkable
+
+import cvxpy as cp
+import numpy as np
+import pandas as pd
+
+from .errors import SettingsError
+
+__all__ = [
+    "ConvexModel",
+    "ConvexSolution",
+    "Evaluation",
+    "FormulationProtocol",
+    "SCPResult",
+    "SCPSettings",
+    "assign",
+    "solve_scp",
+]
+
+#: Solver statuses that give a usable point.
+_USABLE = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SCPSettings:
+    """Settings of the trust-region SCP engine (DESIGN §3 anchor defaults).
+
+    Parameters
+    ----------
+    rho0, rho1, rho2 : float
+        Ratio thresholds: reject below ``rho0``; accept and shrink below ``rho1``; accept
+        and grow from ``rho2``.
+    shrink, grow : float
+        Trust-region factors (``shrink`` in (0, 1), ``grow`` > 1).
+    radius_init : float, optional
+        Initial η; default the scenario's ``u_max``.
+    radius_min, radius_max : float, optional
+        Clamp [η_lb, η_ub]; ``radius_max`` defaults to 2 ``u_max``. Stop when η < η_lb.
+    max_iterations : int
+        Cap on convex solves per planning step.
+    tol_decrease : float
+        Stop when the predicted decrease is below ``tol_decrease · max(1, |merit|)``.
+    tol_step : float
+        Stop after an accepted step with ‖Δu‖∞ below this.
+    slack_penalty : float
+        W of the exact L1 penalty (elastic mode); must exceed the constraint multipliers.
+    solver : str
+        First solver; ``"auto"`` lets the formulation choose (OSQP for a QP, else Clarabel).
+    fallback_solvers : tuple of str
+        Tried in order when the first fails (only the installed ones).
+    infeasible : {"elastic", "escape"}
+        What to do when the current position violates a danger constraint: the elastic
+        step (default), or the paper's one-step escape control (its hardware fix).
+    fast_resolve : bool
+        Re-solve with Clarabel directly from cvxpy's compiled parameter map
+        (:mod:`scp_dzone.fastsolve`, same answer, about 3x less overhead); ``False`` goes
+        through ``Problem.solve`` every time.
+    """
+
+    rho0: float = 0.0
+    rho1: float = 0.1
+    rho2: float = 0.7
+    shrink: float = 0.5
+    grow: float = 2.0
+    radius_init: float | None = None
+    radius_min: float = 1e-6
+    radius_max: float | None = None
+    max_iterations: int = 30
+    tol_decrease: float = 1e-7
+    tol_step: float = 1e-7
+    slack_penalty: float = 1e3
+    solver: str = "auto"
+    fallback_solvers: tuple[str, ...] = ("CLARABEL", "SCS")
+    infeasible: str = "elastic"
+    fast_resolve: bool = True
+
+    def __post_init__(self) -> None:
+        if not (self.rho0 <= self.rho1 <= self.rho2 < 1):
+            raise SettingsError(
+                "rho0/rho1/rho2", (self.rho0, self.rho1, self.rho2), "need rho0 <= rho1 <= rho2 < 1"
+            )
+        if not 0 < self.shrink < 1:
+            raise SettingsError("shrink", self.shrink, "must lie in (0, 1)")
+        if not self.grow > 1:
+            raise SettingsError("grow", self.grow, "must be > 1")
+        for name in ("radius_init", "radius_max"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise SettingsError(name, v, "must be a finite number > 0")
+        if not self.radius_min > 0:
+            raise SettingsError("radius_min", self.radius_min, "must be > 0")
+        if not (isinstance(self.max_iterations, int) and self.max_iterations >= 1):
+            raise SettingsError("max_iterations", self.max_iterations, "must be an integer >= 1")
+        if not self.slack_penalty > 0:
+            raise SettingsError("slack_penalty", self.slack_penalty, "must be > 0")
+        if self.infeasible not in ("elastic", "escape"):
+            raise SettingsError("infeasible", self.infeasible, "must be 'elastic' or 'escape'")
+        known = installed_solvers() | {"AUTO"}
+        for s in (self.solver, *self.fallback_solvers):
+            if s.upper() not in known:
+                raise SettingsError(
+                    "solver",
+                    s,
+                    f"not installed; installed: {', '.join(sorted(installed_solvers()))}",
+                )
+
+    @classmethod
+    def field_names(cls) -> set[str]:
+        return {f.name for f in fields(cls)}
+
+
+@dataclass(kw_only=True)
+class ConvexModel:
+    """A parametrised convex subproblem, built once per problem shape.
+
+    Attributes
+    ----------
+    problem : cvxpy.Problem
+        DPP problem; its value at the solution is the model merit (objective model plus
+        W times the slacks).
+    du : cvxpy.Variable
+        The step from the iterate (shifted variable, so that products of parameters can
+        be folded into one parameter; DESIGN §3). Its shape is the iterate's.
+    radius : cvxpy.Parameter or None
+        Trust-region radius η, set by the engine through the formulation's
+        ``set_radius`` (a formulation may fold η into other parameters instead).
+    penalty : cvxpy.Parameter
+        Exact-penalty weight W, set by the engine.
+    slack : cvxpy.Variable or None
+        Elastic slacks, for the record.
+    solvers : tuple of str
+        The formulation's solver preference for ``solver="auto"``.
+    data : dict
+        Anything else the formulation keeps with the model (parameters, index arrays).
+    """
+
+    problem: cp.Problem
+    du: cp.Variable
+    radius: cp.Parameter | None
+    penalty: cp.Parameter
+    slack: cp.Variable | None = None
+    solvers: tuple[str, ...] = ("CLARABEL",)
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(kw_only=True)
+class Evaluation:
+    """True (non-convex) values at a candidate: the paper's objective and the violations.
+
+    ``violation`` holds one non-negative entry per constraint row, in the units the model's
+    slacks use, so that ``objective + W·sum(violation)`` at the iterate equals the model's
+    value at Δu = 0. ``aux`` lets a formulation keep what it computed (gradients, positions)
+    for the next :meth:`FormulationProtocol.set_parameters`.
+    """
+
+    objective: float
+    violation: np.ndarray
+    aux: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def total_violation(self) -> float:
+        return float(np.sum(self.violation))
+
+    def merit(self, penalty: float) -> float:
+        return self.objective + penalty * self.total_violation
+
+
+@runtime_checkable
+class FormulationProtocol(Protocol):
+    """What the engine needs of a formulation (``formulations.base.Formulation`` implements it).
+
+    ``state`` is the planner's :class:`~scp_dzone.planner.StepState`; an iterate is a float
+    array of the shape of :attr:`ConvexModel.du` (for one-step formulations the controls u,
+    shape (M, 2)).
+    """
+
+    name: str
+
+    def build(self, scenario: Any) -> ConvexModel: ...
+
+    def set_parameters(
+        self, model: ConvexModel, state: Any, iterate: np.ndarray, evaluation: Evaluation
+    ) -> None: ...
+
+    def set_radius(self, model: ConvexModel, radius: float) -> None: ...
+
+    def evaluate(self, state: Any, iterate: np.ndarray) -> Evaluation: ...
+
+
+@dataclass(kw_only=True)
+class SCPResult:
+    """Outcome of one SCP solve: the final iterate, its evaluation and the full record."""
+
+    iterate: np.ndarray
+    evaluation: Evaluation
+    status: str
+    iterations: int
+    solve_ms: float
+    records: list[dict[str, Any]]
+    solvers_used: list[str]
+    initial: Evaluation
+
+    @property
+    def history(self) -> pd.DataFrame:
+        """One row per convex solve (see :func:`solve_scp` for the columns)."""
+        return pd.DataFrame.from_records(self.records, columns=_HISTORY_COLUMNS)
+
+
+_HISTORY_COLUMNS = [
+    "iteration",
+    "radius",
+    "solver",
+    "solver_status",
+    "solve_ms",
+    "merit",
+    "model_value",
+    "predicted",
+    "actual",
+    "rho",
+    "objective",
+    "slack",
+    "violation",
+    "accepted",
+    "step",
+]
+
+
+def assign(param: cp.Parameter, value: Any) -> None:
+    """Set a parameter's value inside the SCP loop.
+
+    cvxpy validates every assignment (shape, sign, symmetry: a few ``allclose`` calls),
+    about 0.1 ms per parameter — more than a fast re-solve costs in total. The first
+    assignment of each parameter goes through that validation; later ones, made by the same
+    formulation code with arrays of the same shape, are stored directly.
+    """
+    if param.value is None:
+        param.value = value
+        return
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != param.shape:
+        raise ValueError(f"parameter {param.name()} expects shape {param.shape}, got {arr.shape}")
+    param._value = arr
+
+
+@functools.cache
+def installed_solvers() -> frozenset[str]:
+    """cvxpy's installed solvers, asked once (cvxpy probes imports each time: ~20 ms)."""
+    return frozenset(cp.installed_solvers())
+
+
+def _solver_order(model: ConvexModel, settings: SCPSettings) -> list[str]:
+    first = list(model.solvers) if settings.solver == "auto" else [settings.solver.upper()]
+    order = []
+    for s in (*first, *settings.fallback_solvers):
+        s = s.upper()
+        if s in installed_solvers() and s not in order:
+            order.append(s)
+    return order
+
+
+@dataclass(frozen=True)
+class ConvexSolution:
+    """One convex solve: cvxpy status, wall milliseconds, and (if usable) the step Δu, the
+    model value and the sum of the elastic slacks."""
+
+    status: str
+    ms: float
+    du: np.ndarray | None = None
+    value: float = float("nan")
+    slack: float = 0.0
+
+    @property
+    def usable(self) -> bool:
+        return self.status in _USABLE and self.du is not None
+
+
+def _resolver(model: ConvexModel):
+    """The model's fast Clarabel re-solver, made on first use (None if unavailable)."""
+    if "resolver" not in model.data:
+        from .fastsolve import make_resolver
+
+        wanted = [model.du] + ([model.slack] if model.slack is not None else [])
+        model.data["resolver"] = make_resolver(model.problem, wanted)
+    return model.data["resolver"]
+
+
+def _solve_once(model: ConvexModel, solver: str, fast: bool = True) -> ConvexSolution:
+    """Solve the model once; exceptions become a status string, never an exception."""
+    t0 = time.perf_counter()
+    try:
+        res = _resolver(model) if fast and solver == "CLARABEL" else None
+        if res is not None:
+            out = res.solve()
+            ms = 1e3 * (time.perf_counter() - t0)
+            if out.status not in _USABLE:
+                return ConvexSolution(out.status, ms)
+            slack = float(np.sum(out.values[model.slack.id])) if model.slack is not None else 0.0
+            return ConvexSolution(out.status, ms, out.values[model.du.id], out.value, slack)
+        with warnings.catch_warnings():
+            # "Solution may be inaccurate" is reported through the status we record.
+            warnings.simplefilter("ignore", UserWarning)
+            model.problem.solve(solver=solver, warm_start=True)
+        ms = 1e3 * (time.perf_counter() - t0)
+        status = model.problem.status
+        if status not in _USABLE or model.du.value is None:
+            return ConvexSolution(status, ms)
+        slack = float(np.sum(model.slack.value)) if model.slack is not None else 0.0
+        return ConvexSolution(
+            status, ms, np.array(model.du.value), float(model.problem.value), slack
+        )
+    except (cp.error.SolverError, ArithmeticError, ValueError) as exc:
+        return ConvexSolution(f"error: {type(exc).__name__}", 1e3 * (time.perf_counter() - t0))
+
+
+def solve_scp(
+    formulation: FormulationProtocol,
+    model: ConvexModel,
+    state: Any,
+    iterate0: np.ndarray,
+    settings: SCPSettings,
+    *,
+    u_max: float,
+) -> SCPResult:
+    """Run trust-region SCP from ``iterate0``.
+
+    The record of each convex solve has the columns ``iteration, radius, solver,
+    solver_status, solve_ms, merit`` (true merit at the iterate), ``model_value`` (model
+    merit at the candidate), ``predicted, actual, rho, objective`` (true objective at the
+    candidate), ``slack`` (sum of model slacks), ``violation`` (true, at the candidate),
+    ``accepted, step`` (‖Δu‖∞).
+
+    Returns
+    -------
+    SCPResult
+        ``status`` is ``"converged"`` (small predicted decrease or step), ``"max_iterations"``,
+        ``"radius_min"`` (the region collapsed), or ``"solver_failed"`` (no convex solve
+        succeeded; the iterate is ``iterate0``).
+    """
+    W = settings.slack_penalty
+    eta_max = settings.radius_max if settings.radius_max is not None else 2.0 * u_max
+    eta = min(settings.radius_init if settings.radius_init is not None else u_max, eta_max)
+    model.penalty.value = W
+    solvers = _solver_order(model, settings)
+
+    u = np.array(iterate0, dtype=float)
+    ev = initial = formulation.evaluate(state, u)
+    merit = ev.merit(W)
+    records: list[dict[str, Any]] = []
+    used: list[str] = []
+    status, total_ms, linearised = "max_iterations", 0.0, False
+    any_success = False
+
+    for k in range(settings.max_iterations):
+        if not linearised:
+            formulation.set_parameters(model, state, u, ev)
+            linearised = True
+        formulation.set_radius(model, eta)
+        # Try each solver in turn; the first usable answer wins.
+        for solver in solvers:
+            sol = _solve_once(model, solver, settings.fast_resolve)
+            total_ms += sol.ms
+            if sol.usable:
+                break
+        rec: dict[str, Any] = {
+            "iteration": k,
+            "radius": eta,
+            "solver": solver,
+            "solver_status": sol.status,
+            "solve_ms": sol.ms,
+            "merit": merit,
+        }
+        if not sol.usable:
+            rec.update(accepted=False)
+            records.append(rec)
+            eta *= settings.shrink
+            if eta < settings.radius_min:
+                status = "radius_min" if any_success else "solver_failed"
+                break
+            continue
+        any_success = True
+        if solver not in used:
+            used.append(solver)
+        du, model_value = sol.du, sol.value
+        predicted = merit - model_value
+        step = float(np.max(np.abs(du))) if du.size else 0.0
+        rec.update(model_value=model_value, predicted=predicted, slack=sol.slack, step=step)
+        if predicted <= settings.tol_decrease * max(1.0, abs(merit)):
+            rec.update(accepted=False, objective=ev.objective, violation=ev.total_violation)
+            records.append(rec)
+            status = "converged"
+            break
+        cand = u + du
+        ev_c = formulation.evaluate(state, cand)
+        merit_c = ev_c.merit(W)
+        actual = merit - merit_c
+        rho = actual / predicted
+        accepted = rho >= settings.rho0 and math.isfinite(merit_c)
+        rec.update(
+            actual=actual,
+            rho=rho,
+            objective=ev_c.objective,
+            violation=ev_c.total_violation,
+            accepted=accepted,
+        )
+        records.append(rec)
+        if not accepted:
+            eta *= settings.shrink
+        else:
+            u, ev, merit, linearised = cand, ev_c, merit_c, False
+            if rho < settings.rho1:
+                eta *= settings.shrink
+            elif rho >= settings.rho2:
+                eta = min(eta * settings.grow, eta_max)
+            # A step that changed the merit by less than the tolerance, and that the
+            # model predicted well, is the last: another solve would only confirm it.
+            if step < settings.tol_step or (
+                rho >= settings.rho2 and actual <= settings.tol_decrease * max(1.0, abs(merit))
+            ):
+                status = "converged"
+                break
+        if eta < settings.radius_min:
+            status = "radius_min"
+            break
+    else:
+        status = "max_iterations"
+
+    return SCPResult(
+        iterate=u,
+        evaluation=ev,
+        status=status,
+        iterations=len(records),
+        solve_ms=total_ms,
+        records=records,
+        solvers_used=used,
+        initial=initial,
+    )

@@ -1,0 +1,279 @@
+"""The SCP engine and the paper-baseline planner: optimality, conservativeness, recovery."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import scp_dzone as sd
+from scp_dzone import risk, scp
+from scp_dzone.planner import next_positions, paper_objective
+
+from .conftest import identity_covariances, make_scenario
+
+ZONE = {"mean": [0.0, 0.0], "cov": [[0.05, 0.0], [0.0, 0.05]], "radius": 1.0, "eps": 0.2}
+
+
+def _grid_optimum(sc, state, n=121):
+    """Dense grid over u in the box for M = 1, restricted to the true deterministic
+    constraint (eq. type_I_determin with a = a(x))."""
+    g = np.linspace(-sc.robots.u_max, sc.robots.u_max, n)
+    U = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
+    best, best_u = np.inf, None
+    for u in U:
+        u = u[None]
+        x1 = next_positions(sc, state.x, u)
+        if any(
+            risk.sensing_margin(x1, z.mean, z.cov, z.radius, z.eps)[0] < 0 for z in sc.sensing_zones
+        ):
+            continue
+        f = paper_objective(sc, state, u)
+        if f < best:
+            best, best_u = f, u
+    return best, best_u, g[1] - g[0]
+
+
+@pytest.mark.parametrize("with_zone", [False, True])
+def test_scp_matches_dense_grid_search(with_zone):
+    zones = [dict(ZONE, mean=[-1.0, -1.2])] if with_zone else []
+    sc = make_scenario(
+        robots={"start": [[-2.2, -0.3]]},
+        sensing_zones=zones,
+        targets=[{"start": [-0.6, -0.9], "motion": "constant-velocity", "velocity": [0.0, 0.0]}],
+    )
+    P = identity_covariances(1)
+    step = sd.Planner(sc).plan(sc.robots.start, sc.target_positions(0), P)
+    state = sd.StepState.from_arrays(sc, sc.robots.start, sc.target_positions(0), P)
+    best, _, h = _grid_optimum(sc, state)
+    # SCP is no worse than the grid, and the grid's best is within one cell of it.
+    assert step.objective <= best + 1e-6  # interior-point tolerance on the box
+    lipschitz = 4.0  # |∇objective| on this box, bounded generously
+    assert step.objective >= best - lipschitz * h * np.sqrt(2)
+    assert step.status == "optimal"
+    if with_zone:  # the zone binds: the unconstrained optimum would enter it
+        x1 = step.x_next
+        margin = risk.sensing_margin(
+            x1, sc.sensing_zones[0].mean, sc.sensing_zones[0].cov, 1.0, 0.2
+        )
+        assert margin[0] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_problem_is_dpp_and_built_once():
+    sc = sd.load_scenario("paper-mixed")
+    planner = sd.Planner(sc)
+    assert planner.model.problem.is_dpp()
+    model = planner.model
+    P = identity_covariances(sc.N)
+    planner.plan(sc.robots.start, sc.target_positions(0), P)
+    planner.plan(sc.robots.start + 0.01, sc.target_positions(1), P)
+    assert planner.model is model
+
+
+@pytest.mark.parametrize("curvature", ["hessian", "none"])
+def test_history_accepted_steps_decrease_the_true_merit(curvature):
+    sc = sd.load_scenario("paper-mixed")
+    step = sd.Planner(sc, curvature=curvature).plan(
+        sc.robots.start, sc.target_positions(0), identity_covariances(sc.N)
+    )
+    h = step.history
+    assert len(h) == step.iterations >= 1
+    acc = h[h.accepted.astype(bool)]
+    assert (acc.actual >= 0).all()
+    assert (acc.rho >= 0).all()
+    # the merit column is non-increasing along the run and ends at the returned objective
+    assert np.all(np.diff(h.merit.to_numpy()) <= 1e-12)
+    assert step.objective == pytest.approx(
+        paper_objective(
+            sc,
+            sd.StepState.from_arrays(
+                sc, sc.robots.start, sc.target_positions(0), identity_covariances(sc.N)
+            ),
+            step.u,
+        ),
+        rel=1e-12,
+    )
+    assert np.all(np.abs(step.u) <= sc.robots.u_max + 1e-9)
+
+
+def test_both_trace_models_reach_the_same_interior_optimum():
+    """Where the optimum is interior (not at the box), the PSD-Hessian model needs far fewer
+    convex solves than the first-order model; both reach the same objective."""
+    sc = make_scenario(
+        robots={"start": [[0.0, 0.0]]},
+        weights={"effort": 0.02},
+        targets=[
+            {"start": t, "motion": "constant-velocity", "velocity": [0, 0]}
+            for t in ([0.15, 0.0], [-0.3, 0.2])
+        ],
+    )
+    args = (sc.robots.start, sc.target_positions(0), identity_covariances(sc.N))
+    a = sd.Planner(sc, curvature="hessian").plan(*args)
+    b = sd.Planner(sc, curvature="none", max_iterations=200).plan(*args)
+    assert a.objective == pytest.approx(b.objective, rel=1e-6)
+    assert np.abs(a.u).max() < 0.9 * sc.robots.u_max  # interior
+    assert 2 * a.iterations <= b.iterations
+
+
+@st.composite
+def feasible_instances(draw):
+    M = draw(st.integers(1, 3))
+    L = draw(st.integers(0, 2))
+    K = draw(st.integers(0, 1)) if M > 1 else 0
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    zones, comm = [], []
+    for _ in range(L):
+        s = 10 ** rng.uniform(-2.5, -0.5)
+        A = rng.normal(size=(2, 2)) * np.sqrt(s)
+        zones.append(
+            {
+                "mean": rng.uniform(-2, 2, 2).tolist(),
+                "cov": (A @ A.T + s * np.eye(2)).tolist(),
+                "radius": float(rng.uniform(0.3, 1.2)),
+                "eps": float(rng.uniform(0.02, 0.6)),
+            }
+        )
+    for _ in range(K):
+        s = 10 ** rng.uniform(-3, -1)
+        comm.append(
+            {
+                "mean": rng.uniform(-2, 2, 2).tolist(),
+                "cov": (s * np.eye(2)).tolist(),
+                "delta": float(rng.uniform(0.3, 0.8)),
+                "eps": float(rng.uniform(0.05, 0.5)),
+            }
+        )
+    N = draw(st.integers(1, 3))
+    targets = [
+        {
+            "start": rng.uniform(-2, 2, 2).tolist(),
+            "motion": "constant-velocity",
+            "velocity": [0.0, 0.0],
+        }
+        for _ in range(N)
+    ]
+    # robots: rejection-sample positions that satisfy every deterministic constraint
+    for _ in range(200):
+        x = rng.uniform(-3.5, 3.5, size=(M, 2))
+        sc = make_scenario(
+            robots={"start": x.tolist(), "comm_range": 1.2},
+            targets=targets,
+            sensing_zones=zones,
+            comm_zones=comm,
+        )
+        if sd.planner.escape_control(sc, x)[1].any():
+            continue
+        return sc, rng.uniform(-2, 2, (N, 2)), identity_covariances(N, rng.uniform(0.2, 2.0))
+    return None
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(feasible_instances())
+def test_conservative_exact_risk_below_eps_after_plan(inst):
+    """From a feasible start, the planned x_{t+1} has EXACT risk ≤ ε for every robot and
+    zone: the frozen-direction restriction is conservative, whatever the iterates do."""
+    if inst is None:
+        return
+    sc, z_hat, P = inst
+    step = sd.Planner(sc).plan(sc.robots.start, z_hat, P)
+    assert step.status in ("optimal", "max_iterations", "radius_min")
+    x1 = step.x_next
+    for z in sc.sensing_zones:
+        p = risk.sensing_probability(x1, z.mean, z.cov, z.radius)
+        assert np.all(p <= z.eps + 1e-9)
+    for z in sc.comm_zones:
+        p = risk.jamming_probability(x1, z.mean, z.cov, z.delta, sc.robots.comm_range)
+        assert np.all(p <= z.eps + 1e-9)
+
+
+def test_robot_starting_inside_a_zone_leaves_it_elastically():
+    sc = make_scenario(
+        robots={"start": [[0.3, 0.1]]},
+        sensing_zones=[ZONE],
+        targets=[{"start": [0.0, 0.0], "motion": "constant-velocity", "velocity": [0.0, 0.0]}],
+    )
+    planner = sd.Planner(sc)
+    x, P = sc.robots.start.copy(), identity_covariances(1)
+    statuses = []
+    for _ in range(15):
+        step = planner.plan(x, sc.target_positions(0), P)
+        statuses.append(step.status)
+        # it heads away from the zone mean at full speed on some axis
+        assert np.dot(step.u[0], x[0] - ZONE["mean"]) > 0 or step.violation == 0
+        x = step.x_next
+        if step.violation == 0:
+            break
+    assert statuses[0] == "elastic"
+    margin = risk.sensing_margin(x, ZONE["mean"], ZONE["cov"], 1.0, 0.2)
+    assert margin[0] >= -1e-9
+    # one more step from outside is a regular, feasible plan
+    step = planner.plan(x, sc.target_positions(0), P)
+    assert step.status == "optimal" and step.violation == 0
+
+
+def test_escape_setting_uses_the_papers_escape_control():
+    sc = make_scenario(robots={"start": [[0.3, 0.1]]}, sensing_zones=[ZONE])
+    step = sd.Planner(sc, infeasible="escape").plan(
+        sc.robots.start, sc.target_positions(0), identity_covariances(1)
+    )
+    assert step.status == "escape"
+    away = sc.robots.start[0] - np.array(ZONE["mean"])
+    np.testing.assert_allclose(step.u[0], 0.3 * away / np.abs(away).max())
+
+
+def test_injected_solver_failure_is_recovered(monkeypatch):
+    sc = make_scenario(robots={"start": [[0.3, 0.1]]}, sensing_zones=[ZONE])
+    monkeypatch.setattr(
+        scp,
+        "_solve_once",
+        lambda model, solver, fast=True: scp.ConvexSolution("error: injected", 0.0),
+    )
+    step = sd.Planner(sc).plan(sc.robots.start, sc.target_positions(0), identity_covariances(1))
+    assert step.status == "escape"  # inside a zone: the paper's escape control
+    assert (step.history.solver_status == "error: injected").all()
+    sc2 = make_scenario()
+    step = sd.Planner(sc2).plan(sc2.robots.start, sc2.target_positions(0), identity_covariances(1))
+    assert step.status == "zero"
+    np.testing.assert_array_equal(step.u, 0.0)
+
+
+def test_first_solver_failing_falls_back_to_the_next(monkeypatch):
+    real = scp._solve_once
+
+    def flaky(model, solver, fast=True):
+        if solver == "CLARABEL":
+            return scp.ConvexSolution("error: injected", 0.0)
+        return real(model, solver, fast)
+
+    monkeypatch.setattr(scp, "_solve_once", flaky)
+    sc = sd.load_scenario("paper-sensing-1")
+    args = (sc.robots.start, sc.target_positions(0), identity_covariances(sc.N))
+    step = sd.Planner(sc).plan(*args)
+    assert step.solvers == ["SCS"]
+    monkeypatch.setattr(scp, "_solve_once", real)
+    ref = sd.Planner(sc).plan(*args)
+    assert step.objective == pytest.approx(ref.objective, rel=1e-3)
+
+
+def test_squared_effort_is_a_qp_for_osqp():
+    sc = sd.load_scenario("paper-sensing-1")
+    planner = sd.Planner(sc, effort="squared")
+    step = planner.plan(sc.robots.start, sc.target_positions(0), identity_covariances(sc.N))
+    assert planner.model.solvers[0] == "OSQP"
+    assert step.solvers[0] == "OSQP"
+    assert step.status == "optimal"
+
+
+def test_bad_settings_and_names_are_one_line_errors():
+    sc = sd.load_scenario("paper-mixed")
+    with pytest.raises(sd.SettingsError, match="shrink"):
+        sd.Planner(sc, shrink=1.5)
+    with pytest.raises(sd.SettingsError, match="not a setting of 'paper-baseline'"):
+        sd.Planner(sc, horizon=3)
+    with pytest.raises(sd.SettingsError, match="effort"):
+        sd.Planner(sc, effort="cubic")
+    with pytest.raises(sd.UnknownNameError, match="paper-baseline"):
+        sd.Planner(sc, formulation="nope")
+    with pytest.raises(sd.SettingsError, match=r"x = .*shape \(3, 2\)"):
+        sd.Planner(sc).plan(np.zeros((2, 2)), np.zeros((3, 2)), identity_covariances(3))

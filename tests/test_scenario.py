@@ -1,0 +1,220 @@
+"""Scenario schema: loading, validation errors, round trips, built-ins, authors' config."""
+
+from __future__ import annotations
+
+import copy
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import scp_dzone as sd
+from scp_dzone import risk
+from scp_dzone.scenario_io import import_authors_config
+
+from .conftest import BASE, make_scenario
+
+FIXTURES = Path(__file__).parent / "fixtures"
+
+
+def _with(path: str, value):
+    """BASE with the entry at dotted ``path`` set (``None`` deletes it)."""
+    d = copy.deepcopy(BASE)
+    d["sensing_zones"] = [
+        {"mean": [3.0, 3.0], "cov": [[0.1, 0.0], [0.0, 0.1]], "radius": 1.0, "eps": 0.1}
+    ]
+    node = d
+    keys = path.replace("]", "").replace("[", ".").split(".")
+    for k in keys[:-1]:
+        node = node[int(k)] if k.isdigit() else node[k]
+    last = keys[-1]
+    if value is None:
+        del node[last]
+    else:
+        node[int(last) if last.isdigit() else last] = value
+    return d
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "field", "rule"),
+    [
+        ("sensing_zones[0].eps", 0.0, "sensing_zones[0].eps", "open interval (0, 1)"),
+        ("sensing_zones[0].eps", 1.0, "sensing_zones[0].eps", "open interval (0, 1)"),
+        ("sensing_zones[0].radius", -1.0, "sensing_zones[0].radius", "> 0"),
+        ("sensing_zones[0].cov", [[1.0, 0.5], [0.4, 1.0]], "sensing_zones[0].cov", "symmetric"),
+        (
+            "sensing_zones[0].cov",
+            [[1.0, 2.0], [2.0, 1.0]],
+            "sensing_zones[0].cov",
+            "positive definite",
+        ),
+        ("sensing_zones[0].cov", [[1.0, 0.0, 0.0]], "sensing_zones[0].cov", "shape (2, 2)"),
+        ("sensing_zones[0].mean", [1.0, math.nan], "sensing_zones[0].mean", "finite"),
+        ("dt", 0.0, "dt", "> 0"),
+        ("dt", math.inf, "dt", "finite"),
+        ("steps", 0, "steps", ">= 1"),
+        ("steps", 2.5, "steps", "integer"),
+        ("robots.start", [[0.0, 0.0, 1.0]], "robots.start", "shape (M, 2)"),
+        ("robots.start", [], "robots.start", "rows"),
+        ("robots.u_max", -0.1, "robots.u_max", "> 0"),
+        ("robots", None, "robots", "required"),
+        ("targets[0].motion", "zigzag", "targets[0].motion", "'circle'"),
+        ("targets[0].velocity", None, "targets[0].velocity", "required"),
+        ("targets", [], "targets", "at least 1"),
+    ],
+)
+def test_validation_names_field_value_and_rule(path, value, field, rule):
+    with pytest.raises(sd.ScenarioError) as exc:
+        sd.parse_scenario(_with(path, value))
+    msg = str(exc.value)
+    assert exc.value.field == field
+    assert rule in msg
+    assert "\n" not in msg
+
+
+def test_typo_in_key_is_caught_with_a_hint():
+    d = _with("sensing_zones[0].radius", None)
+    d["sensing_zones"][0]["raduis"] = 1.0
+    with pytest.raises(sd.ScenarioError, match="raduis"):
+        sd.parse_scenario(d)
+    d = copy.deepcopy(BASE)
+    d["weights"] = {"trace": 1.0, "efort": 0.1}
+    with pytest.raises(sd.ScenarioError, match=r"weights\.efort .*did you mean 'effort'"):
+        sd.parse_scenario(d)
+
+
+def test_unknown_top_level_table_is_an_error():
+    d = copy.deepcopy(BASE)
+    d["sensors"] = {}
+    with pytest.raises(sd.ScenarioError, match="sensors"):
+        sd.parse_scenario(d)
+
+
+def test_comm_zones_require_comm_range():
+    d = copy.deepcopy(BASE)
+    d["comm_zones"] = [{"mean": [0.0, 0.0], "cov": [[0.1, 0], [0, 0.1]], "delta": 0.5, "eps": 0.2}]
+    with pytest.raises(sd.ScenarioError, match="comm_range"):
+        sd.parse_scenario(d)
+
+
+def test_eps_above_half_is_accepted_and_quantile_negative():
+    sc = sd.parse_scenario(_with("sensing_zones[0].eps", 0.7))
+    assert sc.sensing_zones[0].eps == 0.7
+    assert risk.risk_quantile(0.7) < 0
+
+
+def test_defaults_and_shapes(tiny):
+    assert tiny.shape == (1, 1, 0, 0)
+    np.testing.assert_array_equal(tiny.dynamics.Lambda, 0.75 * np.eye(2))
+    assert tiny.sensor.range_peak == 15.0 and tiny.weights.trace == 2.0
+    assert tiny.simulation.actuation_noise == 0.0
+    assert not tiny.robots.start.flags.writeable  # frozen all the way down
+
+
+def test_circle_motion_is_counter_clockwise_at_the_given_speed():
+    sc = make_scenario(
+        targets=[
+            {"motion": "circle", "center": [1.0, 2.0], "radius": 0.5, "speed": 0.1, "phase": 0.0}
+        ]
+    )
+    tg = sc.targets[0]
+    np.testing.assert_allclose(tg.position(0.0), [1.5, 2.0])
+    quarter = (math.pi / 2) * 0.5 / 0.1
+    np.testing.assert_allclose(tg.position(quarter), [1.0, 2.5], atol=1e-12)
+    # arc length over a short time equals speed * t
+    a, b = tg.position(1.0), tg.position(1.001)
+    assert np.linalg.norm(b - a) == pytest.approx(0.1 * 0.001, rel=1e-6)
+
+
+def test_circle_start_must_lie_on_circle_and_agree_with_phase():
+    circ = {"motion": "circle", "center": [0.0, 0.0], "radius": 1.0, "speed": 0.1}
+    sc = make_scenario(targets=[{**circ, "start": [0.0, 1.0]}])
+    assert sc.targets[0].phase == pytest.approx(math.pi / 2)
+    with pytest.raises(sd.ScenarioError, match="must lie on the circle"):
+        make_scenario(targets=[{**circ, "start": [0.0, 2.0]}])
+    with pytest.raises(sd.ScenarioError, match="disagrees"):
+        make_scenario(targets=[{**circ, "start": [0.0, 1.0], "phase": 0.0}])
+
+
+@pytest.mark.parametrize("name", sd.builtin_scenarios())
+def test_builtin_round_trips_through_toml(name):
+    sc = sd.load_scenario(name)
+    again = sd.parse_scenario(__import__("tomllib").loads(sc.to_toml()))
+    assert again.to_dict() == sc.to_dict()
+
+
+@pytest.mark.parametrize("name", sd.builtin_scenarios())
+def test_builtins_start_feasible_and_targets_cross_a_zone(name):
+    """Every built-in starts with all robots satisfying every deterministic constraint, and
+    some target comes within a zone's danger radius during the run (the zones matter)."""
+    sc = sd.load_scenario(name)
+    x = sc.robots.start
+    for z in sc.sensing_zones:
+        assert np.all(risk.sensing_margin(x, z.mean, z.cov, z.radius, z.eps) > 0)
+    if sc.comm_zones:
+        c = risk.comm_radius(x, sc.robots.comm_range)
+        for z in sc.comm_zones:
+            assert np.all(risk.comm_margin(x, c, z.mean, z.cov, z.delta, z.eps) > 0)
+    paths = np.stack([sc.target_positions(k) for k in range(sc.steps + 1)])  # (T, N, 2)
+    close = []
+    for z in sc.sensing_zones:
+        close.append(np.linalg.norm(paths - z.mean, axis=-1).min() < z.radius)
+    for z in sc.comm_zones:
+        close.append(np.linalg.norm(paths - z.mean, axis=-1).min() < z.delta * sc.robots.comm_range)
+    assert any(close)
+
+
+def test_paper_study_settings_match_the_paper():
+    s1, s2, s3 = (sd.load_scenario(f"paper-sensing-{i}") for i in (1, 2, 3))
+    assert s1.shape == (2, 2, 1, 0) and s1.sensing_zones[0].radius == 2.0
+    assert (s1.weights.trace, s1.weights.effort) == (2.0, 0.01)
+    assert s2.sensing_zones[0].cov[0, 0] > s1.sensing_zones[0].cov[0, 0]
+    assert s3.sensing_zones[0].eps < s1.sensing_zones[0].eps
+    c1, c2, c3 = (sd.load_scenario(f"paper-comm-{i}") for i in (1, 2, 3))
+    assert c1.shape == (4, 2, 0, 1) and c1.weights.effort == 0.002
+    assert all(t.motion == "circle" for t in c1.targets)
+    assert c2.comm_zones[0].cov[0, 0] > c1.comm_zones[0].cov[0, 0]
+    assert c3.comm_zones[0].eps == 0.02
+    mixed = sd.load_scenario("paper-mixed")
+    assert mixed.shape == (3, 3, 2, 1)
+    assert sorted(t.motion for t in mixed.targets) == [
+        "circle",
+        "constant-velocity",
+        "constant-velocity",
+    ]
+
+
+def test_load_scenario_from_path_and_errors(tmp_path):
+    p = tmp_path / "mine.toml"
+    p.write_text(sd.load_scenario("paper-mixed").to_toml().replace('name = "paper-mixed"\n', ""))
+    assert sd.load_scenario(p).name == "mine"  # defaults to the file stem
+    with pytest.raises(sd.ScenarioError, match="no such scenario file"):
+        sd.load_scenario(tmp_path / "missing.toml")
+    with pytest.raises(sd.UnknownNameError, match="paper-mixed"):
+        sd.load_scenario("no-such-builtin")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("dt = = 1")
+    with pytest.raises(sd.ScenarioError, match="not valid TOML"):
+        sd.load_scenario(bad)
+
+
+def test_import_authors_config_reads_columns_and_conventions():
+    d = import_authors_config(FIXTURES / "authors_config.json")
+    sc = sd.parse_scenario(d)
+    assert sc.shape == (3, 3, 2, 1)
+    # entities are columns of the 3 x n arrays
+    np.testing.assert_allclose(sc.robots.start, [[-2.1, 0.1], [-1.9, -1.1], [1.1, 0.9]])
+    np.testing.assert_allclose(sc.targets[0].start, [-1.4, -0.2])
+    np.testing.assert_allclose(sc.targets[1].velocity, [0.05, 0.01])
+    np.testing.assert_allclose(sc.sensing_zones[1].mean, [0.3, 0.5])
+    np.testing.assert_allclose(sc.sensing_zones[1].cov, np.diag([0.04, 0.05]))
+    assert [z.eps for z in sc.sensing_zones] == [0.4, 0.3]
+    assert sc.comm_zones[0].eps == 0.25 and sc.comm_zones[0].delta == 0.5
+    np.testing.assert_allclose(sc.comm_zones[0].cov, np.diag([0.002, 0.003]))
+    assert sc.robots.comm_range == 1.2
+    # target 3 circles as in the authors' main loop: angle advances v / r per step
+    tg = sc.targets[2]
+    assert tg.motion == "circle"
+    step_angle = tg.speed * sc.dt / tg.radius
+    assert step_angle == pytest.approx(0.06 / 0.3)

@@ -1,0 +1,401 @@
+"""Closed-loop simulator: reproducibility, frame contents against the mathematics, recovery,
+EKF consistency, persistence and figures."""
+
+from __future__ import annotations
+
+import json
+
+import matplotlib
+import numpy as np
+import pandas as pd
+import pytest
+
+import scp_dzone as sd
+import scp_dzone.scp
+from scp_dzone import plotting, risk
+from scp_dzone.errors import SettingsError
+from scp_dzone.planner import Planner, PlanStep
+from scp_dzone.simulate import RISK_TOL, SimulationResult, simulate
+
+matplotlib.use("Agg")  # tests are headless
+
+MIXED = "paper-mixed"
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    """One noise-free 10-step run of the mixed scenario, shared by the read-only tests."""
+    return simulate(MIXED, steps=10, seed=0)
+
+
+class ZeroPlanner:
+    """Stands in for a Planner: zero control, records what it was shown (no solver)."""
+
+    name = "zero-stub"
+
+    def __init__(self, scenario):
+        self.scenario = sd.load_scenario(scenario)
+        self.seen: list[np.ndarray] = []
+
+    def reset(self):
+        self.seen.clear()
+
+    def plan(self, x, z_hat, P):
+        self.seen.append(np.array(x))
+        M = self.scenario.M
+        return PlanStep(
+            u=np.zeros((M, 2)),
+            objective=0.0,
+            x_next=np.array(x),
+            status="optimal",
+            iterations=0,
+            violation=0.0,
+            solve_ms=0.0,
+            solvers=[],
+            plan=np.zeros((M, 2)),
+        )
+
+
+def without_timing(frame: pd.DataFrame) -> pd.DataFrame:
+    return frame.drop(columns=["solve_ms"], errors="ignore")
+
+
+def nees(result: SimulationResult) -> np.ndarray:
+    """Normalised estimation error squared eᵀP⁻¹e of every target at every step ≥ 1."""
+    t = result.targets[result.targets["step"] > 0]
+    e = np.stack([t["x"] - t["x_hat"], t["y"] - t["y_hat"]], axis=1)
+    P = np.stack([np.stack([t["P_xx"], t["P_xy"]], 1), np.stack([t["P_xy"], t["P_yy"]], 1)], 1)
+    return np.einsum("ni,nij,nj->n", e, np.linalg.inv(P), e)
+
+
+# ----------------------------------------------------------------------- reproducibility
+
+
+def test_same_seed_same_frames_different_seed_differs():
+    noise = {"localization_noise": 0.03, "actuation_noise": 0.03}
+    a = simulate(MIXED, steps=4, seed=7, **noise)
+    b = simulate(MIXED, steps=4, seed=7, **noise)
+    c = simulate(MIXED, steps=4, seed=8, **noise)
+    for name in ("robots", "targets", "risk"):
+        pd.testing.assert_frame_equal(getattr(a, name), getattr(b, name))
+    pd.testing.assert_frame_equal(without_timing(a.steps), without_timing(b.steps))
+    assert not np.allclose(a.robots[["x", "y"]], c.robots[["x", "y"]])
+    assert not np.allclose(a.targets[["x_hat", "y_hat"]], c.targets[["x_hat", "y_hat"]])
+
+
+def test_noise_streams_are_independent():
+    """Switching one noise source on must not change the draws of the others."""
+    sc = sd.load_scenario(MIXED)
+    quiet = simulate(sc, steps=6, seed=3, planner=ZeroPlanner(sc))
+    loc_planner = ZeroPlanner(sc)
+    loc = simulate(sc, steps=6, seed=3, planner=loc_planner, localization_noise=0.1)
+    # Zero control: positions, hence measurements and estimates, ignore what the planner saw.
+    pd.testing.assert_frame_equal(quiet.targets, loc.targets)
+    offsets = [
+        s - quiet.robots.loc[quiet.robots["step"] == k, ["x", "y"]].to_numpy()
+        for k, s in enumerate(loc_planner.seen)
+    ]
+    assert np.std(offsets) == pytest.approx(0.1, rel=0.3) and np.abs(offsets).max() > 0
+    both_planner = ZeroPlanner(sc)
+    both = simulate(
+        sc, steps=6, seed=3, planner=both_planner, localization_noise=0.1, actuation_noise=0.05
+    )
+    x_both = both.robots.pivot(index="step", columns="robot", values=["x", "y"])
+    for k, seen in enumerate(both_planner.seen):
+        true_k = np.column_stack([x_both["x"].loc[k], x_both["y"].loc[k]])
+        np.testing.assert_allclose(seen - true_k, offsets[k], atol=1e-12)
+
+
+def test_prepared_planner_gives_the_same_run():
+    sc = sd.load_scenario(MIXED)
+    planner = Planner(sc, "paper-baseline")
+    planner.plan(sc.robots.start + 0.1, sc.target_positions(0), np.ones((sc.N, 1, 1)) * np.eye(2))
+    a = simulate(sc, steps=3, seed=1, planner=planner)  # warm start from that call is reset
+    b = simulate(sc, steps=3, seed=1)
+    pd.testing.assert_frame_equal(a.robots, b.robots)
+    assert a.formulation == "paper-baseline"
+
+
+# ----------------------------------------------------------------------- frame contents
+
+
+def test_frame_shapes_and_initial_state(mixed):
+    sc, T = mixed.scenario, 10
+    M, N, L, K = sc.shape
+    assert len(mixed.robots) == (T + 1) * M
+    assert len(mixed.targets) == (T + 1) * N
+    assert len(mixed.steps) == T + 1 and mixed.n_steps == T
+    assert len(mixed.risk) == (T + 1) * M * (L + K)
+    assert list(mixed.robots.columns) == [
+        "step",
+        "robot",
+        "x",
+        "y",
+        "ux",
+        "uy",
+        "p_sensing_0",
+        "p_sensing_1",
+        "p_jamming_0",
+    ]
+    assert {
+        "step",
+        "trace",
+        "objective",
+        "iterations",
+        "solve_ms",
+        "status",
+        "violation",
+        "solver",
+    } <= set(mixed.steps.columns)
+    r0 = mixed.robots[mixed.robots["step"] == 0]
+    np.testing.assert_array_equal(r0[["x", "y"]].to_numpy(), sc.robots.start)
+    assert (r0[["ux", "uy"]].to_numpy() == 0).all()
+    s0 = mixed.steps.iloc[0]
+    assert s0["status"] == "initial" and np.isnan(s0["objective"])
+    assert s0["trace"] == pytest.approx(2 * N * sc.estimator.initial_cov)
+    t0 = mixed.targets[mixed.targets["step"] == 0]
+    np.testing.assert_allclose(t0[["x_hat", "y_hat"]], [tg.z0_hat for tg in sc.targets])
+
+
+def test_zero_steps_records_only_the_initial_state():
+    r = simulate(MIXED, steps=0)
+    assert len(r.steps) == 1 and r.steps["status"].tolist() == ["initial"]
+    assert len(r.robots) == r.scenario.M and r.fallbacks == {}
+
+
+def test_robots_follow_the_dynamics_within_bounds(mixed):
+    sc = mixed.scenario
+    x = mixed.robots.pivot(index="step", columns="robot", values=["x", "y"])
+    u = mixed.robots.pivot(index="step", columns="robot", values=["ux", "uy"])
+    for k in range(1, 11):
+        xk = np.column_stack([x["x"].loc[k - 1], x["y"].loc[k - 1]])
+        uk = np.column_stack([u["ux"].loc[k], u["uy"].loc[k]])
+        expect = xk @ sc.dynamics.Phi.T + uk @ sc.dynamics.Lambda.T
+        np.testing.assert_allclose(
+            np.column_stack([x["x"].loc[k], x["y"].loc[k]]), expect, atol=1e-12
+        )
+        assert np.abs(uk).max() <= sc.robots.u_max + 1e-6
+
+
+def test_true_targets_match_the_scenario(mixed):
+    for k, t in mixed.targets.groupby("step"):
+        np.testing.assert_allclose(
+            t[["x", "y"]].to_numpy(), mixed.scenario.target_positions(k), atol=1e-15
+        )
+
+
+def test_risk_frame_matches_recomputed_probabilities(mixed):
+    sc, rob, rk = mixed.scenario, mixed.robots, mixed.risk
+    for k in range(11):
+        x = rob.loc[rob["step"] == k, ["x", "y"]].to_numpy()
+        here = rk[rk["step"] == k]
+        for i, zone in enumerate(sc.sensing_zones):
+            row = here[here["zone"] == f"sensing_{i}"]
+            for m in range(sc.M):
+                p = risk.sensing_probability(x[m], zone.mean, zone.cov, zone.radius)
+                assert row["probability"].iloc[m] == pytest.approx(p, abs=1e-14)
+                g = risk.sensing_margin(x[m], zone.mean, zone.cov, zone.radius, zone.eps)
+                assert row["margin"].iloc[m] == pytest.approx(g, abs=1e-12)
+            np.testing.assert_array_equal(
+                rob.loc[rob["step"] == k, f"p_sensing_{i}"], row["probability"]
+            )
+        for j, zone in enumerate(sc.comm_zones):
+            row = here[here["zone"] == f"comm_{j}"]
+            p = risk.jamming_probability(x, zone.mean, zone.cov, zone.delta, sc.robots.comm_range)
+            np.testing.assert_allclose(row["probability"], p, atol=1e-14)
+            assert (row["kind"] == "comm").all() and (row["eps"] == zone.eps).all()
+
+
+@pytest.mark.parametrize("name", sd.builtin_scenarios())
+def test_closed_loop_respects_exact_risk_without_noise(name):
+    r = simulate(name, steps=8, seed=0)
+    executed = r.risk[r.risk["step"] > 0]
+    worst = executed["probability"] - executed["eps"]
+    assert worst.max() <= RISK_TOL, executed.loc[worst.idxmax()].to_dict()
+    assert not set(r.steps["status"]) & {"zero", "escape"}
+
+
+# ----------------------------------------------------------------------- recovery
+
+
+@pytest.mark.parametrize(("infeasible", "recovery"), [("elastic", "elastic"), ("escape", "escape")])
+def test_actuation_noise_triggers_recorded_recovery(infeasible, recovery):
+    r = simulate(MIXED, steps=10, seed=0, actuation_noise=0.1, infeasible=infeasible)
+    status = r.steps.set_index("step")["status"]
+    assert r.fallbacks.get(recovery, 0) == (status == recovery).sum() >= 1
+    # Recovery acted exactly where the noise had pushed a robot across a deterministic
+    # margin (no localisation noise: the planner saw the true positions of step k − 1).
+    min_margin = r.risk.groupby("step")["margin"].min()
+    for k in range(1, 11):
+        assert (status[k] == recovery) == (min_margin[k - 1] < 0), k
+
+
+INSIDE = {
+    "name": "inside",
+    "dt": 0.75,
+    "steps": 6,
+    "robots": {"start": [[0.5, 0.0]], "u_max": 0.3},
+    "targets": [{"start": [2.0, 0.0], "motion": "constant-velocity", "velocity": [0.0, 0.0]}],
+    "sensing_zones": [
+        {"mean": [0.0, 0.0], "cov": [[0.05, 0.0], [0.0, 0.05]], "radius": 1.0, "eps": 0.2}
+    ],
+}
+
+
+def test_injected_solver_failure_is_recovered_and_recorded(monkeypatch):
+    monkeypatch.setattr(
+        scp_dzone.scp,
+        "_solve_once",
+        lambda model, solver, fast=True: scp_dzone.scp.ConvexSolution("error: injected", 0.0),
+    )
+    r = simulate(sd.parse_scenario(INSIDE), steps=6, seed=0)
+    # The robot starts inside the zone: escape at full speed along +x until the margin
+    # |μ − x| − r − Φ⁻¹(0.8)·√0.05 ≥ 0, i.e. x ≥ 1.188, then zero control.
+    assert r.steps["status"].tolist() == ["initial"] + ["escape"] * 4 + ["zero"] * 2
+    assert r.fallbacks == {"escape": 4, "zero": 2}
+    np.testing.assert_allclose(r.robots["x"], [0.5, 0.725, 0.95, 1.175, 1.4, 1.4, 1.4])
+    np.testing.assert_allclose(r.robots["y"], 0.0)
+
+
+# ----------------------------------------------------------------------- EKF
+
+
+def test_trace_falls_from_the_prior(mixed):
+    trace = mixed.steps["trace"].to_numpy()
+    assert trace[0] == pytest.approx(2 * mixed.scenario.N)  # P0 = I per target
+    assert (trace[1:] < 0.2 * trace[0]).all()
+    assert mixed.final_trace < trace[0] and mixed.mean_trace == pytest.approx(trace[1:].mean())
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_ekf_is_consistent_with_static_robots(seed):
+    """Mean NEES of a consistent filter is the dimension, 2; the random-walk Q overstates
+    the deterministic target motion, so a little below 2 is expected."""
+    sc = sd.load_scenario(MIXED)
+    r = simulate(sc, steps=30, seed=seed, planner=ZeroPlanner(sc))
+    assert 0.5 < nees(r).mean() < 4.0
+
+
+# ----------------------------------------------------------------------- result object
+
+
+def test_settings_are_validated():
+    for bad in (-1, 1.5, True, "3"):
+        with pytest.raises(SettingsError, match="steps"):
+            simulate(MIXED, steps=bad)
+    with pytest.raises(SettingsError, match="seed"):
+        simulate(MIXED, steps=1, seed=-2)
+    with pytest.raises(SettingsError, match="actuation_noise"):
+        simulate(MIXED, steps=1, actuation_noise=-0.1)
+    with pytest.raises(SettingsError, match="planner"):
+        simulate(MIXED, steps=1, planner=ZeroPlanner("paper-sensing-1"))
+    with pytest.raises(SettingsError, match="not_a_setting"):
+        simulate(MIXED, steps=1, not_a_setting=3)
+
+
+def test_max_risk_summary_and_text_count_violations(mixed):
+    risk_frame = pd.DataFrame(
+        {
+            "step": [0, 1, 1, 2],
+            "robot": [0, 0, 1, 0],
+            "zone": ["sensing_0"] * 3 + ["comm_0"],
+            "kind": ["sensing"] * 3 + ["comm"],
+            "probability": [0.1, 0.25, 0.2 + 1e-12, 0.01],
+            "eps": [0.2, 0.2, 0.2, 0.3],
+            "margin": [0.0] * 4,
+        }
+    )
+    steps = pd.DataFrame(
+        {
+            "step": [0, 1, 2],
+            "trace": [6.0, 2.0, 1.0],
+            "solve_ms": [np.nan, 10.0, 30.0],
+            "status": ["initial", "elastic", "optimal"],
+        }
+    )
+    r = SimulationResult(
+        scenario=mixed.scenario,
+        formulation="f",
+        seed=0,
+        robots=mixed.robots,
+        targets=mixed.targets,
+        steps=steps,
+        risk=risk_frame,
+    )
+    mr = r.max_risk.set_index("zone")
+    assert mr.loc["sensing_0", "max_probability"] == 0.25
+    assert mr.loc["sensing_0", "violated_steps"] == 1  # 0.2 + 1e-12 is within tolerance
+    assert mr.loc["comm_0", "violated_steps"] == 0
+    assert r.fallbacks == {"elastic": 1}
+    assert r.mean_trace == 1.5 and r.final_trace == 1.0 and r.median_solve_ms == 20.0
+    text = r.summary_text()
+    assert "sensing_0" in text and "EXCEEDED" in text and "elastic" in text
+    assert "comm_0" in text and "OK" in text
+    s = r.summary()
+    assert s["max_risk"]["sensing_0"] == {
+        "kind": "sensing",
+        "eps": 0.2,
+        "max_probability": 0.25,
+        "violated_steps": 1,
+    }
+    json.dumps(s, allow_nan=False)
+
+
+def test_save_writes_files_that_round_trip(mixed, tmp_path):
+    out = mixed.save(tmp_path / "run" / "nested")
+    names = {
+        "robots.parquet",
+        "targets.parquet",
+        "steps.parquet",
+        "risk.parquet",
+        "scenario.toml",
+        "summary.json",
+    }
+    assert names <= {p.name for p in out.iterdir()}
+    for name in ("robots", "targets", "steps", "risk"):
+        pd.testing.assert_frame_equal(
+            pd.read_parquet(out / f"{name}.parquet"), getattr(mixed, name)
+        )
+    summary = json.loads((out / "summary.json").read_text())
+    assert {
+        "scenario",
+        "formulation",
+        "steps",
+        "seed",
+        "mean_trace",
+        "final_trace",
+        "median_solve_ms",
+        "max_risk",
+        "fallbacks",
+    } <= set(summary)
+    assert summary["steps"] == 10 and summary["max_risk"].keys() == {
+        "sensing_0",
+        "sensing_1",
+        "comm_0",
+    }
+    back = SimulationResult.load(out)
+    assert back.scenario.name == MIXED and back.summary() == mixed.summary()
+
+
+# ----------------------------------------------------------------------- figures
+
+
+def test_figures_draw_the_run(mixed, tmp_path):
+    import matplotlib.pyplot as plt
+
+    ax = mixed.plot(path=tmp_path / "traj.png")
+    sc = mixed.scenario
+    # Per zone: a 2σ and a 1σ ellipse and the dotted radius circle.
+    assert len(ax.patches) == 3 * (len(sc.sensing_zones) + len(sc.comm_zones))
+    comm_circle = ax.patches[-1]
+    assert comm_circle.get_radius() == pytest.approx(sc.comm_zones[0].delta * sc.robots.comm_range)
+    robot0 = next(line for line in ax.lines if line.get_label() == "robot 0")
+    np.testing.assert_allclose(robot0.get_xdata(), mixed.robots.query("robot == 0")["x"])
+    assert (tmp_path / "traj.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rax = plotting.plot_risk(mixed)
+    assert len(rax.lines) == 2 * 3  # a probability line and an ε line per zone
+    path = plotting.save_figure(plotting.plot_trace(mixed), tmp_path / "trace.pdf")
+    assert path.read_bytes()[:5] == b"%PDF-"
+    with pytest.raises(SettingsError, match="suffix"):
+        plotting.save_figure(rax, tmp_path / "x.jpg")
+    plt.close("all")
