@@ -83,7 +83,11 @@ class Formulation:
     # -- shared defaults -----------------------------------------------------------
     def initial_iterate(self, state: StepState, previous: Any) -> np.ndarray:
         """Start from u = 0: a feasible iterate whenever the current position is feasible
-        (with Φ = I), which is what keeps the restriction conservative from the start."""
+        (with Φ = I), which is what keeps the restriction conservative from the start.
+
+        (Warm-starting from the previous step's controls was measured on the built-in
+        scenarios, 60 steps: no fewer iterations, so the simpler start stays.)
+        """
         return np.zeros((self.scenario.M, 2))
 
     def control(self, iterate: np.ndarray) -> np.ndarray:

@@ -102,56 +102,73 @@ def _unit(name, a):
 
 
 # ---------------------------------------------------------------- exact disk probability
-@lru_cache(maxsize=128)
 def _tables(n):
-    """Node tables for φ_k = 2πk/n, in the frame whose first axis points along the mean.
+    # Cached up to 2^14 nodes (≈ 17 MB for the whole ladder); beyond, building them is cheap
+    # next to the evaluation and caching would hold ~90 bytes per node.
+    return _cached_tables(n) if n <= 1 << 14 else _make_tables(n)
 
-    T stacks the functions every per-node quantity is linear in, so one matrix product gives
-    them for a whole block; W holds the summation weights: all nodes, every other node (the
+
+def _make_tables(n):
+    """Node tables for φ_k = 2πk/n, φ = θ − atan2(m2, m1): the nodes start at the mean's angle.
+
+    T = [cos φ, sin φ, sin²φ]: every per-node quantity is linear in these, so one matrix product
+    gives them for a whole block. W holds summation weights: all nodes, every other node (the
     N-grid inside the 2N-grid), and the same against cos φ and sin φ for the gradient.
     """
     phi = (2.0 * math.pi / n) * np.arange(n)
     c, s = np.cos(phi), np.sin(phi)
-    T = np.stack([np.ones(n), np.cos(2 * phi), np.sin(2 * phi), c, s, s * s])
     even = (np.arange(n) % 2 == 0).astype(float)
     W = np.stack([np.ones(n), even, c, c * even, s, s * even], axis=1)
-    return T, np.ascontiguousarray(W[:, :2]), W
+    return np.stack([c, s, s * s]), np.ascontiguousarray(W[:, :2]), W
+
+
+_cached_tables = lru_cache(maxsize=None)(_make_tables)
 
 
 def _frame(m1, m2, S11, S12, S22, r):
     """Per-case constants of g(θ) in the frame rotated so that m = (‖m‖, 0).
 
     Written with operators only, so it serves Python floats (scalar path) and arrays alike.
+    Σ enters through its eigen-decomposition: uᵀadj(Σ)u = λ2 + (λ1 − λ2)·sin²(φ − β) is a sum
+    of non-negative terms, whereas the entry-wise quadratic form loses digits ∝ λ1/λ2.
     """
     mn = (m1 * m1 + m2 * m2) ** 0.5
-    safe = mn + (mn == 0)
-    ct, st = m1 / safe + (mn == 0), m2 / safe  # m̂, e1 when m = 0
-    s11 = ct * ct * S11 + 2 * ct * st * S12 + st * st * S22  # Σ in the rotated frame
-    s22 = st * st * S11 - 2 * ct * st * S12 + ct * ct * S22
-    s12 = ct * st * (S22 - S11) + (ct * ct - st * st) * S12
-    lmax = 0.5 * (S11 + S22) + ((0.5 * (S11 - S22)) ** 2 + S12 * S12) ** 0.5
+    zero = mn == 0
+    ct, st = m1 / (mn + zero) + zero, m2 / (mn + zero)  # m̂, e1 when m = 0
+    h = ((0.5 * (S11 - S22)) ** 2 + S12 * S12) ** 0.5
+    l1 = 0.5 * (S11 + S22) + h
     D = S11 * S22 - S12 * S12
-    lmin = D / lmax
-    N = 30 * (lmax / lmin) ** 0.5 + 10 * mn / lmin**0.5 + 32
-    # Rows of K against T = [1, cos2φ, sin2φ, cosφ, sinφ, sin²φ] (u = (cosφ, sinφ)):
-    # A = uᵀadj(Σ)u = D·α;  y0·√A = uᵀ adj(Σ) m/√(2D) (y0 = z0/√2);  −½ mn² sin²φ = −½κ·A.
+    l2 = D / l1  # λmin without the cancellation of (S11 + S22)/2 − h
+    # Major axis: (λ1 − S22, S12) and (S12, λ1 − S11) are parallel; their signed sum is never
+    # shorter than either, so it stays accurate whichever diagonal entry is larger.
+    sg = 2 * (S12 >= 0) - 1
+    v1, v2 = l1 - S22 + sg * S12, S12 + sg * (l1 - S11)
+    nv = (v1 * v1 + v2 * v2) ** 0.5
+    v1, v2 = v1 / (nv + (nv == 0)) + (nv == 0), v2 / (nv + (nv == 0))
+    cb, sb = v1 * ct + v2 * st, ct * v2 - st * v1  # β: major axis angle relative to m̂
+    s11 = l1 * cb * cb + l2 * sb * sb  # Σ in the rotated frame, term by term non-negative
+    s22 = l1 * sb * sb + l2 * cb * cb
+    s12 = (l1 - l2) * cb * sb
+    N = 30 * (l1 / l2) ** 0.5 + 10 * mn / l2**0.5 + 32
+    # Rows of K against T: sin(φ − β);  y0·√A = uᵀadj(Σ)m/√(2D) (y0 = z0/√2);  −½κ·A.
     k = 1.0 / (2.0 * D) ** 0.5
-    K = np.zeros((3, *np.shape(mn), 6))
-    K[0, ..., 0], K[0, ..., 1], K[0, ..., 2] = 0.5 * (s11 + s22), 0.5 * (s22 - s11), -s12
-    K[1, ..., 3], K[1, ..., 4], K[2, ..., 5] = k * mn * s22, -k * mn * s12, -0.5 * mn * mn
+    K = np.zeros((3, *np.shape(mn), 3))
+    K[0, ..., 0], K[0, ..., 1], K[1, ..., 0], K[1, ..., 1] = -sb, cb, k * mn * s22, -k * mn * s12
+    K[2, ..., 2] = -0.5 * mn * mn
     e0 = np.exp(-0.5 * mn * mn * s22 / D)  # e^{-κ/2}·e^{-z0²/2} = e^{-mᵀQm/2}, θ-free
     live = (r - mn) / s11**0.5 >= _FAR_T  # else P is exactly 0.0 in double precision
-    return ct, st, K, k * r, e0, D**0.5, N, live
+    return ct, st, K, (l2, l1 - l2), k * r, e0, D**0.5, N, live
 
 
-def _grid(n, K, kr, e0, sqrtD, r, grad):
+def _grid(n, K, lam, kr, e0, sqrtD, r, grad):
     """Trapezoid sums of g(θ) (DESIGN §2) on n nodes and on every other node.
 
     Works in y = z/√2 so that erfc and exp need no extra scaling. Returns (fine, coarse), each
     (B, k) with columns P[, ∂P/∂r, ∇_m P in the rotated frame].
     """
     T, W2, W6 = _tables(n)
-    A, num, kq = (K.reshape(-1, 6) @ T).reshape(3, -1, n)
+    q, num, kq = (K.reshape(-1, 3) @ T).reshape(3, -1, n)
+    A = lam[0] + lam[1] * (q * q)  # uᵀadj(Σ)u = D·α, α = uᵀΣ⁻¹u
     sA = np.sqrt(A)
     y0 = num / sA
     rho = kr * sA  # r√α/√2 = y1 + y0
@@ -165,10 +182,11 @@ def _grid(n, K, kr, e0, sqrtD, r, grad):
     d2 = erfc(nh) - erfc(nh + rho)
     g = (e0 - e1 + _SQRT_PI * (y0 * ek * d2)) / A
     # ∫ g dθ ≈ (2π/n)Σg, and g carries the factor 1/(2π√D α) = √D/(2π A)
-    F = (g @ W2) * np.reshape(sqrtD / n, (-1, 1))
+    col = np.ndim(sqrtD) == 1  # batch block: per-row factors as columns
+    F = (g @ W2) * (sqrtD[:, None] if col else sqrtD) / n
     if grad:  # divergence theorem on the same nodes: ∇_m P = −r∮f u dθ, ∂P/∂r = r∮f dθ
-        v = np.reshape(r / (n * sqrtD), (-1, 1)) * _GRAD_SIGNS
-        F = np.concatenate([F, (e1 @ W6) * v], axis=1)
+        v = (r / (n * sqrtD))[:, None] if col else r / (n * sqrtD)
+        F = np.concatenate([F, (e1 @ W6) * (v * _GRAD_SIGNS)], axis=1)
     return F[:, 0::2], 2 * F[:, 1::2]
 
 
@@ -187,36 +205,33 @@ def _warn(count, n, err):
     warnings.warn(f"{msg} for {count} case(s) at the cap of {n} nodes", RuntimeWarning, 4)
 
 
-def _result(res, ct, st, grad):
-    """(P clipped to [0, 1][, ∇_m P rotated back to the input frame, ∂P/∂r])."""
-    P = np.clip(res[..., 0], 0.0, 1.0)
-    if not grad:
-        return P
-    gx, gy = res[..., 2], res[..., 3]
-    return P, np.stack([ct * gx - st * gy, st * gx + ct * gy], axis=-1), res[..., 1]
-
-
 def _scalar(m1, m2, S11, S12, S22, r, grad):
     """Lean path for one case: set-up in Python floats, only the node arrays in numpy."""
-    ct, st, K, kr, e0, sqrtD, N, live = _frame(m1, m2, S11, S12, S22, r)
+    ct, st, K, lam, kr, e0, sqrtD, N, live = _frame(m1, m2, S11, S12, S22, r)
     if not live:
         return (0.0, np.zeros(2), 0.0) if grad else 0.0
     n = 2 * _LADDER[min(bisect_left(_LADDER, N), len(_LADDER) - 1)]
     while True:
-        fine, coarse = _grid(n, K, kr, e0, sqrtD, r, grad)
-        err = float(_error(fine, coarse)[0])
+        fine, coarse = _grid(n, K, lam, kr, e0, sqrtD, r, grad)
+        (f, *fg), (c, *cg) = fine.tolist()[0], coarse.tolist()[0]  # floats: cheaper here
+        err = abs(f - c) / _TOL
+        if grad:  # same rule as _error
+            err = max(err, max(map(abs, np.subtract(fg, cg))) / (1e-10 * max(1.0, abs(fg[0]))))
         if err <= 1 or n >= 2 * _N_MAX:
             break
         n *= 2
     if err > 1:
         _warn(1, n, err)
-    out = _result(fine[0], ct, st, grad)
-    return (float(out[0]), out[1], float(out[2])) if grad else float(out)
+    P = min(max(f, 0.0), 1.0)
+    if not grad:
+        return P
+    dr, gx, gy = fg
+    return P, np.array([ct * gx - st * gy, st * gx + ct * gy]), dr
 
 
 def _batch(m1, m2, S11, S12, S22, r, grad):
     """Flat batch (B,): group the cases by node count, evaluate groups in cache-sized blocks."""
-    ct, st, K, kr, e0, sqrtD, N, live = _frame(m1, m2, S11, S12, S22, r)
+    ct, st, K, lam, kr, e0, sqrtD, N, live = _frame(m1, m2, S11, S12, S22, r)
     n_of = 2 * np.asarray(_LADDER)[np.minimum(np.searchsorted(_LADDER, N), len(_LADDER) - 1)]
     res = np.zeros((len(r), 4 if grad else 1))
     todo = [(n, np.flatnonzero(live & (n_of == n))) for n in np.unique(n_of[live])]
@@ -225,7 +240,8 @@ def _batch(m1, m2, S11, S12, S22, r, grad):
         failed, worst = [], 0.0
         for k in range(0, len(rows), max(1, _CHUNK // n)):
             i = rows[k : k + max(1, _CHUNK // n)]
-            res[i], coarse = _grid(n, K[:, i], kr[i, None], e0[i, None], sqrtD[i], r[i], grad)
+            col = [a[i, None] for a in (*lam, kr, e0)]
+            res[i], coarse = _grid(n, K[:, i], col[:2], *col[2:], sqrtD[i], r[i], grad)
             err = _error(res[i], coarse)
             failed.append(i[err > 1])
             worst = max(worst, float(err.max()))
@@ -234,7 +250,11 @@ def _batch(m1, m2, S11, S12, S22, r, grad):
             todo.append((2 * n, failed))
         elif failed.size:
             _warn(failed.size, n, worst)
-    return _result(res, ct, st, grad)
+    P = np.clip(res[:, 0], 0.0, 1.0)  # rounding can leave ±1e-17 outside
+    if not grad:
+        return P
+    gx, gy = res[:, 2], res[:, 3]  # ∇_m P rotated back to the input frame
+    return P, np.stack([ct * gx - st * gy, st * gx + ct * gy], axis=-1), res[:, 1]
 
 
 def _disk_probability_unchecked(mean, cov, radius, grad=False):

@@ -39,6 +39,14 @@ __all__ = [
 
 MOTIONS = ("constant-velocity", "circle")
 
+#: Default sensing standoff of a scenario ([sensor] min_range): distances enter the sensor
+#: model as sqrt(d² + m²) (scp_dzone.sensing). The bearing information ∝ 1/d² is otherwise
+#: unbounded, the planner parks each robot on its target's estimate, and there the EKF's
+#: linearisation fails: measured on paper-comm-1, 60 steps, the mean estimate error is
+#: 1.12 m with m = 1e-3 against 0.16 m with m = 0.3 (the filter reports a trace of 3e-6).
+#: 0.3 plays the role of the authors' trackers flying above the ground targets.
+SCENARIO_MIN_RANGE = 0.3
+
 
 def _frozen(a: np.ndarray) -> np.ndarray:
     a = np.array(a, dtype=float)
@@ -306,6 +314,7 @@ def parse_scenario(
         range_decay=st.number("range_decay", default=0.2, rule="nonnegative"),
         bearing_peak=st.number("bearing_peak", default=15.0, rule="positive"),
         bearing_decay=st.number("bearing_decay", default=0.2, rule="nonnegative"),
+        min_range=st.number("min_range", default=SCENARIO_MIN_RANGE, rule="positive"),
     )
     st.done()
 

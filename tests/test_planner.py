@@ -105,7 +105,7 @@ def test_both_trace_models_reach_the_same_interior_optimum():
         weights={"effort": 0.02},
         targets=[
             {"start": t, "motion": "constant-velocity", "velocity": [0, 0]}
-            for t in ([0.15, 0.0], [-0.3, 0.2])
+            for t in ([0.8, 0.3], [-0.5, 0.9], [0.2, -0.9])
         ],
     )
     args = (sc.robots.start, sc.target_positions(0), identity_covariances(sc.N))
