@@ -232,7 +232,8 @@ class Planner:
         P : array (N, 2, 2)
             Target covariances (before the EKF prediction; the planner predicts).
         warm_start : bool
-            Start from the previous plan shifted one step (when the formulation has one).
+            Pass the previous step to the formulation's ``initial_iterate`` (a horizon
+            formulation shifts its plan; one-step formulations start from u = 0).
 
         Returns
         -------
@@ -243,24 +244,22 @@ class Planner:
         state = StepState.from_arrays(sc, x, z_hat, P)
         form = self.formulation
         previous = self._previous if warm_start else None
-        start_ev = None
         if self.settings.infeasible == "escape":
             u_esc, inside = escape_control(sc, state.x)
             if inside.any():
                 return self._finish(self._fallback(state, u_esc, "escape", None), t0)
         iterate0 = form.initial_iterate(state, previous)
+        error = None
         try:
             result = form.solve(self.model, state, iterate0, self.settings)
         except (np.linalg.LinAlgError, FloatingPointError, ArithmeticError) as exc:
             # Numerical trouble in a formulation's own code: recover, never lose the step.
-            result = None
-            start_ev = exc
+            result, error = None, f"{type(exc).__name__}: {exc}"
         if result is None or result.status == "solver_failed":
             u_esc, inside = escape_control(sc, state.x)
-            kind = "escape" if inside.any() else "zero"
-            step = self._fallback(state, u_esc, kind, result)
-            if start_ev is not None:
-                step.info["error"] = f"{type(start_ev).__name__}: {start_ev}"
+            step = self._fallback(state, u_esc, "escape" if inside.any() else "zero", result)
+            if error is not None:
+                step.info["error"] = error
             return self._finish(step, t0)
         result = form.finalize(state, result)
         status = {"converged": "optimal"}.get(result.status, result.status)
