@@ -30,3 +30,9 @@ register(PaperBaseline)
 from .reference_nlp import ReferenceNLP  # noqa: E402
 
 register(ReferenceNLP)
+from .exact_integral import ExactIntegral  # noqa: E402
+
+register(ExactIntegral)
+from .multi_step import MultiStep  # noqa: E402
+
+register(MultiStep)

@@ -1,33 +1,46 @@
 """Curvature for the trace model: a PSD Hessian approximation and its factor.
 
 The trace Tr(Y(x)⁻¹) is non-convex, so its Hessian is indefinite in places; only its PSD
-part may enter a convex model. Central differences of the *analytic* gradient
-(:func:`scp_dzone.sensing.posterior_trace_and_grad`) give the Hessian to about 1e-9 at
-a cost of 4M gradient evaluations, done in one batched call.
+part may enter a convex model. Central differences of the *analytic* gradient give the
+Hessian to about 1e-9 at a cost of 2n gradient evaluations (n coordinates), done in one
+batched call that also evaluates the gradient itself.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 
 from scp_dzone import sensing
 
-__all__ = ["psd_factor", "trace_hessian"]
+__all__ = ["gradient_and_hessian", "psd_factor", "trace_hessian"]
+
+
+def gradient_and_hessian(
+    grad: Callable[[np.ndarray], np.ndarray], x: np.ndarray, h: float = 1e-5
+) -> tuple[np.ndarray, np.ndarray]:
+    """The gradient at ``x`` and the Hessian (n, n), n = x.size, by central differences of
+    an analytic gradient, in one batched call.
+
+    ``grad`` maps a batch (B, *x.shape) to the gradients (B, *x.shape); coordinates in C
+    order. The Hessian is symmetrised; exact up to O(h²) truncation and O(ε/h) rounding.
+    """
+    n = x.size
+    E = np.eye(n).reshape(n, *x.shape) * h
+    G = grad(np.concatenate([x[None], x[None] + E, x[None] - E]))
+    Gf = G.reshape(2 * n + 1, n)
+    Hm = (Gf[1 : n + 1] - Gf[n + 1 :]) / (2 * h)
+    return G[0], 0.5 * (Hm + Hm.T)
 
 
 def trace_hessian(x: np.ndarray, state, sensor, h: float = 1e-5) -> np.ndarray:
-    """Hessian (2M, 2M) of Tr(P_{t+1}(x)) w.r.t. the robot positions, C order (x1, y1, x2, …).
-
-    Symmetrised; exact up to O(h²) truncation and O(ε/h) rounding.
-    """
-    M = x.shape[0]
-    n = 2 * M
-    E = np.eye(n).reshape(n, M, 2) * h
-    X = np.concatenate([x[None] + E, x[None] - E])  # (2n, M, 2)
-    G = sensing.posterior_trace_and_grad(X, state.z_hat, state.P_prior, sensor)[1]
-    G = G.reshape(2 * n, n)
-    H = (G[:n] - G[n:]) / (2 * h)
-    return 0.5 * (H + H.T)
+    """Hessian (2M, 2M) of Tr(P_{t+1}(x)) w.r.t. the robot positions, C order (x1, y1, x2, …)."""
+    return gradient_and_hessian(
+        lambda X: sensing.posterior_trace_and_grad(X, state.z_hat, state.P_prior, sensor)[1],
+        x,
+        h,
+    )[1]
 
 
 def psd_factor(H: np.ndarray) -> np.ndarray:

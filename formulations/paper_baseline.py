@@ -7,15 +7,24 @@
 
 Convex model at iterate u^k (step Δu = u − u^k, DESIGN §3):
 
-* trace: first-order Taylor w1·(f^k + ∇fᵀΛΔu), plus — by default — the proximal term
-  ½‖LΔu‖² with LᵀL the positive semidefinite part of the true Hessian of w1·f (a finite
-  difference of the analytic gradient). Any PSD term keeps the model convex and the ratio
-  test honest; this one makes SCP take Newton-like steps where the trace is convex and
-  trust-region steps where it is not. ``curvature="none"`` is the pure first-order model.
+* trace, ``surrogate="linear"`` (default): first-order Taylor w1·(f^k + ∇fᵀΛΔu), plus — by
+  default — the proximal term ½‖LΔu‖² with LᵀL the positive semidefinite part of the true
+  Hessian of w1·f (a finite difference of the analytic gradient). Any PSD term keeps the
+  model convex and the ratio test honest; this one makes SCP take Newton-like steps where
+  the trace is convex and trust-region steps where it is not. ``curvature="none"`` is the
+  pure first-order model.
+* trace, ``surrogate="information"``: the information matrices Y_j(x) linearised at the
+  iterate, Tr(Y_j⁻¹) kept exact (cvxpy ``tr_inv``, an SDP for Clarabel;
+  :mod:`formulations.surrogate`). It carries the curvature of Tr(Y⁻¹) in Y, so the
+  proximal term is off by default (``curvature="auto"``).
 * danger rows: the frozen-direction restriction of :mod:`scp_dzone.restriction`, with
   elastic slacks on the rows the iterate violates;
 * effort kept exact (second-order cone), or squared (``effort="squared"``), which makes the
-  subproblem a QP that OSQP takes when there are no comm-zone cones.
+  subproblem a QP that OSQP takes when there are no comm-zone cones (linear surrogate).
+
+The class is written for a horizon of H stages (:mod:`formulations.multi_step` sets H and
+the stage weights); here H = 1. The iterate the engine steps is the stage-major stack of
+the controls, shape (H·M, 2): (M, 2) here.
 """
 
 from __future__ import annotations
@@ -25,15 +34,23 @@ from dataclasses import dataclass
 import cvxpy as cp
 import numpy as np
 
-from scp_dzone import sensing
 from scp_dzone.errors import SettingsError
-from scp_dzone.planner import StepState
+from scp_dzone.planner import StepState, next_positions
 from scp_dzone.restriction import linearize_rows, row_layout
 from scp_dzone.scenario import Scenario
 from scp_dzone.scp import ConvexModel, Evaluation, assign
 
 from .base import Formulation
-from .curvature import psd_factor, trace_hessian
+from .curvature import gradient_and_hessian, psd_factor
+from .surrogate import (
+    control_map,
+    information_linearization,
+    information_model_hessian,
+    information_trace_model,
+    path_gradient,
+    propagate,
+    trace_gradient,
+)
 
 __all__ = ["PaperBaseline", "PaperBaselineSettings"]
 
@@ -51,23 +68,44 @@ class PaperBaselineSettings:
     ----------
     effort : {"norm", "squared"}
         w2·Σ‖u_i‖₂ as in the paper, or w2·Σ‖u_i‖₂² (a QP when there are no comm zones).
-    curvature : {"hessian", "none"}
-        Proximal PSD-Hessian term in the trace model, or the pure first-order model.
+    surrogate : {"linear", "information"}
+        Trace model: first-order Taylor of Tr(P), or the linearised information matrices
+        inside an exact Tr(Y⁻¹) (SDP).
+    curvature : {"auto", "hessian", "none"}
+        Proximal PSD-Hessian term in the trace model, or none; ``"auto"`` is ``"hessian"``
+        for the linear surrogate and ``"none"`` for the information surrogate.
+    information_cone : {"psd", "soc"}
+        How the information surrogate's Tr(Y⁻¹) enters the cone program: cvxpy ``tr_inv``
+        (PSD cones), or the exact second-order-cone form of the 2×2 trace inverse
+        (:func:`formulations.surrogate.information_trace_model`); the same model.
     fd_step : float
         Step of the central differences of the analytic gradient for the Hessian.
     """
 
     effort: str = "norm"
-    curvature: str = "hessian"
+    surrogate: str = "linear"
+    curvature: str = "auto"
+    information_cone: str = "psd"
     fd_step: float = 1e-5
 
     def __post_init__(self) -> None:
         if self.effort not in ("norm", "squared"):
             raise SettingsError("effort", self.effort, "must be 'norm' or 'squared'")
-        if self.curvature not in ("hessian", "none"):
-            raise SettingsError("curvature", self.curvature, "must be 'hessian' or 'none'")
+        if self.surrogate not in ("linear", "information"):
+            raise SettingsError("surrogate", self.surrogate, "must be 'linear' or 'information'")
+        if self.information_cone not in ("psd", "soc"):
+            raise SettingsError("information_cone", self.information_cone, "must be 'psd' or 'soc'")
+        if self.curvature not in ("auto", "hessian", "none"):
+            raise SettingsError("curvature", self.curvature, "must be 'auto', 'hessian' or 'none'")
         if not (isinstance(self.fd_step, float) and 0 < self.fd_step < 1e-2):
             raise SettingsError("fd_step", self.fd_step, "must be a float in (0, 0.01)")
+
+    @property
+    def proximal(self) -> bool:
+        """Whether the PSD-Hessian proximal term is in the model (``curvature`` resolved)."""
+        if self.curvature == "auto":
+            return self.surrogate == "linear"
+        return self.curvature == "hessian"
 
 
 class PaperBaseline(Formulation):
@@ -80,49 +118,104 @@ class PaperBaseline(Formulation):
         super().__init__(scenario, settings)
         self.layout = row_layout(scenario)
 
+    # -- the horizon (H = 1 here; multi-step overrides) -------------------------------
+    @property
+    def horizon(self) -> int:
+        return 1
+
+    def stage_weights(self) -> tuple[np.ndarray, np.ndarray]:
+        """Weights (H,) of each stage's trace and effort in the objective."""
+        return np.ones(1), np.ones(1)
+
+    def _stages(self, iterate: np.ndarray) -> np.ndarray:
+        """The controls of every stage, (H, M, 2), from an iterate of any compatible shape."""
+        return np.asarray(iterate, dtype=float).reshape(self.horizon, self.scenario.M, 2)
+
+    def _path(self, state: StepState, U: np.ndarray) -> np.ndarray:
+        """Positions x_{t+1} … x_{t+H}, (H, M, 2), under the dynamics."""
+        X, x = np.empty(U.shape), state.x
+        for h in range(U.shape[0]):
+            x = X[h] = next_positions(self.scenario, x, U[h])
+        return X
+
+    def _rows(self, X: np.ndarray):
+        """Restriction (a, b, sel, margin) of every stage's rows at X, stage-major."""
+        stages = [linearize_rows(self.layout, X[h]) for h in range(X.shape[0])]
+        if len(stages) == 1:
+            return stages[0]
+        return tuple(np.concatenate(parts) for parts in zip(*stages, strict=True))
+
     # -- build once ----------------------------------------------------------------
     def build(self, scenario: Scenario) -> ConvexModel:
-        M, lay, s = scenario.M, self.layout, self.settings
-        w2 = scenario.weights.effort
-        du = cp.Variable((M, 2), name="du")
-        x1 = cp.Variable((M, 2), name="x_next")
+        H, M, N, lay, s = self.horizon, scenario.M, scenario.N, self.layout, self.settings
+        c_trace, c_effort = self.stage_weights()
+        w1, w2 = scenario.weights.trace, scenario.weights.effort
+        Phi, Lam = scenario.dynamics.Phi, scenario.dynamics.Lambda
+        n_u = H * M
+        du = cp.Variable((n_u, 2), name="du")
+        x = cp.Variable((n_u, 2), name="x_plan")
         p = {
-            "u_k": cp.Parameter((M, 2), name="u_k"),
-            "x_base": cp.Parameter((M, 2), name="x_base"),  # Φx + Λu^k, folded in numpy
-            "g": cp.Parameter((M, 2), name="g"),  # w1·Λᵀ∇f per robot
-            "f": cp.Parameter(name="f"),
+            "u_k": cp.Parameter((n_u, 2), name="u_k"),
+            "x_base": cp.Parameter((n_u, 2), name="x_base"),  # the path at u^k, from numpy
             # Box |u| <= u_max and trust region |du| <= radius merged into one bound pair.
-            "lo": cp.Parameter((M, 2), name="du_lo"),
-            "hi": cp.Parameter((M, 2), name="du_hi"),
+            "lo": cp.Parameter((n_u, 2), name="du_lo"),
+            "hi": cp.Parameter((n_u, 2), name="du_hi"),
         }
         penalty = cp.Parameter(nonneg=True, name="penalty", value=1e3)
         u = p["u_k"] + du
-        cons = [x1 == p["x_base"] + du @ scenario.dynamics.Lambda.T, du >= p["lo"], du <= p["hi"]]
-        effort = cp.sum(cp.norm(u, 2, axis=1)) if s.effort == "norm" else cp.sum_squares(u)
-        obj = p["f"] + cp.sum(cp.multiply(p["g"], du)) + w2 * effort
-        if s.curvature == "hessian":
-            p["L"] = cp.Parameter((2 * M, 2 * M), name="L")
-            obj = obj + 0.5 * cp.sum_squares(p["L"] @ cp.reshape(du, (2 * M,), order="C"))
+        cons, dx = [du >= p["lo"], du <= p["hi"]], None
+        for h in range(H):  # x_h − x_h^k = Φ(x_{h−1} − x_{h−1}^k) + Λ Δu_h
+            rows = slice(h * M, (h + 1) * M)
+            dx = du[rows] @ Lam.T if dx is None else dx @ Phi.T + du[rows] @ Lam.T
+            cons.insert(h, x[rows] == p["x_base"][rows] + dx)
+        w_e = np.repeat(c_effort, M)
+        if s.effort == "norm":
+            norms = cp.norm(u, 2, axis=1)
+            effort = cp.sum(norms) if np.all(w_e == 1) else w_e @ norms
+        else:
+            effort = cp.sum_squares(
+                u if np.all(w_e == 1) else cp.multiply(np.sqrt(w_e)[:, None], u)
+            )
+        if s.surrogate == "linear":
+            p["f"] = cp.Parameter(name="f")
+            p["g"] = cp.Parameter((n_u, 2), name="g")  # w1·∂F/∂u at u^k
+            trace = p["f"] + cp.sum(cp.multiply(p["g"], du))
+        else:
+            model, info_cons, info = information_trace_model(
+                du, H, M, N, c_trace, s.information_cone
+            )
+            cons += info_cons
+            p.update(info)
+            trace = w1 * model
+        obj = trace + w2 * effort
+        if s.proximal:
+            p["L"] = cp.Parameter((2 * n_u, 2 * n_u), name="L")
+            obj = obj + 0.5 * cp.sum_squares(p["L"] @ cp.reshape(du, (2 * n_u,), order="C"))
         slack = None
         if lay.n:
-            p["A"] = cp.Parameter((lay.n, 2), name="A")
-            p["b"] = cp.Parameter(lay.n, name="b")
-            p["slack_ub"] = cp.Parameter(lay.n, nonneg=True, name="slack_ub")
+            n_r = H * lay.n
+            # Stage h's rows use the robots of stage h: row r of stage h is h·n + r.
+            offset = (M * np.arange(H))[:, None]
+            robot = (offset + lay.robot).ravel()
+            mate = (offset + lay.mate).ravel()
+            p["A"] = cp.Parameter((n_r, 2), name="A")
+            p["b"] = cp.Parameter(n_r, name="b")
+            p["slack_ub"] = cp.Parameter(n_r, nonneg=True, name="slack_ub")
             # Plain variable with explicit bounds (not nonneg=True): cvxpy would otherwise
             # substitute it, and the fast re-solve reads variables by their columns.
-            slack = cp.Variable(lay.n, name="slack")
-            lhs = cp.sum(cp.multiply(p["A"], x1[lay.robot, :]), axis=1)
-            comm = np.flatnonzero(lay.is_comm)
+            slack = cp.Variable(n_r, name="slack")
+            lhs = cp.sum(cp.multiply(p["A"], x[robot, :]), axis=1)
+            comm = np.flatnonzero(np.tile(lay.is_comm, H))
             if comm.size and M > 1:
                 p["sel"] = cp.Parameter(comm.size, nonneg=True, name="sel")
-                gap = cp.norm(x1[lay.robot[comm], :] - x1[lay.mate[comm], :], 2, axis=1)
-                pick = np.zeros((lay.n, comm.size))
+                gap = cp.norm(x[robot[comm], :] - x[mate[comm], :], 2, axis=1)
+                pick = np.zeros((n_r, comm.size))
                 pick[comm, np.arange(comm.size)] = 1.0
                 lhs = lhs + pick @ cp.multiply(p["sel"], gap)
             cons += [lhs <= p["b"] + slack, slack >= 0, slack <= p["slack_ub"]]
             obj = obj + penalty * cp.sum(slack)
         problem = cp.Problem(cp.Minimize(obj), cons)
-        qp = s.effort == "squared" and not (lay.is_comm.any() and M > 1)
+        qp = s.effort == "squared" and s.surrogate == "linear" and not (lay.is_comm.any() and M > 1)
         return ConvexModel(
             problem=problem,
             du=du,
@@ -130,25 +223,45 @@ class PaperBaseline(Formulation):
             penalty=penalty,
             slack=slack,
             solvers=("OSQP", "CLARABEL") if qp else ("CLARABEL",),
-            data={"params": p},
+            data={"params": p, "control_map": control_map(H, M, Phi, Lam)},
         )
 
     # -- every iterate -------------------------------------------------------------
     def set_parameters(
         self, model: ConvexModel, state: StepState, iterate: np.ndarray, evaluation: Evaluation
     ) -> None:
-        sc, p, aux = self.scenario, model.data["params"], evaluation.aux
-        Lam, w1 = sc.dynamics.Lambda, sc.weights.trace
-        assign(p["u_k"], iterate)
+        sc, s, p, aux = self.scenario, self.settings, model.data["params"], evaluation.aux
+        B, hz, w1 = model.data["control_map"], aux["horizon"], sc.weights.trace
+        c_trace = self.stage_weights()[0]
+        n_u = self.horizon * sc.M
+        it = np.asarray(iterate, dtype=float).reshape(n_u, 2)
+        assign(p["u_k"], it)
         u_max = sc.robots.u_max
-        self._box = (-u_max - iterate, u_max - iterate)
-        assign(p["x_base"], aux["x_next"])
-        assign(p["f"], w1 * aux["trace"])
-        assign(p["g"], w1 * aux["grad"] @ Lam)
-        if "L" in p:
-            H = w1 * trace_hessian(aux["x_next"], state, sc.sensor, self.settings.fd_step)
-            Lam_blk = np.kron(np.eye(sc.M), Lam)
-            assign(p["L"], psd_factor(Lam_blk.T @ H @ Lam_blk))
+        self._box = (-u_max - it, u_max - it)
+        assign(p["x_base"], hz.X.reshape(n_u, 2))
+        if s.proximal:
+            gX, Hx = gradient_and_hessian(
+                lambda X: path_gradient(
+                    X, state.z_hat, state.P_prior, sc.estimator.process_noise, sc.sensor, c_trace
+                ),
+                hz.X,
+                s.fd_step,
+            )
+            hess = w1 * (B.T @ Hx @ B)
+        elif s.surrogate == "linear":
+            gX = trace_gradient(hz, state.z_hat, sc.sensor, c_trace)
+        if s.surrogate == "linear":
+            assign(p["f"], w1 * float(c_trace @ hz.trace))
+            assign(p["g"], w1 * (gX.reshape(-1) @ B).reshape(n_u, 2))
+        else:
+            Yk, G = information_linearization(hz, state.z_hat, sc.sensor, B)
+            assign(p["Yk"], Yk)
+            for h, Gh in p["G"]:
+                assign(Gh, G[h][:, : Gh.shape[1]])
+            if s.proximal:  # only the curvature the model lacks
+                hess = hess - w1 * information_model_hessian(hz, G, c_trace)
+        if s.proximal:
+            assign(p["L"], psd_factor(hess))
         if "A" in p:
             a, b, sel, margin = aux["rows"]
             violated = margin < -FEASIBILITY_TOL
@@ -157,7 +270,7 @@ class PaperBaseline(Formulation):
             assign(p["b"], np.where(violated, b, b + np.maximum(0.0, -margin)))
             assign(p["slack_ub"], np.where(violated, SLACK_CAP, 0.0))
             if "sel" in p:
-                assign(p["sel"], sel[self.layout.is_comm])
+                assign(p["sel"], sel[np.tile(self.layout.is_comm, self.horizon)])
 
     def set_radius(self, model: ConvexModel, radius: float) -> None:
         # |u^k + du| <= u_max and |du| <= η as one pair of bounds on du.
@@ -167,21 +280,24 @@ class PaperBaseline(Formulation):
 
     def evaluate(self, state: StepState, iterate: np.ndarray) -> Evaluation:
         sc = self.scenario
-        u = np.asarray(iterate, dtype=float)
-        x1 = self.next_positions(state, u)
-        trace, grad = sensing.posterior_trace_and_grad(x1, state.z_hat, state.P_prior, sc.sensor)
-        effort = (
-            np.sum(np.linalg.norm(u, axis=1))
+        U = self._stages(iterate)
+        X = self._path(state, U)
+        hz = propagate(X, state.z_hat, state.P_prior, sc.estimator.process_noise, sc.sensor)
+        c_trace, c_effort = self.stage_weights()
+        per_stage = (
+            np.linalg.norm(U, axis=-1).sum(axis=-1)
             if self.settings.effort == "norm"
-            else float(np.sum(u * u))
+            else np.sum(U * U, axis=(-2, -1))
         )
-        objective = sc.weights.trace * trace + sc.weights.effort * effort
-        aux = {"x_next": x1, "trace": trace, "grad": grad}
+        objective = sc.weights.trace * float(c_trace @ hz.trace) + sc.weights.effort * float(
+            c_effort @ per_stage
+        )
+        aux = {"horizon": hz}
         if self.layout.n:
-            rows = linearize_rows(self.layout, x1)
+            rows = self._rows(X)
             margin = rows[3]
             violation = np.where(margin < -FEASIBILITY_TOL, -margin, 0.0)
             aux["rows"] = rows
         else:
             violation = np.zeros(0)
-        return Evaluation(objective=float(objective), violation=violation, aux=aux)
+        return Evaluation(objective=objective, violation=violation, aux=aux)

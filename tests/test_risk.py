@@ -12,7 +12,7 @@ from scipy import integrate
 from scipy.special import ndtr, ndtri
 from scipy.stats import ncx2
 
-from scp_dzone import risk
+from scp_dzone import disk, risk
 from scp_dzone.errors import SettingsError
 from scp_dzone.risk import (
     comm_margin,
@@ -105,8 +105,8 @@ def test_isotropic_equals_noncentral_chi2(m, s, r):
     ref = ncx2.cdf(r * r / (s * s), 2, (m[0] ** 2 + m[1] ** 2) / (s * s))
     assert isinstance(P, float)
     assert abs(P - ref) <= 1e-10
-    if 0 < ref < 1e-6:  # deep tail: absolute agreement is trivial, demand relative
-        assert abs(P - ref) <= 1e-8 * ref
+    if 0 < ref < 1e-6:  # deep tail: absolute agreement is trivial, demand relative (ncx2
+        assert abs(P - ref) <= 1e-6 * ref  # itself is only good to ~1e-5 relative out there)
 
 
 ANISO = [  # (mean, (λ1, λ2, angle), radius)
@@ -191,7 +191,7 @@ def test_mean_zero_closed_form_and_zero_gradient():
 )
 def test_gradient_matches_central_differences(m, eig, r):
     S, m = cov(*eig), np.array(m)
-    P, g, dr = disk_probability(m, S, r, grad=True)
+    _, g, dr = disk_probability(m, S, r, grad=True)
     h = 1e-4 * math.sqrt(eig[1])
     fd = [
         (disk_probability(m + h * e, S, r) - disk_probability(m - h * e, S, r)) / (2 * h)
@@ -239,16 +239,27 @@ def test_broadcasting_shapes():
 
 def test_node_doubling_recovers_accuracy(monkeypatch):
     # Start from far too few nodes: the N-vs-2N check must keep doubling to the right answer.
-    monkeypatch.setattr(risk, "_LADDER", [8, 16])
+    monkeypatch.setattr(disk, "_LADDER", [8, 16])
     m, S, r = (0.8, 0.3), cov(1.0, 1e-3, 0.6), 0.9
     ref = conditional_quad(m, 1.0, 1e-3, 0.6, 0.9)
     assert abs(disk_probability(m, S, r) - ref) <= 1e-10
     assert abs(disk_probability(np.array([m, m]), S, r)[1] - ref) <= 1e-10
 
 
+def test_gradient_convergence_is_checked_too(monkeypatch):
+    # With the P criterion disabled, only the gradient's N-vs-2N check can force the doubling.
+    m, S, r = np.array([0.8, 0.3]), cov(1.0, 1e-3, 0.6), 0.9
+    _, g, dr = disk_probability(m, S, r, grad=True)
+    monkeypatch.setattr(disk, "_LADDER", [8, 16])
+    monkeypatch.setattr(disk, "_TOL", 1.0)
+    for mk in [m, np.array([m, m])]:
+        _, g2, dr2 = disk_probability(mk, S, r, grad=True)
+        assert np.allclose(g2, g, rtol=1e-9, atol=0) and np.allclose(dr2, dr, rtol=1e-9, atol=0)
+
+
 def test_node_cap_warns(monkeypatch):
-    monkeypatch.setattr(risk, "_LADDER", [8])
-    monkeypatch.setattr(risk, "_N_MAX", 8)
+    monkeypatch.setattr(disk, "_LADDER", [8])
+    monkeypatch.setattr(disk, "_N_MAX", 8)
     with pytest.warns(RuntimeWarning, match="not converged|still differ"):
         disk_probability((0.8, 0.3), cov(1.0, 1e-3, 0.6), 0.9)
 
@@ -270,6 +281,17 @@ def test_halfspace_bounds_disk_probability(m, S, r, phi):
     a = (math.cos(phi), math.sin(phi))
     assert P <= halfspace_probability(m, S, r, direction=a) + 1e-12  # any fixed unit a
     assert P <= disk_probability(m, S, 1.1 * r) + 1e-15  # monotone in r
+
+
+def test_halfspace_exact_values():
+    S = cov(2.0, 0.5, 0.3)
+    m = np.array([3.0, -1.0])
+    a = m / np.linalg.norm(m)
+    expect = ndtr((1.2 - np.linalg.norm(m)) / math.sqrt(a @ S @ a))
+    assert halfspace_probability(m, S, 1.2) == pytest.approx(expect, rel=1e-14)
+    b = np.array([0.0, 2.0])  # not normalised on purpose
+    expect = ndtr((1.2 + 1.0) / math.sqrt(S[1, 1]))
+    assert halfspace_probability(m, S, 1.2, direction=b) == pytest.approx(expect, rel=1e-14)
 
 
 def test_halfspace_mean_zero_uses_e1():

@@ -1,0 +1,293 @@
+"""Tracking uncertainty along a planned path, its derivatives, and its two convex models.
+
+Over a horizon of H stages the targets are predicted with the estimator's random walk
+(the mean stays, the covariance grows by Q = q·I each stage) and the information
+accumulates along the planned positions x_1 … x_H (eq. cov_inv_update at every stage):
+
+    P⁻_1 = P⁻ (the step's prediction),   Y_h(x_h) = (P⁻_h)⁻¹ + Σ_i H_iᵀ R_i⁻¹ H_i (x_h),
+    P_h = Y_h⁻¹,                          P⁻_{h+1} = P_h + Q,
+
+per target (the team matrices are block diagonal), and the tracking objective is
+F = Σ_h c_h·Tr(P_h) with stage weights c (one stage, c = 1: the paper's Tr(P_{t+1})).
+
+Derivatives w.r.t. the stage positions, by the chain rule through the recursion:
+
+* gradient (adjoint): with S_h = (P⁻_{h+1})⁻¹, Λ_H = c_H·I, Λ_h = c_h·I + S_h W_{h+1} S_h
+  and W_h = P_h Λ_h P_h, ∂F/∂x_h = −Tr(W_h ∂I_h/∂x_h) (for H = 1, W = Y⁻², the gradient of
+  :func:`scp_dzone.sensing.posterior_trace_and_grad`);
+* information Jacobian: D[h, s] = ∂Y_h/∂x_s is ∂I_h/∂x_h for s = h and
+  T_{h−1} D[h−1, s] T_{h−1}ᵀ, T = S P, for s < h (zero for s > h).
+
+Both convex trace models are affine in the step of the controls through the
+control-to-position map of the dynamics (:func:`control_map`). ``"linear"`` is the
+first-order Taylor expansion of F; ``"information"`` linearises every Y_h in the step and
+keeps Σ c_h·Tr(Y_h⁻¹) exact, convex and DPP (cvxpy ``tr_inv``, an SDP): the affine map
+Δu ↦ (Y00, Y01, Y11) of stage h is one parameter matrix G_h, and constant selector matrices
+assemble the 2×2 matrices, so no product of parameters appears (DESIGN §3).
+
+Arrays: ``X`` is (..., H, M, 2), leading axes a batch of candidate paths; ``z_hat`` (N, 2);
+``P_prior`` the step's predicted covariance (N, 2, 2); ``q`` the process noise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+
+from scp_dzone import sensing
+from scp_dzone.sensing import SensorModel
+
+__all__ = [
+    "Horizon",
+    "control_map",
+    "information_jacobian",
+    "information_linearization",
+    "information_model_hessian",
+    "information_trace_model",
+    "path_gradient",
+    "propagate",
+    "trace_gradient",
+]
+
+_EYE = np.eye(2)
+#: Constant selectors: Y = Y00·E00 + Y01·E01 + Y11·E11 for the entries (00, 01, 11).
+_SELECTORS = (
+    np.array([[1.0, 0.0], [0.0, 0.0]]),
+    np.array([[0.0, 1.0], [1.0, 0.0]]),
+    np.array([[0.0, 0.0], [0.0, 1.0]]),
+)
+
+
+def _inv2(A: np.ndarray) -> np.ndarray:
+    """Inverses of symmetric 2×2 matrices (..., 2, 2), closed form (np.linalg.inv is slower)."""
+    a, b, d = A[..., 0, 0], A[..., 0, 1], A[..., 1, 1]
+    inv_det = 1.0 / (a * d - b * b)
+    out = np.empty(A.shape)
+    out[..., 0, 0], out[..., 1, 1] = d * inv_det, a * inv_det
+    out[..., 0, 1] = out[..., 1, 0] = -b * inv_det
+    return out
+
+
+@dataclass(frozen=True)
+class Horizon:
+    """The information recursion along candidate paths ``X`` (module docstring).
+
+    Attributes
+    ----------
+    X : ndarray (..., H, M, 2)
+    prior : ndarray (..., H, N, 2, 2)
+        P⁻_h of each stage.
+    Y, P : ndarray (..., H, N, 2, 2)
+        Information and covariance after each stage's update.
+    trace : ndarray (..., H)
+        Σ_j Tr(P_hj) per stage.
+    """
+
+    X: np.ndarray
+    prior: np.ndarray
+    Y: np.ndarray
+    P: np.ndarray
+    trace: np.ndarray
+
+    @property
+    def H(self) -> int:
+        return self.X.shape[-3]
+
+
+def propagate(
+    X: np.ndarray, z_hat: np.ndarray, P_prior: np.ndarray, q: float, sensor: SensorModel
+) -> Horizon:
+    """Run the random-walk prediction and the information update along the paths ``X``."""
+    X = np.asarray(X, dtype=float)
+    shape = (*X.shape[:-2], *np.shape(P_prior))  # (..., H, N, 2, 2)
+    prior, Y, P = np.empty(shape), np.empty(shape), np.empty(shape)
+    prior[..., 0, :, :, :] = P_prior
+    for h in range(X.shape[-3]):  # a loop over stages: each depends on the previous one
+        if h:
+            prior[..., h, :, :, :] = sensing.predict_covariance(P[..., h - 1, :, :, :], q)
+        Yh = sensing.information_matrices(X[..., h, :, :], z_hat, prior[..., h, :, :, :], sensor)
+        Y[..., h, :, :, :] = Yh
+        P[..., h, :, :, :] = _inv2(Yh)
+    return Horizon(X=X, prior=prior, Y=Y, P=P, trace=(P[..., 0, 0] + P[..., 1, 1]).sum(axis=-1))
+
+
+def trace_gradient(hz: Horizon, z_hat: np.ndarray, sensor: SensorModel, c: np.ndarray):
+    """Gradient of F = Σ_h c_h·Tr(P_h) w.r.t. the stage positions, (..., H, M, 2).
+
+    Adjoint recursion of the module docstring; one batched call of
+    :func:`scp_dzone.sensing.information_gradient` for every stage and candidate. For one
+    stage (W = c·Y⁻²) it is :func:`path_gradient`'s closed form, which is cheaper.
+    """
+    H = hz.H
+    if H == 1:
+        return path_gradient(hz.X, z_hat, hz.prior[..., 0, :, :, :], 0.0, sensor, c)
+    dI = sensing.information_gradient(hz.X, z_hat, sensor)  # (..., H, M, N, 2, 2, 2)
+    W = np.empty(hz.P.shape)
+    S = _inv2(hz.prior[..., 1:, :, :, :])  # S_h = (P_h + Q)⁻¹, h < H − 1
+    for h in reversed(range(H)):
+        Lam = c[h] * _EYE
+        if h < H - 1:
+            Lam = Lam + S[..., h, :, :, :] @ W[..., h + 1, :, :, :] @ S[..., h, :, :, :]
+        P = hz.P[..., h, :, :, :]
+        W[..., h, :, :, :] = P @ Lam @ P
+    return -np.einsum("...hjab,...hijabk->...hik", W, dI)
+
+
+def path_gradient(
+    X: np.ndarray,
+    z_hat: np.ndarray,
+    P_prior: np.ndarray,
+    q: float,
+    sensor: SensorModel,
+    c: np.ndarray,
+) -> np.ndarray:
+    """∂F/∂X at the paths ``X`` (batched), from the positions alone (for finite differences).
+
+    One stage needs no recursion: c times the closed-form gradient of
+    :func:`scp_dzone.sensing.posterior_trace_and_grad` at the step's prior.
+    """
+    if X.shape[-3] == 1:
+        grad = sensing.posterior_trace_and_grad(X[..., 0, :, :], z_hat, P_prior, sensor)[1]
+        return c[0] * grad[..., None, :, :]
+    return trace_gradient(propagate(X, z_hat, P_prior, q, sensor), z_hat, sensor, c)
+
+
+def information_jacobian(hz: Horizon, z_hat: np.ndarray, sensor: SensorModel) -> np.ndarray:
+    """D[h, s] = ∂Y_h/∂x_s at one path (``hz.X`` of shape (H, M, 2)).
+
+    Returns
+    -------
+    D : ndarray (H, H, M, N, 2, 2, 2)
+        Axes: stage h of Y, stage s of the position, robot i, target j, matrix row, matrix
+        column, coordinate k of x_{s,i}. Zero for s > h.
+    """
+    H = hz.H
+    dI = sensing.information_gradient(hz.X, z_hat, sensor)  # (H, M, N, 2, 2, 2)
+    D = np.zeros((H, *dI.shape))
+    T = _inv2(hz.prior[1:]) @ hz.P[:-1]  # T_h = S_h P_h, h < H − 1
+    for h in range(H):
+        D[h, h] = dI[h]
+        if h:
+            D[h, :h] = np.einsum("jab,sijbck,jdc->sijadk", T[h - 1], D[h - 1, :h], T[h - 1])
+    return D
+
+
+def information_linearization(
+    hz: Horizon, z_hat: np.ndarray, sensor: SensorModel, B: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Entries of Y_h at one path and their Jacobian w.r.t. the controls.
+
+    Parameters
+    ----------
+    B : ndarray (2HM, 2HM)
+        :func:`control_map`.
+
+    Returns
+    -------
+    Yk : ndarray (H, 3N)
+        (Y00, Y01, Y11) of every target, target-major.
+    G : ndarray (H, 3N, 2HM)
+        ∂Yk[h]/∂u, u in C order (stage, robot, coordinate); zero beyond the columns of
+        stage h (block lower triangular).
+    """
+    H, N = hz.H, z_hat.shape[0]
+    D = information_jacobian(hz, z_hat, sensor)  # (H, H, M, N, 2, 2, 2)
+    Yk = np.stack([hz.Y[..., 0, 0], hz.Y[..., 0, 1], hz.Y[..., 1, 1]], axis=-1)
+    dE = np.stack([D[..., 0, 0, :], D[..., 0, 1, :], D[..., 1, 1, :]], axis=-2)
+    # (h, s, i, j, e, k) -> (h, j, e, s, i, k): rows (target, entry), columns C order.
+    J = dE.transpose(0, 3, 4, 1, 2, 5).reshape(H, 3 * N, -1)
+    return Yk.reshape(H, 3 * N), J @ B
+
+
+def information_model_hessian(hz: Horizon, G: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Hessian at Δu = 0 of the information model Σ_h c_h Σ_j Tr((Y_hj^k + G_hj Δu)⁻¹).
+
+    With P = (Y^k)⁻¹ and G_a the 2×2 matrix of column a, ∂²Tr(Y⁻¹)/∂u_a∂u_b =
+    2 Tr(P G_a P G_b P) (the information's own curvature in x is what the model lacks).
+
+    Parameters
+    ----------
+    G : ndarray (H, 3N, n)
+        From :func:`information_linearization`.
+    """
+    H, N = hz.H, hz.P.shape[-3]
+    Ge = G.reshape(H, N, 3, -1)
+    Gm = np.stack([Ge[:, :, 0], Ge[:, :, 1], Ge[:, :, 1], Ge[:, :, 2]], axis=2)
+    Gm = Gm.reshape(H, N, 2, 2, -1)
+    PG = np.einsum("hjxy,hjyza->hjxza", hz.P, Gm)  # P G_a
+    PGP = np.einsum("hjxza,hjzw->hjxwa", PG, hz.P)  # P G_a P
+    return 2.0 * np.einsum("h,hjxza,hjzxb->ab", c, PG, PGP)
+
+
+def control_map(H: int, M: int, Phi: np.ndarray, Lam: np.ndarray) -> np.ndarray:
+    """∂x/∂u of the dynamics over the horizon, (2HM, 2HM), both sides in C order (h, i, k).
+
+    x_h = Φ x_{h−1} + Λ u_h gives ∂x_h/∂u_s = Φ^{h−s} Λ for s ≤ h, per robot.
+    """
+    B = np.zeros((H, M, 2, H, M, 2))
+    idx = np.arange(M)
+    block = Lam
+    for lag in range(H):  # block = Φ^lag Λ
+        for s in range(H - lag):
+            B[s + lag, idx, :, s, idx, :] = block
+        block = Phi @ block
+    return B.reshape(2 * H * M, 2 * H * M)
+
+
+def information_trace_model(
+    du: cp.Expression, H: int, M: int, N: int, c: np.ndarray, cone: str = "psd"
+):
+    """Σ_h c_h Σ_j Tr(Y_hj(Δu)⁻¹) with Y_h affine in Δu: the ``"information"`` trace model.
+
+    Stage h's entries are ``y_h = y_h^k + G_h vec(Δu_{1..h})`` (only the controls up to h move
+    x_h and its prior), held in an auxiliary variable: then each entry enters the cones
+    once, as one column, rather than as a dense row of G_h in every cone that uses it
+    (measured: the Clarabel solve takes about 0.6 times as long). Stages with c_h = 0 are
+    left out.
+
+    ``cone="psd"`` takes cvxpy's ``tr_inv`` (two 3×3 PSD cones per target). ``"soc"`` uses
+    the identity, for a 2×2 [[a, b], [b, c]] ≻ 0,
+
+        Tr(Y⁻¹) = 1/(a − b²/c) + 1/(c − b²/a),
+
+    (the two diagonal entries of Y⁻¹ as inverse Schur complements), which is convex in
+    (a, b, c) by the DCP rules and needs second-order cones only (four of dimension 3 per
+    target): the same model, a cheaper cone program.
+
+    Parameters
+    ----------
+    du : cvxpy expression (H·M, 2)
+        The step of the controls, stage-major.
+
+    Returns
+    -------
+    expr : cvxpy expression
+        The model (convex, DPP).
+    constraints : list
+        y_h = y_h^k + G_h vec(Δu_{1..h}) and, for ``"soc"``, the epigraphs of b²/c, b²/a.
+    params : dict
+        ``"Yk"`` (H, 3N) entries of Y_h^k (target-major); ``"G"`` a list with, per stage kept,
+        (h, parameter (3N, 2(h+1)M)); unused stages have no parameter.
+    """
+    Yk = cp.Parameter((H, 3 * N), name="Yk")
+    kept = [h for h in range(H) if c[h] != 0]
+    y = cp.Variable((len(kept), 3 * N), name="y_info")
+    terms, G, cons = [], [], []
+    for r, h in enumerate(kept):
+        Gh = cp.Parameter((3 * N, 2 * (h + 1) * M), name=f"G{h}")
+        G.append((h, Gh))
+        cons.append(y[r] == Yk[h] + Gh @ cp.vec(du[: (h + 1) * M, :], order="C"))
+        a, b, d = y[r, 0::3], y[r, 1::3], y[r, 2::3]
+        if cone == "psd":
+            for j in range(N):
+                Y = a[j] * _SELECTORS[0] + b[j] * _SELECTORS[1] + d[j] * _SELECTORS[2]
+                terms.append(c[h] * cp.tr_inv(Y))
+        else:
+            w = cp.Variable((2, N), name=f"w_info{h}")  # w ≥ b²/d, b²/a
+            cons += [cp.quad_over_lin(b[j], d[j]) <= w[0, j] for j in range(N)]
+            cons += [cp.quad_over_lin(b[j], a[j]) <= w[1, j] for j in range(N)]
+            terms.append(c[h] * cp.sum(cp.inv_pos(a - w[0]) + cp.inv_pos(d - w[1])))
+    expr = cp.sum(cp.hstack(terms)) if len(terms) > 1 else terms[0]
+    return expr, cons, {"Yk": Yk, "G": G}
