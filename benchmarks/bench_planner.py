@@ -7,6 +7,10 @@ planned by both; printed are the median milliseconds per plan call, their ratio
 iterations, and the objective gap (baseline − reference) / reference, median and worst.
 
     python benchmarks/bench_planner.py [--states 10] [--repeat 3] [--sizes 2x2,3x3]
+
+A second table times every registered formulation variant (information surrogate,
+multi-step H = 1, 3, 5, exact-integral, reference-nlp) at ``--table-sizes``, with the median
+relative objective difference to paper-baseline on the same states.
 """
 
 from __future__ import annotations
@@ -20,6 +24,18 @@ import numpy as np
 import scp_dzone as sd
 
 SIZES = [(2, 2), (3, 3), (4, 2), (6, 6), (10, 10)]
+#: The formulation table: (label, formulation, settings).
+VARIANTS = [
+    ("paper-baseline", "paper-baseline", {}),
+    ("paper-baseline first-order", "paper-baseline", {"curvature": "none"}),
+    ("paper-baseline information", "paper-baseline", {"surrogate": "information"}),
+    ("multi-step H=1", "multi-step", {"horizon": 1}),
+    ("multi-step H=3", "multi-step", {"horizon": 3}),
+    ("multi-step H=5", "multi-step", {"horizon": 5}),
+    ("multi-step H=3 information", "multi-step", {"horizon": 3, "surrogate": "information"}),
+    ("exact-integral", "exact-integral", {}),
+    ("reference-nlp", "reference-nlp", {}),
+]
 
 
 def make_scenario(M: int, N: int, seed: int = 0) -> sd.Scenario:
@@ -79,12 +95,47 @@ def time_planner(planner: sd.Planner, states, repeat: int):
     return ms, its, np.array(objs), ok
 
 
+def formulation_table(sizes, n_states: int, repeat: int) -> None:
+    """Median ms per plan, iterations and objective (the paper's one-step objective at the
+    executed control) of every registered variant, on the same states."""
+    names = set(sd.formulation_names())
+    print(
+        f"\n{'size':>6} {'formulation':30s} {'ms':>8} {'iter':>5} {'objective':>11} "
+        f"{'vs baseline':>11}"
+    )
+    for M, N in sizes:
+        sc = make_scenario(M, N)
+        states = feasible_states(sc, n_states)
+        base_obj = None
+        for label, name, settings in VARIANTS:
+            if name not in names:
+                continue
+            try:
+                planner = sd.Planner(sc, formulation=name, **settings)
+                planner.plan(*states[0])
+            except (sd.MissingExtraError, sd.SettingsError) as exc:
+                print(f"{M:>3}x{N:<2} {label:30s} skipped: {exc}")
+                continue
+            ms, its, obj, _ = time_planner(planner, states, repeat)
+            if base_obj is None:
+                base_obj = obj
+            rel = np.median((obj - base_obj) / np.abs(base_obj))
+            print(
+                f"{M:>3}x{N:<2} {label:30s} {statistics.median(ms):8.2f} "
+                f"{statistics.median(its):5.0f} {np.median(obj):11.6f} {rel:11.1e}",
+                flush=True,
+            )
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--states", type=int, default=10)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--sizes", default=",".join(f"{m}x{n}" for m, n in SIZES))
     ap.add_argument("--formulation", default="paper-baseline")
+    ap.add_argument(
+        "--table-sizes", default="3x3,6x6", help="sizes of the all-formulations table ('' to skip)"
+    )
     args = ap.parse_args(argv)
     sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes.split(",")]
     try:
@@ -120,6 +171,9 @@ def main(argv=None) -> None:
         else:
             line += f" {'-':>9} {'-':>6} {statistics.median(b_it):7.0f}"
         print(line, flush=True)
+    if args.table_sizes:
+        table = [tuple(int(v) for v in s.split("x")) for s in args.table_sizes.split(",")]
+        formulation_table(table, args.states, args.repeat)
 
 
 if __name__ == "__main__":

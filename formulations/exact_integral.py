@@ -19,10 +19,13 @@ radius). Why probit rather than P or log P: outside a zone P decays like a Gauss
 and log P are strongly curved in x (log P ~ −d²/2σ²) while Φ⁻¹(P) is close to affine,
 ≈ (r − d)/σ — it is exactly affine for the tangent bound the paper uses — so the first-order
 model stays accurate over a whole trust region, and every row is well scaled whatever ε or Σ
-(1 unit ≈ one standard deviation). The dependence of a comm pair on its radius enters as
-(∂q/∂ρ)·δ·‖x_i − x_j‖ with ∂q/∂ρ ≥ 0: the same second-order cone as the baseline, so the convex
-model IS :class:`PaperBaseline`'s (same cvxpy problem, other parameter values), and the
-violation at the iterate equals the merit's, max(0, q − Φ⁻¹(ε)).
+(1 unit ≈ one standard deviation). Measured along a ray out of isotropic zones (σ² = 0.01–0.1,
+r = 0.5–1), over one full step (0.32): the slope of Φ⁻¹(P) changes by 0.3–5 %, that of log P
+by 60–170 %, that of P by −50 to −99.6 %; and Φ⁻¹(P) bends below its tangent (conservative).
+The dependence of a comm pair on its radius enters as (∂q/∂ρ)·δ·‖x_i − x_j‖ with ∂q/∂ρ ≥ 0:
+the same second-order cone as the baseline, so the convex model IS :class:`PaperBaseline`'s
+(same cvxpy problem, other parameter values), and the violation at the iterate equals the
+merit's, max(0, q − Φ⁻¹(ε)).
 
 These rows are not restrictions: the ratio test of the engine runs on the true merit (objective
 + W·Σ max(0, Φ⁻¹(P) − Φ⁻¹(ε))), and :meth:`ExactIntegral.finalize` checks exact P ≤ ε + 1e-9
@@ -46,7 +49,10 @@ paper-baseline, by construction. If the baseline ends strictly inside every half
 within ACTIVE_TOL) and converged, the exact model has the same optimum there and the second
 phase is skipped. ``start="iterate"`` runs only this SCP from the planner's iterate (u = 0) and
 runs the baseline only if the fallback needs it. The history concatenates both phases
-(iterations numbered on), so ``iterations`` counts every convex solve of the plan.
+(iterations numbered on), so ``iterations`` counts every convex solve of the plan; the baseline
+phase's merit is in its own (distance) units, the exact phase's and ``PlanStep.violation`` in
+probit units. :meth:`ExactIntegral.solve` keeps the baseline's result for the
+:meth:`~ExactIntegral.finalize` of the same state (one planner, one plan at a time).
 """
 
 from __future__ import annotations
@@ -204,7 +210,7 @@ def _chain(first: SCPResult, second: SCPResult, **changes: Any) -> SCPResult:
 
 
 class ExactIntegral(PaperBaseline):
-    """eq. opt_approx with the exact disk-probability chance constraints (module docstring)."""
+    """One-step SCP with the exact chance constraints P(in zone) ≤ ε (disk probability)."""
 
     name = "exact-integral"
     Settings = ExactIntegralSettings
@@ -252,14 +258,15 @@ class ExactIntegral(PaperBaseline):
         if self.settings.start == "iterate":
             return super().solve(model, state, iterate0, settings)
         base = self._run_baseline(state, iterate0)
+        if not self.layout.n:  # no danger rows: the two formulations are one
+            return base
         if base.status == "solver_failed":  # nothing to warm-start from
             return super().solve(model, state, iterate0, settings)
         # The start's exact violation (for the "elastic" status): the half-space implies it.
         initial = base.initial
         if initial.total_violation > 0:
             initial = self.evaluate(state, iterate0)
-        margins = base.evaluation.aux["rows"][3] if self.layout.n else np.zeros(0)
-        if base.status == "converged" and np.all(margins > ACTIVE_TOL):
+        if base.status == "converged" and np.all(base.evaluation.aux["rows"][3] > ACTIVE_TOL):
             # No danger row near binding: at the baseline's optimum the exact model's rows are
             # slack too (exact P < bound ≤ ε), so its convex model has the same minimiser.
             return replace(base, initial=initial)

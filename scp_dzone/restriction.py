@@ -93,8 +93,36 @@ def _directions(layout: RowLayout, X: np.ndarray) -> np.ndarray:
     return np.where(d > 1e-12, v / np.maximum(d, 1e-12), np.array([1.0, 0.0]))
 
 
-def linearize_rows(layout: RowLayout, X: np.ndarray):
+def _rows_for(layout: RowLayout, X: np.ndarray, a: np.ndarray, dist: np.ndarray):
+    gamma = layout.quantile * np.sqrt(np.einsum("ni,nij,nj->n", a, layout.Sigma, a))
+    capped = layout.is_comm & (dist >= layout.c_max)
+    sel = np.where(layout.is_comm & ~capped, layout.delta, 0.0)
+    b = (
+        np.einsum("ni,ni->n", a, layout.mu)
+        - layout.offset
+        - gamma
+        - np.where(capped, layout.delta * layout.c_max, 0.0)
+    )
+    margin = b - np.einsum("ni,ni->n", a, X[layout.robot]) - sel * dist
+    return b, sel, margin
+
+
+def linearize_rows(layout: RowLayout, X: np.ndarray, keep: np.ndarray | None = None):
     """Restriction of every row at positions ``X`` (M, 2).
+
+    Parameters
+    ----------
+    layout : RowLayout
+    X : ndarray (M, 2)
+        Robot positions.
+    keep : ndarray (n, 2), optional
+        Directions of the previous linearisation. A row whose paper direction
+        a(X) = (μ − x)/‖μ − x‖ does not certify X (margin < 0) but whose kept direction does
+        takes the kept one. Either certifies P ≤ ε (any fixed unit a does), and for an
+        anisotropic Σ the paper's direction at a point the previous restriction accepted can
+        fail where the previous one holds: without this, the SCP ratio test rejects such
+        chance-safe steps and crawls (measured: 30 solves instead of 3 on 5 of 60 benchmark
+        states). For isotropic Σ both directions coincide at the optimum.
 
     Returns
     -------
@@ -105,20 +133,19 @@ def linearize_rows(layout: RowLayout, X: np.ndarray):
     sel : ndarray (n,)
         Norm coefficient s (δ for uncapped comm pairs, else 0).
     margin : ndarray (n,)
-        b − aᵀx_i − s‖x_i − x_j‖ at ``X``: the true margin (negative = violated).
+        b − aᵀx_i − s‖x_i − x_j‖ at ``X``: the row's margin (negative = violated).
     """
     a = _directions(layout, X)
-    gamma = layout.quantile * np.sqrt(np.einsum("ni,nij,nj->n", a, layout.Sigma, a))
     dist = np.linalg.norm(X[layout.robot] - X[layout.mate], axis=1)
-    capped = layout.is_comm & (dist >= layout.c_max)
-    sel = np.where(layout.is_comm & ~capped, layout.delta, 0.0)
-    b = (
-        np.einsum("ni,ni->n", a, layout.mu)
-        - layout.offset
-        - gamma
-        - np.where(capped, layout.delta * layout.c_max, 0.0)
-    )
-    margin = b - np.einsum("ni,ni->n", a, X[layout.robot]) - sel * dist
+    b, sel, margin = _rows_for(layout, X, a, dist)
+    if keep is not None:
+        kb, ksel, kmargin = _rows_for(layout, X, keep, dist)
+        use = (margin < 0) & (kmargin >= 0)
+        if use.any():
+            a = np.where(use[:, None], keep, a)
+            b, sel, margin = (
+                np.where(use, k, v) for k, v in ((kb, b), (ksel, sel), (kmargin, margin))
+            )
     return a, b, sel, margin
 
 

@@ -19,8 +19,9 @@ FIXTURES = Path(__file__).parent / "fixtures"
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
     """Run the real console entry point in a subprocess (no traceback may escape)."""
-    return subprocess.run([sys.executable, "-m", "scp_dzone.cli", *args], capture_output=True,
-                          text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "scp_dzone.cli", *args], capture_output=True, text=True, timeout=300
+    )
 
 
 def test_scenarios_lists_every_builtin(capsys):
@@ -39,8 +40,22 @@ def test_formulations_lists_the_registry(capsys):
 
 def test_run_writes_every_output(tmp_path, capsys):
     out = tmp_path / "run"
-    assert main(["run", "paper-sensing-1", "--steps", "3", "--seed", "2", "--out", str(out),
-                 "--no-figure"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "paper-sensing-1",
+                "--steps",
+                "3",
+                "--seed",
+                "2",
+                "--out",
+                str(out),
+                "--no-figure",
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "mean trace" in text and "sensing_0" in text and "eps 0.2" in text
     robots = pd.read_parquet(out / "robots.parquet")
@@ -48,21 +63,39 @@ def test_run_writes_every_output(tmp_path, capsys):
     steps = pd.read_parquet(out / "steps.parquet")
     assert {"step", "robot", "x", "y", "ux", "uy", "p_sensing_0"} <= set(robots.columns)
     assert {"step", "target", "x", "y", "x_hat", "y_hat", "P_xx", "P_xy", "P_yy"} <= set(
-        targets.columns)
+        targets.columns
+    )
     assert {"step", "trace", "objective", "iterations", "solve_ms", "status"} <= set(steps.columns)
     assert len(steps) == 4 and steps.step.tolist() == [0, 1, 2, 3]
     assert len(robots) == 4 * 2
     summary = json.loads((out / "summary.json").read_text())
     assert summary["steps"] == 3 and summary["seed"] == 2
     resolved = sd.parse_scenario(tomllib.loads((out / "scenario.toml").read_text()))
-    assert resolved.to_dict()["sensing_zones"] == sd.load_scenario(
-        "paper-sensing-1").to_dict()["sensing_zones"]
+    assert (
+        resolved.to_dict()["sensing_zones"]
+        == sd.load_scenario("paper-sensing-1").to_dict()["sensing_zones"]
+    )
 
 
 def test_run_passes_settings_and_writes_a_figure(tmp_path):
     out = tmp_path / "fig"
-    assert main(["run", "paper-mixed", "--steps", "2", "--out", str(out),
-                 "--set", "max_iterations=2", "--set", "curvature='none'"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "paper-mixed",
+                "--steps",
+                "2",
+                "--out",
+                str(out),
+                "--set",
+                "max_iterations=2",
+                "--set",
+                "curvature='none'",
+            ]
+        )
+        == 0
+    )
     steps = pd.read_parquet(out / "steps.parquet")
     assert steps.iterations.iloc[1:].max() <= 2
     assert (out / "trajectories.png").stat().st_size > 10_000

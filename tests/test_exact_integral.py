@@ -42,13 +42,15 @@ def _args(sc):
 
 
 # -- (1) exact risk ≤ ε after every plan (the conservativeness property of the SCP issue) --
+@pytest.mark.parametrize("start", ["baseline", "iterate"])
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(feasible_instances())
-def test_exact_risk_below_eps_after_plan(inst):
+@given(inst=feasible_instances())
+def test_exact_risk_below_eps_after_plan(start, inst):
     if inst is None:
         return
     sc, z_hat, P = inst
-    step = sd.Planner(sc, formulation="exact-integral").plan(sc.robots.start, z_hat, P)
+    planner = sd.Planner(sc, formulation="exact-integral", start=start)
+    step = planner.plan(sc.robots.start, z_hat, P)
     assert step.status in (*OK, "fallback-baseline")
     _assert_within_eps(sc, step.x_next)
     assert step.violation == 0
@@ -141,7 +143,7 @@ def test_agrees_with_reference_nlp_without_active_constraints():
 @pytest.mark.parametrize("start", ["baseline", "iterate"])
 def test_infeasible_end_falls_back_to_baseline(monkeypatch, start):
     def blind(layout, X, halfspace):  # a model and merit that do not see the zones
-        rows, violation, P = real(layout, X, halfspace)
+        P = real(layout, X, halfspace)[2]
         n = layout.n
         return (np.zeros((n, 2)), np.ones(n), np.zeros(n), np.ones(n)), np.zeros(n), P
 
@@ -157,6 +159,22 @@ def test_infeasible_end_falls_back_to_baseline(monkeypatch, start):
     # without the patch the same state keeps its own, better step
     monkeypatch.setattr(exact_integral, "exact_rows", real)
     assert sd.Planner(sc, formulation="exact-integral").plan(*_args(sc)).status == "optimal"
+
+
+def test_start_inside_a_zone():
+    """Deep inside, no step reaches P ≤ ε: the baseline's elastic escape is executed. Just
+    inside, the elastic exact step gets out, onto P = ε, no worse than the baseline's."""
+    zone = dict(ZONE, cov=[[0.05, 0.0], [0.0, 0.05]], radius=1.0)
+    for start, status in (([0.3, 0.1], "fallback-baseline"), ([1.1, 0.3], "elastic")):
+        sc = make_scenario(robots={"start": [start]}, sensing_zones=[zone], targets=TARGET)
+        base = sd.Planner(sc).plan(*_args(sc))
+        step = sd.Planner(sc, formulation="exact-integral").plan(*_args(sc))
+        assert step.status == status
+        assert step.objective <= base.objective + 1e-9
+        if status == "elastic":
+            _assert_within_eps(sc, step.x_next)
+        else:
+            np.testing.assert_allclose(step.u, base.u, atol=1e-9)
 
 
 # -- (5) DPP, built once ---------------------------------------------------------------------

@@ -12,7 +12,7 @@ from scipy import integrate
 from scipy.special import ndtr, ndtri
 from scipy.stats import ncx2
 
-from scp_dzone import disk, risk
+from scp_dzone import disk
 from scp_dzone.errors import SettingsError
 from scp_dzone.risk import (
     comm_margin,

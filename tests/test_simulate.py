@@ -215,6 +215,19 @@ def test_closed_loop_respects_exact_risk_without_noise(name):
     assert not set(r.steps["status"]) & {"zero", "escape"}
 
 
+@pytest.mark.parametrize("name", sd.builtin_scenarios())
+def test_full_closed_loop_respects_exact_risk_and_tracks(name):
+    """The whole default run of every built-in: exact risk ≤ ε at every executed step, no
+    recovery needed, and the estimate stays near the truth (the filter does not diverge)."""
+    r = simulate(name, seed=0)
+    executed = r.risk[r.risk["step"] > 0]
+    assert (executed["probability"] - executed["eps"]).max() <= RISK_TOL
+    assert not set(r.steps["status"]) & {"zero", "escape", "elastic"}
+    t = r.targets
+    err = np.hypot(t.x - t.x_hat, t.y - t.y_hat)
+    assert err.mean() < 0.35
+
+
 # ----------------------------------------------------------------------- recovery
 
 
