@@ -61,10 +61,9 @@ class MultiStepSettings(PaperBaselineSettings):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int):
-            raise SettingsError("horizon", self.horizon, "must be an integer >= 1")
-        if self.horizon < 1:
-            raise SettingsError("horizon", self.horizon, "must be an integer >= 1")
+        h = self.horizon
+        if isinstance(h, bool) or not isinstance(h, int) or h < 1:
+            raise SettingsError("horizon", h, "must be an integer >= 1")
         if self.stage_cost not in ("sum", "terminal"):
             raise SettingsError("stage_cost", self.stage_cost, "must be 'sum' or 'terminal'")
         if (
@@ -105,12 +104,12 @@ class MultiStep(PaperBaseline):
         shifted = shifted.reshape(H * M, 2)
         if not np.all(np.abs(shifted) <= self.scenario.robots.u_max):
             return zeros
-        if self.layout.n and np.any(self._margins(state, shifted) < -FEASIBILITY_TOL):
-            return zeros
+        if self.layout.n:
+            # The paper's directions only: what the engine's first evaluation will use.
+            margin = self._rows(self._path(state, self._stages(shifted)), None)[3]
+            if np.any(margin < -FEASIBILITY_TOL):
+                return zeros
         return shifted
-
-    def _margins(self, state: StepState, iterate: np.ndarray) -> np.ndarray:
-        return self._rows(self._path(state, self._stages(iterate)))[3]
 
     def control(self, iterate: np.ndarray) -> np.ndarray:
         return self._stages(iterate)[0]

@@ -7,16 +7,21 @@
 
 Convex model at iterate u^k (step Δu = u − u^k, DESIGN §3):
 
-* trace, ``surrogate="linear"`` (default): first-order Taylor w1·(f^k + ∇fᵀΛΔu), plus — by
-  default — the proximal term ½‖LΔu‖² with LᵀL the positive semidefinite part of the true
-  Hessian of w1·f (a finite difference of the analytic gradient). Any PSD term keeps the
-  model convex and the ratio test honest; this one makes SCP take Newton-like steps where
-  the trace is convex and trust-region steps where it is not. ``curvature="none"`` is the
-  pure first-order model.
+* trace, ``surrogate="linear"`` (default): first-order Taylor w1·(f^k + ∇fᵀΛΔu);
 * trace, ``surrogate="information"``: the information matrices Y_j(x) linearised at the
-  iterate, Tr(Y_j⁻¹) kept exact (cvxpy ``tr_inv``, an SDP for Clarabel;
-  :mod:`formulations.surrogate`). It carries the curvature of Tr(Y⁻¹) in Y, so the
-  proximal term is off by default (``curvature="auto"``).
+  iterate, Tr(Y_j⁻¹) kept exact (cvxpy ``tr_inv``, an SDP for Clarabel, or its exact
+  second-order-cone form; :mod:`formulations.surrogate`). Convex, DPP, and equal to the
+  true trace at Δu = 0; it has curvature of its own, 2·Tr(P G_a P G_b P) (a Gauss–Newton
+  term: what it lacks is the curvature of Y(x) itself).
+* curvature (``curvature="hessian"``, default): the proximal term ½‖LΔu‖² with LᵀL the
+  positive semidefinite part of (true Hessian of w1·Tr(P) − the trace model's own Hessian
+  at Δu = 0): all of the true Hessian's PSD part for the linear model, the missing part for
+  the information model. The true Hessian is a finite difference of the analytic gradient.
+  Any PSD term keeps the model convex and the ratio test honest; this one makes SCP take
+  Newton-like steps where the trace is convex and trust-region steps where it is not.
+  ``curvature="none"`` leaves it out. (Measured on the benchmark states: with the
+  information model the correction cuts the median iterations from 4 to 3 at 3×3 and from
+  16 to 8 at 6×6; adding the full PSD Hessian instead double-counts and was slower.)
 * danger rows: the frozen-direction restriction of :mod:`scp_dzone.restriction`, with
   elastic slacks on the rows the iterate violates;
 * effort kept exact (second-order cone), or squared (``effort="squared"``), which makes the
@@ -71,9 +76,8 @@ class PaperBaselineSettings:
     surrogate : {"linear", "information"}
         Trace model: first-order Taylor of Tr(P), or the linearised information matrices
         inside an exact Tr(Y⁻¹) (SDP).
-    curvature : {"auto", "hessian", "none"}
-        Proximal PSD-Hessian term in the trace model, or none; ``"auto"`` is ``"hessian"``
-        for the linear surrogate and ``"none"`` for the information surrogate.
+    curvature : {"hessian", "none"}
+        Proximal term with the PSD part of the curvature the trace model lacks, or none.
     information_cone : {"psd", "soc"}
         How the information surrogate's Tr(Y⁻¹) enters the cone program: cvxpy ``tr_inv``
         (PSD cones), or the exact second-order-cone form of the 2×2 trace inverse
@@ -84,7 +88,7 @@ class PaperBaselineSettings:
 
     effort: str = "norm"
     surrogate: str = "linear"
-    curvature: str = "auto"
+    curvature: str = "hessian"
     information_cone: str = "psd"
     fd_step: float = 1e-5
 
@@ -95,17 +99,10 @@ class PaperBaselineSettings:
             raise SettingsError("surrogate", self.surrogate, "must be 'linear' or 'information'")
         if self.information_cone not in ("psd", "soc"):
             raise SettingsError("information_cone", self.information_cone, "must be 'psd' or 'soc'")
-        if self.curvature not in ("auto", "hessian", "none"):
-            raise SettingsError("curvature", self.curvature, "must be 'auto', 'hessian' or 'none'")
+        if self.curvature not in ("hessian", "none"):
+            raise SettingsError("curvature", self.curvature, "must be 'hessian' or 'none'")
         if not (isinstance(self.fd_step, float) and 0 < self.fd_step < 1e-2):
             raise SettingsError("fd_step", self.fd_step, "must be a float in (0, 0.01)")
-
-    @property
-    def proximal(self) -> bool:
-        """Whether the PSD-Hessian proximal term is in the model (``curvature`` resolved)."""
-        if self.curvature == "auto":
-            return self.surrogate == "linear"
-        return self.curvature == "hessian"
 
 
 class PaperBaseline(Formulation):
@@ -117,6 +114,8 @@ class PaperBaseline(Formulation):
     def __init__(self, scenario: Scenario, settings: PaperBaselineSettings):
         super().__init__(scenario, settings)
         self.layout = row_layout(scenario)
+        # (state, row directions) of the current linearisation: kept within that state's plan
+        self._keep: tuple[StepState, np.ndarray] | None = None
 
     # -- the horizon (H = 1 here; multi-step overrides) -------------------------------
     @property
@@ -138,9 +137,19 @@ class PaperBaseline(Formulation):
             x = X[h] = next_positions(self.scenario, x, U[h])
         return X
 
-    def _rows(self, X: np.ndarray):
-        """Restriction (a, b, sel, margin) of every stage's rows at X, stage-major."""
-        stages = [linearize_rows(self.layout, X[h]) for h in range(X.shape[0])]
+    def _rows(self, X: np.ndarray, keep: np.ndarray | None):
+        """Restriction (a, b, sel, margin) of every stage's rows at X, stage-major.
+
+        With ``keep`` (the directions of the current linearisation), a row whose paper
+        direction a(x) does not certify x but whose kept one does takes the kept one
+        (:func:`~scp_dzone.restriction.linearize_rows`): a candidate the restriction admits is
+        then feasible for the merit too (either direction certifies P ≤ ε).
+        """
+        n = self.layout.n
+        stages = [
+            linearize_rows(self.layout, X[h], None if keep is None else keep[h * n : (h + 1) * n])
+            for h in range(X.shape[0])
+        ]
         if len(stages) == 1:
             return stages[0]
         return tuple(np.concatenate(parts) for parts in zip(*stages, strict=True))
@@ -163,11 +172,12 @@ class PaperBaseline(Formulation):
         }
         penalty = cp.Parameter(nonneg=True, name="penalty", value=1e3)
         u = p["u_k"] + du
-        cons, dx = [du >= p["lo"], du <= p["hi"]], None
+        cons, dx = [], None
         for h in range(H):  # x_h − x_h^k = Φ(x_{h−1} − x_{h−1}^k) + Λ Δu_h
             rows = slice(h * M, (h + 1) * M)
             dx = du[rows] @ Lam.T if dx is None else dx @ Phi.T + du[rows] @ Lam.T
-            cons.insert(h, x[rows] == p["x_base"][rows] + dx)
+            cons.append(x[rows] == p["x_base"][rows] + dx)
+        cons += [du >= p["lo"], du <= p["hi"]]
         w_e = np.repeat(c_effort, M)
         if s.effort == "norm":
             norms = cp.norm(u, 2, axis=1)
@@ -188,7 +198,7 @@ class PaperBaseline(Formulation):
             p.update(info)
             trace = w1 * model
         obj = trace + w2 * effort
-        if s.proximal:
+        if s.curvature == "hessian":
             p["L"] = cp.Parameter((2 * n_u, 2 * n_u), name="L")
             obj = obj + 0.5 * cp.sum_squares(p["L"] @ cp.reshape(du, (2 * n_u,), order="C"))
         slack = None
@@ -208,10 +218,19 @@ class PaperBaseline(Formulation):
             comm = np.flatnonzero(np.tile(lay.is_comm, H))
             if comm.size and M > 1:
                 p["sel"] = cp.Parameter(comm.size, nonneg=True, name="sel")
-                gap = cp.norm(x[robot[comm], :] - x[mate[comm], :], 2, axis=1)
+                # One cone per unordered pair: rows (i, j), (j, i) and every comm zone of a
+                # stage share ‖x_i − x_j‖ (measured: half the cones, a faster solve).
+                pairs, row_pair = np.unique(
+                    np.sort(np.stack([robot[comm], mate[comm]], axis=1), axis=1),
+                    axis=0,
+                    return_inverse=True,
+                )
+                gap = cp.norm(x[pairs[:, 0], :] - x[pairs[:, 1], :], 2, axis=1)
+                spread = np.zeros((comm.size, pairs.shape[0]))
+                spread[np.arange(comm.size), row_pair.ravel()] = 1.0
                 pick = np.zeros((n_r, comm.size))
                 pick[comm, np.arange(comm.size)] = 1.0
-                lhs = lhs + pick @ cp.multiply(p["sel"], gap)
+                lhs = lhs + pick @ cp.multiply(p["sel"], spread @ gap)
             cons += [lhs <= p["b"] + slack, slack >= 0, slack <= p["slack_ub"]]
             obj = obj + penalty * cp.sum(slack)
         problem = cp.Problem(cp.Minimize(obj), cons)
@@ -239,7 +258,8 @@ class PaperBaseline(Formulation):
         u_max = sc.robots.u_max
         self._box = (-u_max - it, u_max - it)
         assign(p["x_base"], hz.X.reshape(n_u, 2))
-        if s.proximal:
+        gX = hess = None
+        if s.curvature == "hessian":
             gX, Hx = gradient_and_hessian(
                 lambda X: path_gradient(
                     X, state.z_hat, state.P_prior, sc.estimator.process_noise, sc.sensor, c_trace
@@ -248,9 +268,9 @@ class PaperBaseline(Formulation):
                 s.fd_step,
             )
             hess = w1 * (B.T @ Hx @ B)
-        elif s.surrogate == "linear":
-            gX = trace_gradient(hz, state.z_hat, sc.sensor, c_trace)
         if s.surrogate == "linear":
+            if gX is None:
+                gX = trace_gradient(hz, state.z_hat, sc.sensor, c_trace)
             assign(p["f"], w1 * float(c_trace @ hz.trace))
             assign(p["g"], w1 * (gX.reshape(-1) @ B).reshape(n_u, 2))
         else:
@@ -258,11 +278,12 @@ class PaperBaseline(Formulation):
             assign(p["Yk"], Yk)
             for h, Gh in p["G"]:
                 assign(Gh, G[h][:, : Gh.shape[1]])
-            if s.proximal:  # only the curvature the model lacks
+            if hess is not None:  # only the curvature the model lacks
                 hess = hess - w1 * information_model_hessian(hz, G, c_trace)
-        if s.proximal:
+        if hess is not None:
             assign(p["L"], psd_factor(hess))
         if "A" in p:
+            self._keep = (state, aux["directions"])
             a, b, sel, margin = aux["rows"]
             violated = margin < -FEASIBILITY_TOL
             assign(p["A"], a)
@@ -294,10 +315,11 @@ class PaperBaseline(Formulation):
         )
         aux = {"horizon": hz}
         if self.layout.n:
-            rows = self._rows(X)
+            kept = self._keep[1] if self._keep is not None and self._keep[0] is state else None
+            rows = self._rows(X, kept)
             margin = rows[3]
             violation = np.where(margin < -FEASIBILITY_TOL, -margin, 0.0)
-            aux["rows"] = rows
+            aux["rows"], aux["directions"] = rows, rows[0]
         else:
             violation = np.zeros(0)
         return Evaluation(objective=objective, violation=violation, aux=aux)

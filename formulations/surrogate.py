@@ -21,9 +21,12 @@ Derivatives w.r.t. the stage positions, by the chain rule through the recursion:
 Both convex trace models are affine in the step of the controls through the
 control-to-position map of the dynamics (:func:`control_map`). ``"linear"`` is the
 first-order Taylor expansion of F; ``"information"`` linearises every Y_h in the step and
-keeps Σ c_h·Tr(Y_h⁻¹) exact, convex and DPP (cvxpy ``tr_inv``, an SDP): the affine map
-Δu ↦ (Y00, Y01, Y11) of stage h is one parameter matrix G_h, and constant selector matrices
-assemble the 2×2 matrices, so no product of parameters appears (DESIGN §3).
+keeps Σ c_h·Tr(Y_h⁻¹) exact, convex and DPP (cvxpy ``tr_inv``, an SDP, or an equivalent
+second-order-cone form): the affine map Δu ↦ (Y00, Y01, Y11) of stage h is one parameter
+matrix G_h, and constant selector matrices assemble the 2×2 matrices, so no product of
+parameters appears (DESIGN §3). Its value and gradient at Δu = 0 are the true ones; its
+Hessian there, 2·Tr(P G_a P G_b P) per target (:func:`information_model_hessian`), is a
+Gauss–Newton term: the curvature of Y(x) itself is what it lacks.
 
 Arrays: ``X`` is (..., H, M, 2), leading axes a batch of candidate paths; ``z_hat`` (N, 2);
 ``P_prior`` the step's predicted covariance (N, 2, 2); ``q`` the process noise.

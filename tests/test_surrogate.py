@@ -1,0 +1,201 @@
+"""The information-matrix surrogate (``surrogate="information"``): exact at the iterate,
+first-order consistent with the linear surrogate, its own curvature, both cone forms, both
+solve paths, the reference optimum, and conservativeness."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+
+import scp_dzone as sd
+from formulations.curvature import gradient_and_hessian
+from formulations.surrogate import information_model_hessian, path_gradient
+from scp_dzone import risk
+from scp_dzone.scp import _solve_once
+
+from .conftest import identity_covariances, make_scenario
+from .test_multi_step import _bench_like, _feasible_states
+from .test_planner import feasible_instances
+
+
+def _linearised(formulation="paper-baseline", seed=0, **kw):
+    """A planner, its state and an iterate with the model's parameters set there."""
+    sc = _bench_like()
+    x, z, P = _feasible_states(sc, 1, seed=seed)[0]
+    planner = sd.Planner(sc, formulation=formulation, **kw)
+    form, model = planner.formulation, planner.model
+    state = sd.StepState.from_arrays(sc, x, z, P)
+    u = np.random.default_rng(seed).uniform(-0.1, 0.1, (form.horizon * sc.M, 2))
+    ev = form.evaluate(state, u)
+    form.set_parameters(model, state, u, ev)
+    return planner, state, u, ev
+
+
+def _trace_model(model, c, w1):
+    """The information model's trace term as a function of Δu (numpy, from the parameters)."""
+    p = model.data["params"]
+    Yk, G = p["Yk"].value, dict((h, Gh.value) for h, Gh in p["G"])
+
+    def value(du):
+        total = 0.0
+        for h, Gh in G.items():
+            y = (Yk[h] + Gh @ du.ravel()[: Gh.shape[1]]).reshape(-1, 3)
+            total += c[h] * np.sum((y[:, 0] + y[:, 2]) / (y[:, 0] * y[:, 2] - y[:, 1] ** 2))
+        return w1 * total
+
+    return value
+
+
+@pytest.mark.parametrize(("formulation", "horizon"), [("paper-baseline", 1), ("multi-step", 3)])
+def test_information_model_is_exact_and_first_order_consistent(formulation, horizon):
+    """At Δu = 0 the model's trace equals w1·Σ c_h Tr(P_h), and its gradient equals the
+    linear surrogate's: the linearised information matrices carry the chain rule exactly."""
+    kw = {} if formulation == "paper-baseline" else {"horizon": horizon}
+    info, _, u, _ = _linearised(formulation, surrogate="information", **kw)
+    lin = _linearised(formulation, surrogate="linear", **kw)[0]
+    sc, form = info.scenario, info.formulation
+    c = form.stage_weights()[0]
+    model = _trace_model(info.model, c, sc.weights.trace)
+    p_lin = lin.model.data["params"]
+    assert model(np.zeros_like(u)) == pytest.approx(p_lin["f"].value, rel=1e-13)
+    h = 1e-6
+    E = np.eye(u.size).reshape(-1, *u.shape) * h
+    fd = np.array([(model(e) - model(-e)) / (2 * h) for e in E])
+    np.testing.assert_allclose(fd, p_lin["g"].value.ravel(), rtol=1e-6, atol=1e-9)
+
+
+def test_information_model_hessian_matches_finite_differences():
+    planner, _, u, ev = _linearised("multi-step", horizon=2, surrogate="information")
+    form, p = planner.formulation, planner.model.data["params"]
+    c = form.stage_weights()[0]
+    model = _trace_model(planner.model, c, 1.0)
+    G = np.zeros((2, p["Yk"].shape[1], u.size))
+    for h, Gh in p["G"]:
+        G[h, :, : Gh.shape[1]] = Gh.value
+    H = information_model_hessian(ev.aux["horizon"], G, c)
+    e, n = 1e-4, u.size
+    steps = np.eye(n).reshape(n, *u.shape) * e
+    fd = np.array(
+        [
+            [
+                (model(a + b) - model(a - b) - model(b - a) + model(-a - b)) / (4 * e * e)
+                for b in steps
+            ]
+            for a in steps
+        ]
+    )
+    np.testing.assert_allclose(H, fd, rtol=1e-4, atol=1e-5)
+
+
+def test_curvature_correction_makes_the_model_at_least_as_curved_as_the_trace():
+    """curvature="hessian" adds the PSD part of (true − model) Hessian: model + LᵀL ⪰ true."""
+    planner, state, u, ev = _linearised("multi-step", horizon=2, surrogate="information")
+    sc, p, model = planner.scenario, planner.model.data["params"], planner.model
+    c = planner.formulation.stage_weights()[0]
+    G = np.zeros((2, p["Yk"].shape[1], u.size))
+    for h, Gh in p["G"]:
+        G[h, :, : Gh.shape[1]] = Gh.value
+    model_h = sc.weights.trace * information_model_hessian(ev.aux["horizon"], G, c)
+    Hx = gradient_and_hessian(
+        lambda X: path_gradient(X, state.z_hat, state.P_prior, 0.05, sc.sensor, c),
+        ev.aux["horizon"].X,
+    )[1]
+    B = model.data["control_map"]
+    true_h = sc.weights.trace * B.T @ Hx @ B
+    assert np.linalg.eigvalsh(true_h).min() < -1e-3  # the trace is not convex here
+    L = p["L"].value
+    assert np.linalg.eigvalsh(model_h + L.T @ L - true_h).min() >= -1e-7
+    assert np.linalg.eigvalsh(model_h).min() >= -1e-9  # convex by itself (tr_inv)
+
+
+@pytest.mark.parametrize("horizon", [1, 3])
+def test_psd_and_soc_forms_are_the_same_model(horizon):
+    steps = []
+    for cone in ("psd", "soc"):
+        planner, *_ = _linearised(
+            "multi-step", horizon=horizon, surrogate="information", information_cone=cone
+        )
+        planner.formulation.set_radius(planner.model, 0.2)
+        planner.model.penalty.value = 1e3
+        sol = _solve_once(planner.model, "CLARABEL")
+        assert sol.usable
+        steps.append(sol)
+    np.testing.assert_allclose(steps[0].du, steps[1].du, atol=2e-5)
+    assert steps[0].value == pytest.approx(steps[1].value, rel=1e-7)
+
+
+@pytest.mark.parametrize("cone", ["psd", "soc"])
+def test_fast_resolve_matches_problem_solve_for_the_cone_program(cone):
+    sc = _bench_like()
+    kw = {"surrogate": "information", "information_cone": cone}
+    fast, slow = sd.Planner(sc, **kw), sd.Planner(sc, fast_resolve=False, **kw)
+    for x, z, P in _feasible_states(sc, 3):
+        a, b = fast.plan(x, z, P), slow.plan(x, z, P)
+        # The first convex solve is the same problem on both paths; the SCP ends agree to
+        # its tolerance (a flat direction lets u differ by more).
+        assert a.history.model_value[0] == pytest.approx(b.history.model_value[0], rel=1e-7)
+        assert a.objective == pytest.approx(b.objective, rel=1e-6)
+    assert fast.model.data["resolver"] is not None  # Clarabel's PSD cones on the fast path
+    if cone == "psd":
+        assert fast.model.data["resolver"].cones[-1].__class__.__name__ == "PSDTriangleConeT"
+
+
+def test_information_surrogate_is_dpp_built_once_and_a_cone_program():
+    sc = sd.load_scenario("paper-mixed")
+    planner = sd.Planner(sc, surrogate="information", effort="squared")
+    assert planner.model.problem.is_dpp()
+    assert planner.model.solvers == ("CLARABEL",)  # not a QP, whatever the effort
+    model = planner.model
+    P = identity_covariances(sc.N)
+    first = planner.plan(sc.robots.start, sc.target_positions(0), P)
+    planner.plan(first.x_next, sc.target_positions(1), P)
+    assert planner.model is model
+    assert first.status == "optimal" and first.solvers == ["CLARABEL"]
+    h = first.history
+    assert len(h) == first.iterations and np.all(np.diff(h.merit.to_numpy()) <= 1e-12)
+
+
+def test_information_surrogate_agrees_with_reference_nlp_when_no_constraint_is_active():
+    pytest.importorskip("casadi")
+    sc = sd.load_scenario("paper-sensing-1")
+    args = (sc.robots.start, sc.target_positions(0), identity_covariances(sc.N))
+    ref = sd.Planner(sc, formulation="reference-nlp").plan(*args)
+    step = sd.Planner(sc, surrogate="information").plan(*args)
+    assert ref.status == step.status == "optimal" and step.violation == 0
+    assert step.objective == pytest.approx(ref.objective, rel=1e-3)
+
+
+@pytest.mark.parametrize("curvature", ["hessian", "none"])
+def test_both_surrogates_reach_the_same_interior_optimum(curvature):
+    sc = make_scenario(
+        robots={"start": [[0.0, 0.0]]},
+        weights={"effort": 0.02},
+        targets=[
+            {"start": t, "motion": "constant-velocity", "velocity": [0, 0]}
+            for t in ([0.15, 0.0], [-0.3, 0.2])
+        ],
+    )
+    args = (sc.robots.start, sc.target_positions(0), identity_covariances(sc.N))
+    a = sd.Planner(sc).plan(*args)
+    b = sd.Planner(sc, surrogate="information", curvature=curvature, max_iterations=100).plan(*args)
+    assert b.status == "optimal"
+    assert b.objective == pytest.approx(a.objective, rel=1e-6)
+    np.testing.assert_allclose(b.u, a.u, atol=1e-3)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(feasible_instances())
+def test_conservative_exact_risk_below_eps_after_plan(inst):
+    """The trace model does not touch the restriction: exact risk ≤ ε after the plan."""
+    if inst is None:
+        return
+    sc, z_hat, P = inst
+    step = sd.Planner(sc, surrogate="information").plan(sc.robots.start, z_hat, P)
+    assert step.status in ("optimal", "max_iterations", "radius_min")
+    for z in sc.sensing_zones:
+        p = risk.sensing_probability(step.x_next, z.mean, z.cov, z.radius)
+        assert np.all(p <= z.eps + 1e-9)
+    for z in sc.comm_zones:
+        p = risk.jamming_probability(step.x_next, z.mean, z.cov, z.delta, sc.robots.comm_range)
+        assert np.all(p <= z.eps + 1e-9)
