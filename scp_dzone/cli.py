@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,8 @@ DEMO_SCENARIO = "paper-mixed"
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # argparse's own usage errors: exit 2, one line
+        # "argument --steps: --steps = -3: ..." -> "--steps = -3: ..."
+        message = re.sub(r"^argument (\S+): (?=\1 )", "", message)
         self.exit(2, f"scp-dzone: error: {message}\n")
 
 

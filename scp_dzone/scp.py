@@ -215,7 +215,8 @@ class FormulationProtocol(Protocol):
 
 @dataclass(kw_only=True)
 class SCPResult:
-    """Outcome of one SCP solve: the final iterate, its evaluation and the full record."""
+    """Outcome of one SCP solve: the final iterate, its evaluation and the full record
+    (``path`` holds the start and every accepted iterate, in order)."""
 
     iterate: np.ndarray
     evaluation: Evaluation
@@ -225,6 +226,7 @@ class SCPResult:
     records: list[dict[str, Any]]
     solvers_used: list[str]
     initial: Evaluation
+    path: list[np.ndarray] = field(default_factory=list)
 
     @property
     def history(self) -> pd.DataFrame:
@@ -370,6 +372,7 @@ def solve_scp(
 
     u = np.array(iterate0, dtype=float)
     ev = initial = formulation.evaluate(state, u)
+    path = [u]
     merit = ev.merit(W)
     records: list[dict[str, Any]] = []
     used: list[str] = []
@@ -433,6 +436,7 @@ def solve_scp(
             eta *= settings.shrink
         else:
             u, ev, merit, linearised = cand, ev_c, merit_c, False
+            path.append(u)
             if rho < settings.rho1:
                 eta *= settings.shrink
             elif rho >= settings.rho2:
@@ -459,4 +463,5 @@ def solve_scp(
         records=records,
         solvers_used=used,
         initial=initial,
+        path=path,
     )

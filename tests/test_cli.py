@@ -32,10 +32,11 @@ def test_scenarios_lists_every_builtin(capsys):
 
 
 def test_formulations_lists_the_registry(capsys):
+    expected = {"paper-baseline", "multi-step", "exact-integral", "reference-nlp"}
+    assert set(sd.formulation_names()) == expected
     assert main(["formulations"]) == 0
-    out = capsys.readouterr().out
-    for name in sd.formulation_names():
-        assert name in out
+    listed = {line.split()[0] for line in capsys.readouterr().out.splitlines() if line.strip()}
+    assert listed == expected
 
 
 def test_run_writes_every_output(tmp_path, capsys):
@@ -121,13 +122,23 @@ def test_import_config_writes_a_valid_scenario(tmp_path, capsys):
         (["show", str(FIXTURES / "authors_config.json")], "not valid TOML"),
     ],
 )
-def test_bad_input_is_one_line_and_exit_code_2(args, needle):
-    r = run_cli(*args)
-    assert r.returncode == 2, r.stderr
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, r.stderr
+def test_bad_input_is_one_line_and_exit_code_2(args, needle, capsys):
+    # argparse's own errors exit through SystemExit; ours return the code
+    try:
+        code = main(args)
+    except SystemExit as exc:
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
     assert needle in lines[0]
-    assert "Traceback" not in r.stderr
+
+
+def test_console_entry_point_prints_no_traceback():
+    r = run_cli("run", "paper-mixed", "--steps", "-3")
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == ["scp-dzone: error: --steps = -3: must be >= 0"]
 
 
 def test_bad_scenario_file_is_one_line(tmp_path):

@@ -46,8 +46,6 @@ def _args(sc):
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(inst=feasible_instances())
 def test_exact_risk_below_eps_after_plan(start, inst):
-    if inst is None:
-        return
     sc, z_hat, P = inst
     planner = sd.Planner(sc, formulation="exact-integral", start=start)
     step = planner.plan(sc.robots.start, z_hat, P)
@@ -80,7 +78,7 @@ def _halfspace_margins(sc, x):
 
 
 @pytest.mark.parametrize("case", list(BINDING))
-def test_no_worse_than_baseline_where_the_halfspace_binds(case, capsys):
+def test_no_worse_than_baseline_where_the_halfspace_binds(case):
     sc = make_scenario(targets=TARGET, **BINDING[case])
     base = sd.Planner(sc, formulation="paper-baseline").plan(*_args(sc))
     exact = sd.Planner(sc, formulation="exact-integral").plan(*_args(sc))
@@ -92,9 +90,7 @@ def test_no_worse_than_baseline_where_the_halfspace_binds(case, capsys):
     _assert_within_eps(sc, exact.x_next)
     assert exact.objective <= base.objective + 1e-9
     gap = (base.objective - exact.objective) / base.objective
-    with capsys.disabled():
-        print(f"\n[{case}] baseline {base.objective:.6f} exact {exact.objective:.6f} gap {gap:.3%}")
-    assert gap > 1e-4
+    assert gap > 1e-4, f"{case}: baseline {base.objective:.6f}, exact {exact.objective:.6f}"
     # the exact constraint is what stops it: the worst row sits on ε
     worst = max(float(np.max(P - eps)) for P, eps in _exact_risk(sc, exact.x_next))
     assert worst == pytest.approx(0.0, abs=1e-5)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 import scp_dzone as sd
@@ -72,29 +72,28 @@ def test_problem_is_dpp_and_built_once():
 
 
 @pytest.mark.parametrize("curvature", ["hessian", "none"])
-def test_history_accepted_steps_decrease_the_true_merit(curvature):
-    sc = sd.load_scenario("paper-mixed")
-    step = sd.Planner(sc, curvature=curvature).plan(
-        sc.robots.start, sc.target_positions(0), identity_covariances(sc.N)
-    )
+@pytest.mark.parametrize("name", ["paper-mixed", "paper-comm-1"])
+def test_accepted_steps_decrease_the_true_objective(name, curvature):
+    """Recomputed independently of the engine's bookkeeping: along the accepted iterates the
+    paper's objective (eq. opt_approx_objective, no slack) never rises, every accepted
+    iterate keeps the exact risk within ε, and the history agrees with the path."""
+    sc = sd.load_scenario(name)
+    # targets beside the robots so that the SCP runs several iterations
+    z_hat = sc.robots.start[: sc.N] + 0.4 if sc.N <= sc.M else sc.target_positions(0)
+    P = identity_covariances(sc.N, 0.5)
+    state = sd.StepState.from_arrays(sc, sc.robots.start, z_hat, P)
+    step = sd.Planner(sc, curvature=curvature).plan(sc.robots.start, z_hat, P)
+    path = step.scp.path
+    assert len(path) >= 3
+    objectives = [paper_objective(sc, state, u) for u in path]
+    assert np.all(np.diff(objectives) <= 1e-12), objectives
+    for u in path:
+        assert _exact_risk_excess(sc, next_positions(sc, state.x, u)) <= 1e-9
+        assert np.all(np.abs(u) <= sc.robots.u_max + 1e-9)
     h = step.history
-    assert len(h) == step.iterations >= 1
-    acc = h[h.accepted.astype(bool)]
-    assert (acc.actual >= 0).all()
-    assert (acc.rho >= 0).all()
-    # the merit column is non-increasing along the run and ends at the returned objective
-    assert np.all(np.diff(h.merit.to_numpy()) <= 1e-12)
-    assert step.objective == pytest.approx(
-        paper_objective(
-            sc,
-            sd.StepState.from_arrays(
-                sc, sc.robots.start, sc.target_positions(0), identity_covariances(sc.N)
-            ),
-            step.u,
-        ),
-        rel=1e-12,
-    )
-    assert np.all(np.abs(step.u) <= sc.robots.u_max + 1e-9)
+    assert h.accepted.astype(bool).sum() == len(path) - 1 and len(h) == step.iterations
+    np.testing.assert_allclose(h[h.accepted.astype(bool)].objective, objectives[1:], rtol=1e-12)
+    assert step.objective == pytest.approx(objectives[-1], rel=1e-12)
 
 
 def test_both_trace_models_reach_the_same_interior_optimum():
@@ -116,56 +115,87 @@ def test_both_trace_models_reach_the_same_interior_optimum():
     assert 2 * a.iterations <= b.iterations
 
 
-@st.composite
-def feasible_instances(draw):
-    M = draw(st.integers(1, 3))
-    L = draw(st.integers(0, 2))
-    K = draw(st.integers(0, 1)) if M > 1 else 0
-    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+def random_instance(rng: np.random.Generator):
+    """A feasible instance built to make the danger constraints bind: targets sit inside or
+    beside the zones and every robot starts just outside a zone's deterministic margin, so
+    the unconstrained step would enter it. Returns (scenario, z_hat, P) or None."""
+    M = int(rng.integers(1, 4))
+    L = int(rng.integers(0, 3))
+    K = int(rng.integers(0, 2)) if M > 1 else 0
+    if L + K == 0:
+        L = 1
     zones, comm = [], []
     for _ in range(L):
         s = 10 ** rng.uniform(-2.5, -0.5)
         A = rng.normal(size=(2, 2)) * np.sqrt(s)
-        zones.append(
-            {
-                "mean": rng.uniform(-2, 2, 2).tolist(),
-                "cov": (A @ A.T + s * np.eye(2)).tolist(),
-                "radius": float(rng.uniform(0.3, 1.2)),
-                "eps": float(rng.uniform(0.02, 0.6)),
-            }
-        )
+        zones.append({"mean": rng.uniform(-2, 2, 2).tolist(),
+                      "cov": (A @ A.T + s * np.eye(2)).tolist(),
+                      "radius": float(rng.uniform(0.3, 1.2)),
+                      "eps": float(rng.uniform(0.02, 0.6))})  # fmt: skip
     for _ in range(K):
         s = 10 ** rng.uniform(-3, -1)
-        comm.append(
-            {
-                "mean": rng.uniform(-2, 2, 2).tolist(),
-                "cov": (s * np.eye(2)).tolist(),
-                "delta": float(rng.uniform(0.3, 0.8)),
-                "eps": float(rng.uniform(0.05, 0.5)),
-            }
-        )
-    N = draw(st.integers(1, 3))
-    targets = [
-        {
-            "start": rng.uniform(-2, 2, 2).tolist(),
-            "motion": "constant-velocity",
-            "velocity": [0.0, 0.0],
-        }
-        for _ in range(N)
-    ]
-    # robots: rejection-sample positions that satisfy every deterministic constraint
+        comm.append({"mean": rng.uniform(-2, 2, 2).tolist(), "cov": (s * np.eye(2)).tolist(),
+                     "delta": float(rng.uniform(0.3, 0.8)),
+                     "eps": float(rng.uniform(0.05, 0.5))})  # fmt: skip
+    centres = [z["mean"] for z in zones + comm]
+    N = int(rng.integers(1, 4))
+    z_hat = np.array([centres[rng.integers(len(centres))] for _ in range(N)])
+    z_hat += rng.normal(0, 0.3, z_hat.shape)
+    targets = [{"start": z.tolist(), "motion": "constant-velocity", "velocity": [0.0, 0.0]}
+               for z in z_hat]  # fmt: skip
     for _ in range(200):
-        x = rng.uniform(-3.5, 3.5, size=(M, 2))
-        sc = make_scenario(
-            robots={"start": x.tolist(), "comm_range": 1.2},
-            targets=targets,
-            sensing_zones=zones,
-            comm_zones=comm,
-        )
-        if sd.planner.escape_control(sc, x)[1].any():
-            continue
-        return sc, rng.uniform(-2, 2, (N, 2)), identity_covariances(N, rng.uniform(0.2, 2.0))
+        # each robot beside a random zone: its clearance plus a little (up to one step)
+        x = np.empty((M, 2))
+        for i in range(M):
+            k = rng.integers(len(centres))
+            reach = zones[k]["radius"] if k < L else comm[k - L]["delta"] * 1.2
+            angle = rng.uniform(0, 2 * np.pi)
+            dist = reach + rng.uniform(0.05, 0.6)
+            x[i] = np.array(centres[k]) + dist * np.array([np.cos(angle), np.sin(angle)])
+        sc = make_scenario(robots={"start": x.tolist(), "comm_range": 1.2}, targets=targets,
+                           sensing_zones=zones, comm_zones=comm)  # fmt: skip
+        if not sd.planner.escape_control(sc, x)[1].any():
+            return sc, z_hat, identity_covariances(N, rng.uniform(0.2, 2.0))
     return None
+
+
+@st.composite
+def feasible_instances(draw):
+    """Hypothesis wrapper of :func:`random_instance` (shrinks over the seed)."""
+    inst = random_instance(np.random.default_rng(draw(st.integers(0, 2**32 - 1))))
+    assume(inst is not None)
+    return inst
+
+
+def _exact_risk_excess(sc, x1) -> float:
+    """max over robots and zones of exact P − ε at positions x1."""
+    worst = -np.inf
+    for z in sc.sensing_zones:
+        worst = max(worst, np.max(risk.sensing_probability(x1, z.mean, z.cov, z.radius) - z.eps))
+    for z in sc.comm_zones:
+        p = risk.jamming_probability(x1, z.mean, z.cov, z.delta, sc.robots.comm_range)
+        worst = max(worst, np.max(p - z.eps))
+    return worst
+
+
+def test_instances_exercise_active_constraints():
+    """The conservativeness property is only informative where constraints bind: on the
+    instance generator, most plans end on a danger-row boundary, all within ε."""
+    rng = np.random.default_rng(7)
+    active = total = 0
+    for _ in range(30):
+        inst = random_instance(rng)
+        if inst is None:
+            continue
+        sc, z_hat, P = inst
+        planner = sd.Planner(sc)
+        step = planner.plan(sc.robots.start, z_hat, P)
+        margin = step.scp.evaluation.aux["rows"][3]
+        active += bool(margin.min() < 1e-6)
+        total += 1
+        assert _exact_risk_excess(sc, step.x_next) <= 1e-9
+    assert total >= 25
+    assert active >= 0.4 * total, (active, total)
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -173,8 +203,6 @@ def feasible_instances(draw):
 def test_conservative_exact_risk_below_eps_after_plan(inst):
     """From a feasible start, the planned x_{t+1} has EXACT risk ≤ ε for every robot and
     zone: the frozen-direction restriction is conservative, whatever the iterates do."""
-    if inst is None:
-        return
     sc, z_hat, P = inst
     step = sd.Planner(sc).plan(sc.robots.start, z_hat, P)
     assert step.status in ("optimal", "max_iterations", "radius_min")
@@ -185,6 +213,16 @@ def test_conservative_exact_risk_below_eps_after_plan(inst):
     for z in sc.comm_zones:
         p = risk.jamming_probability(x1, z.mean, z.cov, z.delta, sc.robots.comm_range)
         assert np.all(p <= z.eps + 1e-9)
+
+
+@pytest.mark.slow
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(feasible_instances())
+def test_conservative_exact_risk_many_examples(inst):
+    """The property above on 400 instances (make test-slow)."""
+    sc, z_hat, P = inst
+    step = sd.Planner(sc).plan(sc.robots.start, z_hat, P)
+    assert _exact_risk_excess(sc, step.x_next) <= 1e-9
 
 
 def test_robot_starting_inside_a_zone_leaves_it_elastically():

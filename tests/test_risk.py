@@ -129,7 +129,6 @@ def test_anisotropic_agrees_with_monte_carlo():
     assert np.all(np.abs(est - P) <= 4 * se), (est - P) / se
 
 
-@pytest.mark.slow
 def test_anisotropic_agrees_with_monte_carlo_1e7():
     m = np.array([a[0] for a in ANISO])
     S = np.array([cov(*a[1]) for a in ANISO])

@@ -225,7 +225,7 @@ def test_full_closed_loop_respects_exact_risk_and_tracks(name):
     assert not set(r.steps["status"]) & {"zero", "escape", "elastic"}
     t = r.targets
     err = np.hypot(t.x - t.x_hat, t.y - t.y_hat)
-    assert err.mean() < 0.35
+    assert err.mean() < 0.25  # measured 0.14-0.20; the 1e-3 guard gives 1.1 on comm-1
 
 
 # ----------------------------------------------------------------------- recovery
@@ -233,14 +233,24 @@ def test_full_closed_loop_respects_exact_risk_and_tracks(name):
 
 @pytest.mark.parametrize(("infeasible", "recovery"), [("elastic", "elastic"), ("escape", "escape")])
 def test_actuation_noise_triggers_recorded_recovery(infeasible, recovery):
-    r = simulate(MIXED, steps=10, seed=0, actuation_noise=0.1, infeasible=infeasible)
+    T = 30
+    r = simulate(MIXED, steps=T, seed=0, actuation_noise=0.1, infeasible=infeasible)
     status = r.steps.set_index("step")["status"]
-    assert r.fallbacks.get(recovery, 0) == (status == recovery).sum() >= 1
+    assert r.fallbacks.get(recovery, 0) == (status == recovery).sum() >= 2
     # Recovery acted exactly where the noise had pushed a robot across a deterministic
     # margin (no localisation noise: the planner saw the true positions of step k − 1).
     min_margin = r.risk.groupby("step")["margin"].min()
-    for k in range(1, 11):
+    for k in range(1, T + 1):
         assert (status[k] == recovery) == (min_margin[k - 1] < 0), k
+    # and it planned the robots out: an elastic step's nominal x_{t+1} is feasible again (the
+    # noise of 0.1 per step is within one step's reach); the escape moves at full speed.
+    steps = r.steps.set_index("step")
+    for k in status.index[status == recovery]:
+        if recovery == "elastic":
+            assert steps.loc[k, "violation"] == 0.0, k
+        else:
+            u = r.robots[r.robots.step == k][["ux", "uy"]].abs().to_numpy()
+            assert u.max() == pytest.approx(r.scenario.robots.u_max), k
 
 
 INSIDE = {

@@ -188,8 +188,6 @@ def test_both_surrogates_reach_the_same_interior_optimum(curvature):
 @given(feasible_instances())
 def test_conservative_exact_risk_below_eps_after_plan(inst):
     """The trace model does not touch the restriction: exact risk ≤ ε after the plan."""
-    if inst is None:
-        return
     sc, z_hat, P = inst
     step = sd.Planner(sc, surrogate="information").plan(sc.robots.start, z_hat, P)
     assert step.status in ("optimal", "max_iterations", "radius_min")
