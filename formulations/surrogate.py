@@ -54,7 +54,6 @@ __all__ = [
     "trace_gradient",
 ]
 
-_EYE = np.eye(2)
 #: Constant selectors: Y = Y00·E00 + Y01·E01 + Y11·E11 for the entries (00, 01, 11).
 _SELECTORS = (
     np.array([[1.0, 0.0], [0.0, 0.0]]),
@@ -107,35 +106,74 @@ def propagate(
     shape = (*X.shape[:-2], *np.shape(P_prior))  # (..., H, N, 2, 2)
     prior, Y, P = np.empty(shape), np.empty(shape), np.empty(shape)
     prior[..., 0, :, :, :] = P_prior
-    for h in range(X.shape[-3]):  # a loop over stages: each depends on the previous one
-        if h:
-            prior[..., h, :, :, :] = sensing.predict_covariance(P[..., h - 1, :, :, :], q)
-        Yh = sensing.information_matrices(X[..., h, :, :], z_hat, prior[..., h, :, :, :], sensor)
-        Y[..., h, :, :, :] = Yh
-        P[..., h, :, :, :] = _inv2(Yh)
+    # The information of every later stage in one call (it depends on x_h alone); the first
+    # stage's call also checks the step's prior.
+    Y[..., 0, :, :, :] = sensing.information_matrices(X[..., 0, :, :], z_hat, P_prior, sensor)
+    if X.shape[-3] > 1:
+        Y[..., 1:, :, :, :] = sensing.measurement_information(X[..., 1:, :, :], z_hat, sensor)
+    P[..., 0, :, :, :] = _inv2(Y[..., 0, :, :, :])
+    for h in range(1, X.shape[-3]):  # a loop over stages: each depends on the previous one
+        prior[..., h, :, :, :] = sensing.predict_covariance(P[..., h - 1, :, :, :], q)
+        Y[..., h, :, :, :] += _inv2(prior[..., h, :, :, :])
+        P[..., h, :, :, :] = _inv2(Y[..., h, :, :, :])
     return Horizon(X=X, prior=prior, Y=Y, P=P, trace=(P[..., 0, 0] + P[..., 1, 1]).sum(axis=-1))
 
 
 def trace_gradient(hz: Horizon, z_hat: np.ndarray, sensor: SensorModel, c: np.ndarray):
     """Gradient of F = Σ_h c_h·Tr(P_h) w.r.t. the stage positions, (..., H, M, 2).
 
-    Adjoint recursion of the module docstring; one batched call of
-    :func:`scp_dzone.sensing.information_gradient` for every stage and candidate. For one
-    stage (W = c·Y⁻²) it is :func:`path_gradient`'s closed form, which is cheaper.
+    Adjoint recursion of the module docstring in closed-form 2×2 entries (:func:`_adjoint`),
+    then one batched call of :func:`scp_dzone.sensing.weighted_information_gradient` for
+    every stage and candidate: ∂F/∂x_h = −Σ_j Tr(W_hj ∂I_hj/∂x_h), without forming ∂I/∂x.
+    For one stage (W = c·Y⁻²) it is :func:`path_gradient`'s closed form, which is cheaper.
     """
-    H = hz.H
-    if H == 1:
+    if hz.H == 1:
         return path_gradient(hz.X, z_hat, hz.prior[..., 0, :, :, :], 0.0, sensor, c)
-    dI = sensing.information_gradient(hz.X, z_hat, sensor)  # (..., H, M, N, 2, 2, 2)
+    return -sensing.weighted_information_gradient(hz.X, z_hat, _adjoint(hz, c), sensor)
+
+
+def _adjoint(hz: Horizon, c: np.ndarray) -> np.ndarray:
+    """Weights W_h of the adjoint recursion, (..., H, N, 2, 2).
+
+    W_h = P_h Λ_h P_h with Λ_h = c_h·I + S_h W_{h+1} S_h is, with T_h = P_h S_h,
+
+        W_H = c_H P_H²,   W_h = c_h P_h² + T_h W_{h+1} T_hᵀ,
+
+    so P² and T are formed for every stage at once and the stage loop is one congruence.
+    All on the 2×2 entries, stage-major and contiguous (each stage's slice is one block):
+    numpy's matmul on stacks of 2×2 matrices costs ~8× as much.
+    """
+    nd = hz.P.ndim  # (..., H, N, 2, 2)
+
+    def entries(A):  # (..., H', N, 2, 2) -> the entries 00, 01, 11, each (H', ..., N)
+        A = np.ascontiguousarray(A.transpose(nd - 4, *range(nd - 4), nd - 3, nd - 2, nd - 1))
+        return A[..., 0, 0], A[..., 0, 1], A[..., 1, 1]
+
+    p0, p1, p2 = entries(hz.P)
+    q = np.empty((3, *p0.shape))  # P², (3, H, ..., N)
+    np.add(p0 * p0, p1 * p1, out=q[0])
+    np.multiply(p1, p0 + p2, out=q[1])
+    np.add(p1 * p1, p2 * p2, out=q[2])
+    r0, r1, r2 = entries(hz.prior[..., 1:, :, :, :])  # P_h + Q, h < H − 1
+    inv_det = 1.0 / (r0 * r2 - r1 * r1)
+    s0, s1, s2 = r2 * inv_det, -r1 * inv_det, r0 * inv_det  # S_h = (P_h + Q)⁻¹
+    a0, a1, a2 = p0[:-1], p1[:-1], p2[:-1]
+    T = (a0 * s0 + a1 * s1, a0 * s1 + a1 * s2, a1 * s0 + a2 * s1, a1 * s1 + a2 * s2)
+    w = np.empty(q.shape)  # the entries of W, stage by stage from the last
+    for h in reversed(range(hz.H)):
+        np.multiply(c[h], q[:, h], out=w[:, h])
+        if h < hz.H - 1:
+            t00, t01, t10, t11 = (e[h] for e in T)
+            b0, b1, b2 = w[:, h + 1]
+            r00, r01 = t00 * b0 + t01 * b1, t00 * b1 + t01 * b2  # rows of T W
+            r10, r11 = t10 * b0 + t11 * b1, t10 * b1 + t11 * b2
+            w[0, h] += r00 * t00 + r01 * t01
+            w[1, h] += r00 * t10 + r01 * t11
+            w[2, h] += r10 * t10 + r11 * t11
     W = np.empty(hz.P.shape)
-    S = _inv2(hz.prior[..., 1:, :, :, :])  # S_h = (P_h + Q)⁻¹, h < H − 1
-    for h in reversed(range(H)):
-        Lam = c[h] * _EYE
-        if h < H - 1:
-            Lam = Lam + S[..., h, :, :, :] @ W[..., h + 1, :, :, :] @ S[..., h, :, :, :]
-        P = hz.P[..., h, :, :, :]
-        W[..., h, :, :, :] = P @ Lam @ P
-    return -np.einsum("...hjab,...hijabk->...hik", W, dI)
+    w = w.transpose(0, *range(2, nd - 2), 1, nd - 2)  # (3, H, ..., N) -> (3, ..., H, N)
+    W[..., 0, 0], W[..., 0, 1], W[..., 1, 0], W[..., 1, 1] = w[0], w[1], w[1], w[2]
+    return W
 
 
 def path_gradient(

@@ -1,4 +1,5 @@
-"""Range-bearing sensing, EKF and the tracking objective Tr(P_{t+1}) (DESIGN §1).
+"""Range-bearing sensing and the tracking objective Tr(P_{t+1}) (DESIGN §1); the filter that
+uses this model in the closed loop is :mod:`scp_dzone.ekf`.
 
 Robot i at ``x_i``, target j with estimate ``z_hat_j``; ``p = x_i - z_hat_j``, ``d = ‖p‖``.
 Each robot measures range ``d`` and bearing ``θ = atan2(Δy, Δx)``, ``Δ = z - x`` (world frame:
@@ -20,9 +21,10 @@ derivatives the distance is replaced by ``d = sqrt(‖p‖² + m²)``, ``m = MIN
 everywhere and nothing is NaN/inf, even at ``p = 0``. For ``‖p‖ ≫ m`` it changes the information
 by a relative ``≈ m²/‖p‖²`` (4e-4 at ‖p‖ = 0.05). Inside it, the range and bearing information
 ``R_d⁻¹ ‖p‖²/d²`` and ``R_θ⁻¹ ‖p‖²/d⁴`` vanish at ``p = 0``: a robot on the estimate adds nothing
-(Tr(P_{t+1}) is the prior trace there), the lone-robot trace increases with distance only for
-``‖p‖ ≳ (2m²/λ_d)^{1/3}`` (0.02 by default), and it rises back to the prior value within
-``‖p‖ ~ m² sqrt(λ(Y⁻)/a_θ)`` (~3e-7): smooth, but steep. :func:`range_bearing` is unguarded.
+(Tr(P_{t+1}) is the prior trace there), and the lone-robot trace increases with distance only
+for ``‖p‖ ≳ (2m²/λ_d)^{1/3}``. With this module's default m = 1e-3 that is 0.02 and the
+function is smooth but steep near the estimate; scenarios default to m = 0.3 (see
+``scp_dzone.scenario.SCENARIO_MIN_RANGE``), which keeps the closed loop's EKF consistent.
 
 Information of one pair, written without cancellation (q = J p)::
 
@@ -32,8 +34,14 @@ and since ``∂d/∂p = p/d``, ``f' = -f(λ_d + 2/d)``, ``g' = -g(λ_θ + 4/d)``
 
     ∂I/∂p_k = (f'/d) p_k ppᵀ + f (e_k pᵀ + p e_kᵀ) + (g'/d) p_k qqᵀ + g (J e_k qᵀ + q (J e_k)ᵀ).
 
-``∂Y_j/∂x_i = ∂I_ij/∂p``. The coefficients are written once, in ``_coefficients``; the
-objective gradient contracts this formula directly instead of forming the tensor.
+``∂Y_j/∂x_i = ∂I_ij/∂p``. The coefficients are written once, in ``_coefficients``. A trace
+against this derivative needs no (..., M, N, 2, 2, 2) tensor (:func:`information_gradient`):
+for a symmetric weight W, with v = W p and w = W q::
+
+    Tr(W ∂I/∂p_k) = c p_k + 2f v_k + 2g (Jᵀ w)_k,   c = (f'/d) pᵀ v + (g'/d) qᵀ w,
+
+evaluated in closed form by :func:`weighted_information_gradient` (W = Y⁻² gives the gradient
+of :func:`posterior_trace_and_grad`, other W the chain rule through a horizon of updates).
 
 Array arguments: ``x`` (M, 2) robot positions, or (..., M, 2), a batch of candidate teams, where
 the result shape starts with ``...``; ``z_hat`` (N, 2) target estimates; ``P_prior`` (N, 2, 2)
@@ -53,12 +61,8 @@ from .errors import SettingsError
 __all__ = [
     "MIN_RANGE",
     "SensorModel",
-    "ekf_predict",
-    "ekf_update",
-    "ekf_update_information",
     "information_gradient",
     "information_matrices",
-    "measure",
     "measurement_information",
     "measurement_jacobians",
     "noise_information",
@@ -66,8 +70,7 @@ __all__ = [
     "posterior_trace",
     "posterior_trace_and_grad",
     "predict_covariance",
-    "range_bearing",
-    "wrap_angle",
+    "weighted_information_gradient",
 ]
 
 #: Minimum range m of the guard ``d = sqrt(‖p‖² + m²)`` (length units of the scenario).
@@ -139,10 +142,37 @@ def _sym(a00, a01, a11) -> np.ndarray:
     return out
 
 
+def _moved(a: np.ndarray, source: int, destination: int) -> np.ndarray:
+    """``np.moveaxis`` for one axis, without its argument checks (µs on small arrays)."""
+    order = list(range(a.ndim))
+    order.insert(destination % a.ndim, order.pop(source % a.ndim))
+    return a.transpose(order)
+
+
 def _offsets(x: np.ndarray, z_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Components ``(p_x, p_y)`` of ``p = x_i - z_hat_j``, each of shape (..., M, N)."""
-    p = _points("x", x)[..., :, None, :] - _points("z_hat", z_hat)
-    return p[..., 0], p[..., 1]
+    x, z_hat = _points("x", x), _points("z_hat", z_hat)
+    # Per component: contiguous results, and no inner loop of length 2 (3× faster).
+    return x[..., :, None, 0] - z_hat[:, 0], x[..., :, None, 1] - z_hat[:, 1]
+
+
+def _pair_offsets(x: np.ndarray, z_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(p_x, p_y)`` pair-major: shape (M, N, ...), the batch axes of ``x`` last, C order.
+
+    Sums over robots and targets then run over outer axes, with the batch as the long inner
+    loop (the (..., M, N) layout sums over short inner loops: ~10× slower on large batches),
+    and per-target weights (N, ...) broadcast over robots without a short inner loop. The
+    entries are those of :func:`_offsets`, so the sums over robots agree exactly.
+    """
+    x, z_hat = _points("x", x), _points("z_hat", z_hat)
+    if x.ndim == 2:  # one team: (M, N) either way
+        return _offsets(x, z_hat)
+    xm = _moved(x, -2, 0)[:, None]  # (M, 1, ..., 2)
+    zt = z_hat.reshape(z_hat.shape[0], *(1,) * (x.ndim - 2), 2)  # (N, 1 …, 2)
+    return (
+        np.subtract(xm[..., 0], zt[..., 0], order="C"),
+        np.subtract(xm[..., 1], zt[..., 1], order="C"),
+    )
 
 
 def noise_information(d: np.ndarray, sensor: SensorModel) -> tuple[np.ndarray, np.ndarray]:
@@ -151,34 +181,67 @@ def noise_information(d: np.ndarray, sensor: SensorModel) -> tuple[np.ndarray, n
     ``d`` (M, N) is normally the guarded distance returned by :func:`measurement_jacobians`.
     """
     d = np.asarray(d, dtype=float)
-    return (
-        sensor.range_peak * np.exp(-sensor.range_decay * d),
-        sensor.bearing_peak * np.exp(-sensor.bearing_decay * d),
-    )
+    decay = np.empty(d.shape)  # in place below (see the note after this function)
+    np.exp(np.multiply(d, -sensor.range_decay, out=decay), out=decay)
+    r_d = sensor.range_peak * decay
+    if sensor.bearing_decay != sensor.range_decay:  # else one exp serves both (the default)
+        np.exp(np.multiply(d, -sensor.bearing_decay, out=decay), out=decay)
+    decay *= sensor.bearing_peak
+    return r_d, decay
+
+
+# The helpers below work in place where they can. On a finite-difference batch (~10⁴-10⁵
+# pairs) a temporary is a large block that the allocator hands back to the OS when freed, so
+# every live temporary is fresh memory on the next call and its page faults cost several times
+# the arithmetic (measured: 16 live temporaries of 174 kB, 0.74 ms against 0.12 ms).
 
 
 def _coefficients(px, py, sensor: SensorModel, derivative: bool):
     """``f, g`` of ``I = f ppᵀ + g qqᵀ`` and, if asked, ``φ = f'/d``, ``γ = g'/d``."""
-    d = np.sqrt(px * px + py * py + sensor.min_range**2)
-    r_d, r_theta = noise_information(d, sensor)
-    inv_d = 1.0 / d
+    d = px * px
+    d += py * py
+    d += sensor.min_range**2
+    np.sqrt(d, out=d)
+    f, g = noise_information(d, sensor)  # R_d⁻¹, R_θ⁻¹, scaled in place below
+    inv_d = np.divide(1.0, d, out=d)
     inv_d2 = inv_d * inv_d
-    f = r_d * inv_d2
-    g = r_theta * inv_d2 * inv_d2
+    f *= inv_d2  # R_d⁻¹/d²
+    g *= inv_d2
+    g *= inv_d2  # R_θ⁻¹/d⁴
     if not derivative:
         return f, g
-    # -λ from the exp weight, -2/d (-4/d) from 1/d² (1/d⁴), the last 1/d from ∂d/∂p = p/d.
-    phi = -f * (sensor.range_decay + 2.0 * inv_d) * inv_d
-    gamma = -g * (sensor.bearing_decay + 4.0 * inv_d) * inv_d
+    # -λ from the exp weight, -2/d (-4/d) from 1/d² (1/d⁴), the last 1/d from ∂d/∂p = p/d:
+    # φ = -f (λ_d + 2/d)/d, γ = -g (λ_θ + 4/d)/d.
+    phi = np.multiply(inv_d, 2.0)
+    gamma = np.multiply(inv_d, 4.0, out=inv_d2)
+    for c, coef, decay in ((phi, f, sensor.range_decay), (gamma, g, sensor.bearing_decay)):
+        c += decay
+        c *= coef
+        c *= inv_d
+        np.negative(c, out=c)
     return f, g, phi, gamma
 
 
-def _summed_information(px, py, f, g):
-    """Entries ``(I00, I01, I11)`` of ``Σ_i (f ppᵀ + g qqᵀ)``, each (..., N)."""
-    fx, fy, gx, gy = f * px, f * py, g * px, g * py
-    I00, I01, I11 = fx * px + gy * py, (fx - gx) * py, fy * py + gx * px
+def _summed_information(px, py, f, g, axis=-2):
+    """Entries ``(I00, I01, I11)`` of ``Σ_i (f ppᵀ + g qqᵀ)``, summed over the robot ``axis``.
+
+    ``I00 = f p_x² + g p_y²``, ``I01 = (f - g) p_x p_y``, ``I11 = f p_y² + g p_x²`` per pair.
+    """
     # ndarray methods, not np.sum/np.any: the wrappers cost µs on tiny arrays (SCP inner loop).
-    return I00.sum(axis=-2), I01.sum(axis=-2), I11.sum(axis=-2)
+    a, b = f * px, g * py
+    a *= px
+    b *= py
+    a += b
+    I00 = a.sum(axis=axis)
+    gx = np.multiply(g, px, out=b)
+    np.subtract(f * px, gx, out=a)
+    a *= py
+    I01 = a.sum(axis=axis)
+    gx *= px
+    np.multiply(f, py, out=a)
+    a *= py
+    a += gx
+    return I00, I01, a.sum(axis=axis)
 
 
 def measurement_jacobians(
@@ -210,8 +273,10 @@ def measurement_jacobians(
 
 def measurement_information(x: np.ndarray, z_hat: np.ndarray, sensor: SensorModel) -> np.ndarray:
     """Team information ``Σ_i H_ijᵀ R_ij⁻¹ H_ij`` (eq. cov_inv_update): (..., N, 2, 2)."""
-    px, py = _offsets(x, z_hat)
-    return _sym(*_summed_information(px, py, *_coefficients(px, py, sensor, False)))
+    x = _points("x", x)
+    px, py = _pair_offsets(x, z_hat)
+    info = _summed_information(px, py, *_coefficients(px, py, sensor, False), axis=0)  # (N, ...)
+    return _sym(*(_moved(e, 0, -1) for e in info) if x.ndim > 2 else info)
 
 
 def predict_covariance(P: np.ndarray, Q, A: np.ndarray | None = None) -> np.ndarray:
@@ -296,23 +361,114 @@ def posterior_trace_and_grad(
     grad : ndarray, shape (..., M, 2)
     """
     px, py, coeffs, Y00, Y01, Y11 = _information_entries(x, z_hat, P_prior, sensor, True)
-    f, g, phi, gamma = coeffs
     inv_det = 1.0 / (Y00 * Y11 - Y01 * Y01)
     value = ((Y00 + Y11) * inv_det).sum(axis=-1)
-    # W = Y⁻¹Y⁻¹ = adj(Y)²/det², broadcast over robots.
+    # W = Y⁻¹Y⁻¹ = adj(Y)²/det².
     inv_det2 = inv_det * inv_det
-    W00 = ((Y11 * Y11 + Y01 * Y01) * inv_det2)[..., None, :]
-    W01 = (-Y01 * (Y00 + Y11) * inv_det2)[..., None, :]
-    W11 = ((Y00 * Y00 + Y01 * Y01) * inv_det2)[..., None, :]
-    Wp_x, Wp_y = W00 * px + W01 * py, W01 * px + W11 * py
-    Wq_x, Wq_y = W00 * py - W01 * px, W01 * py - W11 * px  # q = J p = (p_y, -p_x)
-    c = phi * (px * Wp_x + py * Wp_y) + gamma * (py * Wq_x - px * Wq_y)
-    # Tr(W ∂I/∂p_k) = c p_k + 2f (Wp)_k + 2g (Jᵀ W q)_k, with Jᵀ v = (-v_y, v_x).
-    f2, g2 = 2.0 * f, 2.0 * g
-    grad = np.empty((*px.shape[:-1], 2))
-    grad[..., 0] = -(c * px + f2 * Wp_x - g2 * Wq_y).sum(axis=-1)
-    grad[..., 1] = -(c * py + f2 * Wp_y + g2 * Wq_x).sum(axis=-1)
-    return (float(value) if value.ndim == 0 else value), grad
+    W00 = (Y11 * Y11 + Y01 * Y01) * inv_det2
+    W01 = -Y01 * (Y00 + Y11) * inv_det2
+    W11 = (Y00 * Y00 + Y01 * Y01) * inv_det2
+    W00, W01, W11 = W00[..., None, :], W01[..., None, :], W11[..., None, :]  # over robots
+    grad_x, grad_y = _weighted_contraction(px, py, coeffs, W00, W01, W11, -1)
+    grad = np.empty((*grad_x.shape, 2))
+    grad[..., 0], grad[..., 1] = grad_x, grad_y
+    return (float(value) if value.ndim == 0 else value), np.negative(grad, out=grad)
+
+
+def _weighted_contraction(px, py, coeffs, W00, W01, W11, axis):
+    """``Σ_j Tr(W_j ∂I_ij/∂p_k)`` for k = x, y: the closed form of the module docstring,
+    summed over the target ``axis`` of the pair arrays; the entries of symmetric ``W_j``
+    broadcast against them. Overwrites ``coeffs``."""
+    f, g, phi, gamma = coeffs
+    # v = W p, w = W q with q = J p = (p_y, -p_x):
+    # v = (W00 p_x + W01 p_y, W01 p_x + W11 p_y), w = (W00 p_y - W01 p_x, W01 p_y - W11 p_x).
+    a, b = W01 * py, W01 * px
+    v_x = W00 * px
+    v_x += a
+    w_y = W11 * px
+    np.subtract(a, w_y, out=w_y)
+    v_y = np.multiply(W11, py, out=a)
+    v_y += b
+    w_x = W00 * py
+    w_x -= b
+    # c = φ pᵀv + γ qᵀw, qᵀw = p_y w_x - p_x w_y.
+    c = np.multiply(px, v_x, out=b)
+    t = py * v_y
+    c += t
+    c *= phi
+    np.multiply(py, w_x, out=t)
+    t -= np.multiply(px, w_y, out=phi)
+    t *= gamma
+    c += t
+    # Tr(W ∂I/∂p_k) = c p_k + 2f v_k + 2g (Jᵀ w)_k, with Jᵀ w = (-w_y, w_x).
+    f *= 2.0
+    g *= 2.0
+    np.multiply(c, px, out=t)
+    t += np.multiply(f, v_x, out=v_x)
+    t -= np.multiply(g, w_y, out=w_y)
+    grad_x = t.sum(axis=axis)
+    np.multiply(c, py, out=t)
+    t += np.multiply(f, v_y, out=v_y)
+    t += np.multiply(g, w_x, out=w_x)
+    return grad_x, t.sum(axis=axis)
+
+
+def weighted_information_gradient(
+    x: np.ndarray, z_hat: np.ndarray, W: np.ndarray, sensor: SensorModel
+) -> np.ndarray:
+    """Gradient ``Σ_j Tr(W_j ∂I_ij/∂x_i)`` of ``Σ_j Tr(W_j I_j(x))`` at fixed weights ``W``.
+
+    ``I_j(x) = Σ_i H_ijᵀ R_ij⁻¹ H_ij`` (the prior term does not depend on ``x``). This is the
+    contraction ``np.einsum("...jab,...ijabk->...ik", W, information_gradient(x, z_hat,
+    sensor))`` in closed form (module docstring), without the (..., M, N, 2, 2, 2) tensor:
+    chain rules through ``Y(x)`` reduce to it, e.g. ``W = Y⁻²`` gives minus the gradient of
+    :func:`posterior_trace_and_grad`. Same guard and exp weights.
+
+    Parameters
+    ----------
+    x : ndarray, shape (M, 2) or (..., M, 2)
+        Robot positions; leading axes are a batch.
+    z_hat : ndarray, shape (N, 2)
+        Target estimates (the linearisation point).
+    W : ndarray, shape (..., N, 2, 2)
+        Weight of each target. Only its symmetric part enters (``∂I/∂x`` is symmetric), so
+        ``W_j`` and ``W_jᵀ`` give the same result. Leading axes broadcast against those of
+        ``x``.
+    sensor : SensorModel
+
+    Returns
+    -------
+    grad : ndarray, shape (..., M, 2)
+        ``...`` the broadcast of the leading axes of ``x`` and ``W``.
+
+    Raises
+    ------
+    SettingsError
+        If ``W`` is not (..., N, 2, 2) for the N targets of ``z_hat``.
+    """
+    x, W = _points("x", x), np.asarray(W, dtype=float)
+    N = _points("z_hat", z_hat).shape[0]
+    if W.ndim < 3 or W.shape[-3:] != (N, 2, 2):
+        raise SettingsError("W", W.shape, f"must have shape (..., {N}, 2, 2)")
+    lead = x.shape[:-2]
+    if W.shape[:-3] != lead:
+        lead = np.broadcast_shapes(lead, W.shape[:-3])
+    if x.shape[:-2] != lead:  # pairs of the full batch: the contraction works in their shape
+        x = np.broadcast_to(x, (*lead, *x.shape[-2:]))
+    px, py = _pair_offsets(x, z_hat)  # (M, N, ...)
+
+    def entry(e):  # (..., N) -> (N, [1 …], ...), contiguous, right-aligned to the pairs
+        e = np.ascontiguousarray(_moved(e, -1, 0))
+        return e.reshape(N, *(1,) * (len(lead) - e.ndim + 1), *e.shape[1:])
+
+    W00, W11 = entry(W[..., 0, 0]), entry(W[..., 1, 1])
+    W01 = entry(0.5 * (W[..., 0, 1] + W[..., 1, 0]))  # the symmetric part: exact if W = Wᵀ
+    sums = _weighted_contraction(px, py, _coefficients(px, py, sensor, True), W00, W01, W11, 1)
+    M = x.shape[-2]
+    grad = np.empty((*lead, M, 2))
+    for k, total in enumerate(sums):  # (M, ...) -> (..., M)
+        grad[..., k] = _moved(total, 0, -1)
+    return grad
 
 
 def information_gradient(x: np.ndarray, z_hat: np.ndarray, sensor: SensorModel) -> np.ndarray:
@@ -339,110 +495,3 @@ def information_gradient(x: np.ndarray, z_hat: np.ndarray, sensor: SensorModel) 
         + gamma * pk * qa * qb
         + g * (_J[:, None, :] * qb + qa * _J[None, :, :])
     )
-
-
-# ----------------------------------------------------------------------------- EKF
-
-
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Wrap angles to (-π, π]."""
-    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
-
-
-def range_bearing(x: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """Unguarded ``[d_ij, θ_ij]`` (M, N, 2), ``θ = atan2(Δy, Δx)``, ``Δ = z_j - x_i``."""
-    delta = _points("z", z)[None, :, :] - _points("x", x)[:, None, :]
-    dx, dy = delta[..., 0], delta[..., 1]
-    return np.stack([np.hypot(dx, dy), np.arctan2(dy, dx)], axis=-1)
-
-
-def ekf_predict(
-    z_hat: np.ndarray, P: np.ndarray, Q, A: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """EKF prediction ``z⁻ = A z_hat``, ``P⁻ = A P Aᵀ + Q`` (random walk when A = I).
-
-    Returns ``(z_hat, P)``, shapes (N, 2), (N, 2, 2); ``Q`` and ``A`` as :func:`predict_covariance`.
-    """
-    z_hat = _points("z_hat", z_hat)
-    if A is not None:
-        z_hat = np.einsum("...ab,...b->...a", np.asarray(A, dtype=float), z_hat)
-    return z_hat.copy(), predict_covariance(P, Q, A)
-
-
-def measure(
-    x: np.ndarray, z_true: np.ndarray, sensor: SensorModel, rng: np.random.Generator
-) -> np.ndarray:
-    """Simulated range-bearing measurements of every target by every robot, shape (M, N, 2).
-
-    Zero-mean Gaussian noise of variance ``1/(peak·exp(-decay·d))`` at the guarded true
-    distance; the bearing is wrapped to (-π, π]. No field-of-view limit.
-    """
-    y = range_bearing(x, z_true)
-    r_d, r_theta = noise_information(np.sqrt(y[..., 0] ** 2 + sensor.min_range**2), sensor)
-    y += np.stack([r_d, r_theta], axis=-1) ** -0.5 * rng.standard_normal(y.shape)
-    y[..., 1] = wrap_angle(y[..., 1])
-    return y
-
-
-def _linearise(z_hat, x, y, sensor):
-    """Jacobians and information at the predicted estimate, and the wrapped innovation."""
-    h_d, h_theta, d = measurement_jacobians(x, z_hat, sensor.min_range)
-    r_d, r_theta = noise_information(d, sensor)
-    nu = np.asarray(y, dtype=float) - range_bearing(x, z_hat)
-    nu[..., 1] = wrap_angle(nu[..., 1])
-    return h_d, h_theta, r_d, r_theta, nu
-
-
-def ekf_update(
-    z_hat: np.ndarray, P_prior: np.ndarray, x: np.ndarray, y: np.ndarray, sensor: SensorModel
-) -> tuple[np.ndarray, np.ndarray]:
-    """EKF update in Kalman-gain form, the 2M measurements of each target stacked.
-
-    ``H_j = [H_1j; …; H_Mj]`` (2M, 2) at the predicted estimate, ``R_j`` diagonal,
-    ``K = P⁻ Hᵀ (H P⁻ Hᵀ + R)⁻¹``, ``z⁺ = z⁻ + K ν`` with the bearing innovation wrapped to
-    (-π, π], and the Joseph form ``P⁺ = (I - KH) P⁻ (I - KH)ᵀ + K R Kᵀ`` (symmetric; equal to
-    ``(I - KH) P⁻`` and to the information form, :func:`ekf_update_information`).
-
-    Parameters
-    ----------
-    z_hat, P_prior : ndarray, shapes (N, 2), (N, 2, 2)
-        Predicted estimate and covariance.
-    x : ndarray, shape (M, 2)
-    y : ndarray, shape (M, N, 2)
-        Range and bearing measurements, as from :func:`measure`.
-    sensor : SensorModel
-
-    Returns
-    -------
-    z_hat, P : ndarray, shapes (N, 2), (N, 2, 2)
-    """
-    z_hat = _points("z_hat", z_hat)
-    P = np.asarray(P_prior, dtype=float)
-    h_d, h_theta, r_d, r_theta, nu = _linearise(z_hat, x, y, sensor)
-    M, N = r_d.shape
-    # (M, N, 2 rows, 2) -> (N, 2M, 2), rows ordered range_1, bearing_1, range_2, …
-    H = np.stack([h_d, h_theta], axis=2).transpose(1, 0, 2, 3).reshape(N, 2 * M, 2)
-    R = (1.0 / np.stack([r_d, r_theta], axis=-1)).transpose(1, 0, 2).reshape(N, 2 * M)
-    nu = nu.transpose(1, 0, 2).reshape(N, 2 * M)
-    HP = H @ P
-    S = HP @ np.swapaxes(H, -1, -2) + R[:, :, None] * np.eye(2 * M)
-    K = np.swapaxes(np.linalg.solve(S, HP), -1, -2)  # S, P symmetric: (S⁻¹HP)ᵀ = PHᵀS⁻¹
-    IKH = _EYE - K @ H
-    P_new = IKH @ P @ np.swapaxes(IKH, -1, -2) + (K * R[:, None, :]) @ np.swapaxes(K, -1, -2)
-    return z_hat + (K @ nu[..., None])[..., 0], 0.5 * (P_new + np.swapaxes(P_new, -1, -2))
-
-
-def ekf_update_information(
-    z_hat: np.ndarray, P_prior: np.ndarray, x: np.ndarray, y: np.ndarray, sensor: SensorModel
-) -> tuple[np.ndarray, np.ndarray]:
-    """EKF update in information form (eq. cov_inv_update); arguments as :func:`ekf_update`.
-
-    ``P⁺ = ((P⁻)⁻¹ + Σ_i H_ijᵀ R_ij⁻¹ H_ij)⁻¹``, ``z⁺ = z⁻ + P⁺ Σ_i H_ijᵀ R_ij⁻¹ ν_ij``; only
-    2×2 inverses, so cheaper than the gain form when M is large.
-    """
-    z_hat = _points("z_hat", z_hat)
-    h_d, h_theta, r_d, r_theta, nu = _linearise(z_hat, x, y, sensor)
-    P_new = posterior_covariance(x, z_hat, P_prior, sensor)
-    # Hᵀ R⁻¹ ν per target, summed over robots: (N, 2)
-    info = (r_d * nu[..., 0])[..., None] * h_d + (r_theta * nu[..., 1])[..., None] * h_theta
-    return z_hat + (P_new @ info.sum(axis=0)[..., None])[..., 0], P_new

@@ -37,7 +37,7 @@ import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
-from . import risk, sensing
+from . import ekf, risk
 from .errors import SettingsError
 from .planner import Planner, PlanStep, next_positions
 from .scenario import Scenario, load_scenario, parse_scenario
@@ -223,9 +223,9 @@ def simulate(
             if sigma_act > 0:
                 x = x + rng_act.normal(0.0, sigma_act, x.shape)
             z = sc.target_positions(k + 1)
-            z_hat, P_prior = sensing.ekf_predict(z_hat, P, sc.estimator.process_noise)
-            y = sensing.measure(x, z, sc.sensor, rng_meas)
-            z_hat, P = sensing.ekf_update(z_hat, P_prior, x, y, sc.sensor)
+            z_hat, P_prior = ekf.ekf_predict(z_hat, P, sc.estimator.process_noise)
+            y = ekf.measure(x, z, sc.sensor, rng_meas)
+            z_hat, P = ekf.ekf_update(z_hat, P_prior, x, y, sc.sensor)
             rec.add(k + 1, x, u, z, z_hat, P, step)
             bar.update()
             bar.set_postfix_str(step.status, refresh=False)

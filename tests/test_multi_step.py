@@ -105,6 +105,35 @@ def test_horizon_gradient_matches_finite_differences(c):
     np.testing.assert_allclose(batch[0], grad, rtol=1e-12)
 
 
+def _dense_trace_gradient(hz, z_hat, c):
+    """The adjoint with matmul and the dense ∂I/∂x tensor: the reference for the closed form."""
+    S = np.linalg.inv(hz.prior[..., 1:, :, :, :])
+    W = np.empty(hz.P.shape)
+    for h in reversed(range(hz.H)):
+        Lam = c[h] * np.eye(2)
+        if h < hz.H - 1:
+            Lam = Lam + S[..., h, :, :, :] @ W[..., h + 1, :, :, :] @ S[..., h, :, :, :]
+        W[..., h, :, :, :] = hz.P[..., h, :, :, :] @ Lam @ hz.P[..., h, :, :, :]
+    dI = sensing.information_gradient(hz.X, z_hat, SENSOR)  # (..., H, M, N, 2, 2, 2)
+    return -np.einsum("...hjab,...hijabk->...hik", W, dI)
+
+
+@pytest.mark.parametrize("c", [[1.0, 1.0, 1.0, 1.0], [0.0, 0.0, 0.0, 1.0], [1.0, 0.9, 0.81, 0.73]])
+def test_horizon_gradient_equals_the_dense_tensor_route(c):
+    rng = np.random.default_rng(5)
+    X, z_hat, P_prior = _random_case(rng, 4, 3, 2)
+    batch = X + 0.3 * rng.normal(size=(2, 3, *X.shape))  # candidates, batched like the Hessian
+    hz = propagate(batch, z_hat, P_prior, Q, SENSOR)
+    c = np.array(c)
+    grad = trace_gradient(hz, z_hat, SENSOR, c)
+    assert grad.shape == batch.shape
+    dense = _dense_trace_gradient(hz, z_hat, c)
+    np.testing.assert_allclose(grad, dense, rtol=1e-10, atol=1e-13 * np.abs(dense).max())
+    np.testing.assert_allclose(
+        path_gradient(batch, z_hat, P_prior, Q, SENSOR, c), grad, rtol=1e-15, atol=0
+    )
+
+
 def test_one_stage_is_the_papers_trace_and_the_adjoint_agrees():
     rng = np.random.default_rng(2)
     X, z_hat, P_prior = _random_case(rng, 2, 3, 2)

@@ -7,24 +7,27 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from scp_dzone.ekf import (
+    ekf_predict,
+    ekf_update,
+    ekf_update_information,
+    measure,
+    range_bearing,
+    wrap_angle,
+)
 from scp_dzone.errors import SettingsError
 from scp_dzone.sensing import (
     MIN_RANGE,
     SensorModel,
-    ekf_predict,
-    ekf_update,
-    ekf_update_information,
     information_gradient,
     information_matrices,
-    measure,
     measurement_information,
     measurement_jacobians,
     noise_information,
     posterior_trace,
     posterior_trace_and_grad,
     predict_covariance,
-    range_bearing,
-    wrap_angle,
+    weighted_information_gradient,
 )
 
 SENSOR = SensorModel()
@@ -96,6 +99,81 @@ def test_information_gradient_matches_finite_differences(M, N, regime, seed):
     np.testing.assert_allclose(
         -np.einsum("nab,mnbak->mk", Y_inv @ Y_inv, dY), grad, rtol=1e-10, atol=1e-14
     )
+
+
+def random_symmetric(rng, shape):
+    A = rng.normal(size=(*shape, 2, 2))
+    return A + np.swapaxes(A, -1, -2)
+
+
+@pytest.mark.parametrize(("M", "N", "regime", "seed"), CASES[::2])
+def test_weighted_information_gradient_matches_finite_differences_and_the_tensor(
+    M, N, regime, seed
+):
+    rng = np.random.default_rng(50 + M + 10 * N + seed)
+    x, z_hat, _ = configuration(rng, M, N, regime)
+    W = random_symmetric(rng, (N,))  # indefinite in general: any fixed weight
+    grad = weighted_information_gradient(x, z_hat, W, SENSOR)
+    assert grad.shape == (M, 2)
+    # The gradient of Σ_j Tr(W_j I_j(x)) at fixed W ...
+    h = 1e-6 if regime == "near" else 1e-5
+    fd = central_difference(
+        lambda xx: np.einsum("nab,nab->", W, measurement_information(xx, z_hat, SENSOR)), x, h
+    )
+    assert relative_error(grad, fd) < 1e-6
+    # ... is the existing route: the contraction of the dense (M, N, 2, 2, 2) tensor.
+    dY = information_gradient(x, z_hat, SENSOR)
+    dense = np.einsum("nab,mnabk->mk", W, dY)
+    np.testing.assert_allclose(grad, dense, rtol=1e-11, atol=1e-13 * np.abs(dense).max())
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_weighted_information_gradient_with_the_trace_weight_is_the_trace_gradient(seed):
+    rng = np.random.default_rng(seed)
+    x, z_hat, P_prior = configuration(rng, 3, 4, "mixed")
+    batch = x + rng.normal(size=(5, 3, 2))
+    Y_inv = np.linalg.inv(information_matrices(batch, z_hat, P_prior, SENSOR))  # (5, N, 2, 2)
+    _, grad = posterior_trace_and_grad(batch, z_hat, P_prior, SENSOR)
+    np.testing.assert_allclose(
+        -weighted_information_gradient(batch, z_hat, Y_inv @ Y_inv, SENSOR), grad, rtol=1e-12
+    )
+
+
+def test_weighted_information_gradient_broadcasts_and_takes_the_symmetric_part():
+    rng = np.random.default_rng(8)
+    M, N = 3, 2
+    x, z_hat, _ = configuration(rng, M, N, "mixed")
+    X = x + rng.normal(size=(4, 5, M, 2))
+    W = random_symmetric(rng, (5, N))  # one weight per index of the last batch axis
+    got = weighted_information_gradient(X, z_hat, W, SENSOR)
+    assert got.shape == (4, 5, M, 2)
+    for a, b in np.ndindex(4, 5):
+        one = weighted_information_gradient(X[a, b], z_hat, W[b], SENSOR)
+        np.testing.assert_allclose(got[a, b], one, rtol=1e-13, atol=1e-15)
+    # Leading axes of x and W broadcast either way round, and a shared W needs none.
+    shared_x = [weighted_information_gradient(X[0, 0], z_hat, W[b], SENSOR) for b in range(5)]
+    np.testing.assert_allclose(
+        weighted_information_gradient(X[0, 0], z_hat, W, SENSOR), shared_x, rtol=1e-13, atol=1e-15
+    )
+    np.testing.assert_allclose(
+        weighted_information_gradient(X, z_hat, W[0], SENSOR),
+        weighted_information_gradient(X, z_hat, np.broadcast_to(W[0], (4, 5, N, 2, 2)), SENSOR),
+        rtol=1e-13,
+        atol=1e-15,
+    )
+    # Only the symmetric part of W enters: ∂I/∂x is symmetric.
+    K = rng.normal(size=(N, 2, 2))
+    skew = K - np.swapaxes(K, -1, -2)
+    np.testing.assert_allclose(
+        weighted_information_gradient(x, z_hat, W[0] + skew, SENSOR),
+        weighted_information_gradient(x, z_hat, W[0], SENSOR),
+        rtol=1e-13,
+        atol=1e-15,
+    )
+    with pytest.raises(SettingsError, match="W"):
+        weighted_information_gradient(x, z_hat, np.zeros((N + 1, 2, 2)), SENSOR)
+    with pytest.raises(SettingsError, match="W"):
+        weighted_information_gradient(x, z_hat, np.zeros((2, 2)), SENSOR)
 
 
 def test_measurement_information_is_stacked_HtRinvH():
@@ -196,6 +274,7 @@ def test_finite_on_top_of_a_target(d, h):
     value, grad = posterior_trace_and_grad(x, z_hat, P_prior, SENSOR)
     dY = information_gradient(x, z_hat, SENSOR)
     assert np.isfinite(value) and np.all(np.isfinite(grad)) and np.all(np.isfinite(dY))
+    assert np.all(np.isfinite(weighted_information_gradient(x, z_hat, P_prior, SENSOR)))
     fd = central_difference(lambda xx: posterior_trace(xx, z_hat, P_prior, SENSOR), x, h)
     np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-6 * np.abs(grad).max())
     if d == 0.0:  # every term of ∂I/∂p carries a factor p
