@@ -315,3 +315,19 @@ def test_bad_settings_and_names_are_one_line_errors():
         sd.Planner(sc, formulation="nope")
     with pytest.raises(sd.SettingsError, match=r"x = .*shape \(3, 2\)"):
         sd.Planner(sc).plan(np.zeros((2, 2)), np.zeros((3, 2)), identity_covariances(3))
+
+
+@pytest.mark.parametrize("name", ["paper-mixed", "paper-sensing-1"])
+def test_fast_resolve_gives_the_same_plan_as_problem_solve(name):
+    """scp_dzone.fastsolve re-solves from cvxpy's compiled map: same plan as Problem.solve."""
+    sc = sd.load_scenario(name)
+    args = (sc.robots.start, sc.target_positions(0), identity_covariances(sc.N))
+    fast = sd.Planner(sc)
+    slow = sd.Planner(sc, fast_resolve=False)
+    a, b = fast.plan(*args), slow.plan(*args)
+    assert fast.model.data["resolver"] is not None  # the fast path was really taken
+    assert "resolver" not in slow.model.data
+    # equal up to Clarabel's own tolerances (the cvxpy path updates a cached solver)
+    np.testing.assert_allclose(a.u, b.u, atol=1e-6)
+    assert a.iterations == b.iterations
+    np.testing.assert_allclose(a.history.model_value, b.history.model_value, rtol=1e-6)
