@@ -11,6 +11,7 @@ import scipy.optimize
 from hypothesis import HealthCheck, given, settings
 
 import scp_dzone as sd
+from benchmarks import bench_planner
 from formulations.surrogate import (
     control_map,
     information_jacobian,
@@ -26,11 +27,6 @@ from .test_planner import feasible_instances
 
 SENSOR = sensing.SensorModel(min_range=0.3)
 Q = 0.05
-ZONES = [
-    {"mean": [-1.0, 0.5], "cov": [[0.05, 0.01], [0.01, 0.04]], "radius": 0.8, "eps": 0.2},
-    {"mean": [1.2, -0.8], "cov": [[0.03, 0.0], [0.0, 0.06]], "radius": 0.6, "eps": 0.1},
-]
-COMM = [{"mean": [0.3, 1.5], "cov": [[0.01, 0.0], [0.0, 0.01]], "delta": 0.6, "eps": 0.3}]
 
 
 def _random_case(rng, H, M, N):
@@ -40,31 +36,12 @@ def _random_case(rng, H, M, N):
     return X, z_hat, A @ np.swapaxes(A, -1, -2) + 0.3 * np.eye(2)
 
 
+# The benchmark's field and states (two sensing zones, one comm zone), shared with it.
 def _bench_like(M=3, N=3, seed=0):
-    """The benchmark's field: M robots, N targets, two sensing zones and one comm zone."""
-    rng = np.random.default_rng(seed)
-    return make_scenario(
-        robots={"start": rng.uniform(-3, 3, (M, 2)).tolist(), "comm_range": 1.2},
-        targets=[
-            {"start": rng.uniform(-2.5, 2.5, 2).tolist(), "motion": "constant-velocity",
-             "velocity": [0.0, 0.0]}
-            for _ in range(N)
-        ],
-        sensing_zones=ZONES,
-        comm_zones=COMM,
-    )  # fmt: skip
+    return bench_planner.make_scenario(M, N, seed)
 
 
-def _feasible_states(sc, count, seed=1):
-    rng = np.random.default_rng(seed)
-    out = []
-    while len(out) < count:
-        x = rng.uniform(-3, 3, (sc.M, 2))
-        if sd.planner.escape_control(sc, x)[1].any():
-            continue
-        z = np.stack([t.start for t in sc.targets]) + rng.normal(0, 0.3, (sc.N, 2))
-        out.append((x, z, identity_covariances(sc.N, rng.uniform(0.3, 1.5))))
-    return out
+_feasible_states = bench_planner.feasible_states
 
 
 # -- the information recursion --------------------------------------------------------
