@@ -118,25 +118,16 @@ ANISO = [  # (mean, (λ1, λ2, angle), radius)
 ]
 
 
-def test_anisotropic_agrees_with_monte_carlo():
+@pytest.mark.parametrize(("n", "seed"), [(10**6, 20240601), (10**7, 7)])
+def test_anisotropic_agrees_with_monte_carlo(n, seed):
+    """Within 4 standard errors of n-sample Monte Carlo (DESIGN §2 asks for 10⁷)."""
     m = np.array([a[0] for a in ANISO])
     S = np.array([cov(*a[1]) for a in ANISO])
     r = np.array([a[2] for a in ANISO])
-    n = 10**6
     P = disk_probability(m, S, r)
-    est = monte_carlo_disk_probability(m, S, r, n, rng=20240601)
+    est = monte_carlo_disk_probability(m, S, r, n, rng=np.random.default_rng(seed))
     se = monte_carlo_standard_error(P, n)
     assert np.all(np.abs(est - P) <= 4 * se), (est - P) / se
-
-
-def test_anisotropic_agrees_with_monte_carlo_1e7():
-    m = np.array([a[0] for a in ANISO])
-    S = np.array([cov(*a[1]) for a in ANISO])
-    r = np.array([a[2] for a in ANISO])
-    n = 10**7
-    P = disk_probability(m, S, r)
-    est = monte_carlo_disk_probability(m, S, r, n, rng=np.random.default_rng(7))
-    assert np.all(np.abs(est - P) <= 4 * monte_carlo_standard_error(P, n))
 
 
 @pytest.mark.parametrize("m, eig, r", ANISO)
