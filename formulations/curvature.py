@@ -12,9 +12,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from scp_dzone import sensing
-
-__all__ = ["gradient_and_hessian", "psd_factor", "trace_hessian"]
+__all__ = ["gradient_and_hessian", "psd_factor"]
 
 
 def gradient_and_hessian(
@@ -32,15 +30,6 @@ def gradient_and_hessian(
     Gf = G.reshape(2 * n + 1, n)
     Hm = (Gf[1 : n + 1] - Gf[n + 1 :]) / (2 * h)
     return G[0], 0.5 * (Hm + Hm.T)
-
-
-def trace_hessian(x: np.ndarray, state, sensor, h: float = 1e-5) -> np.ndarray:
-    """Hessian (2M, 2M) of Tr(P_{t+1}(x)) w.r.t. the robot positions, C order (x1, y1, x2, …)."""
-    return gradient_and_hessian(
-        lambda X: sensing.posterior_trace_and_grad(X, state.z_hat, state.P_prior, sensor)[1],
-        x,
-        h,
-    )[1]
 
 
 def psd_factor(H: np.ndarray) -> np.ndarray:

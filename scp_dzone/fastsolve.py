@@ -8,10 +8,10 @@ keeps cvxpy's compiled map (built by the ordinary ``Problem.get_problem_data``),
 with one sparse product per data block into a fixed sparsity pattern, and calls Clarabel
 directly; the solution is read off the variable's column range.
 
-This relies on cvxpy's parametric cone program (``ParamConeProg``), stable across cvxpy
-1.4–1.9 but not public API. :func:`make_resolver` therefore checks the structure it needs
-and returns ``None`` when anything differs; callers then use ``Problem.solve`` as usual, and a
-test compares the two paths on every formulation.
+This relies on cvxpy's parametric cone program (``ParamConeProg``), which is not public API
+(written and tested against cvxpy 1.9). :func:`make_resolver` therefore checks the structure
+it needs and returns ``None`` when anything differs; callers then use ``Problem.solve`` as
+usual, and tests compare the two paths.
 """
 
 from __future__ import annotations
@@ -91,6 +91,7 @@ class ClarabelResolver:
     def __init__(self, problem: cp.Problem, variables: list[cp.Variable]):
         import clarabel
         from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import dims_to_solver_cones
+        from cvxpy.reductions.solvers.conic_solvers.conic_solver import ConicSolver
 
         data, _chain, _inv = problem.get_problem_data(cp.CLARABEL)
         pp = data[cp.settings.PARAM_PROB]
@@ -106,9 +107,7 @@ class ClarabelResolver:
             else None
         )
         self.q = sp.csr_matrix(pp.q)  # (n + 1, n_theta): q and the objective offset d
-        self.cones = dims_to_solver_cones(
-            data[cp.settings.DIMS] if hasattr(cp.settings, "DIMS") else data["dims"]
-        )
+        self.cones = dims_to_solver_cones(data[ConicSolver.DIMS])
         self.columns = {v.id: (pp.var_id_to_col[v.id], v.size, v.shape) for v in variables}
         self.settings = clarabel.DefaultSettings()
         self.settings.verbose = False

@@ -94,6 +94,8 @@ def _directions(layout: RowLayout, X: np.ndarray) -> np.ndarray:
 
 
 def _rows_for(layout: RowLayout, X: np.ndarray, a: np.ndarray, dist: np.ndarray):
+    # γ = Φ⁻¹(1 − ε)·√(aᵀΣa) as risk.gamma, with the quantile precomputed per row: this runs at
+    # every SCP evaluation, where risk.gamma's argument checks would cost more than the rows.
     gamma = layout.quantile * np.sqrt(np.einsum("ni,nij,nj->n", a, layout.Sigma, a))
     capped = layout.is_comm & (dist >= layout.c_max)
     sel = np.where(layout.is_comm & ~capped, layout.delta, 0.0)
