@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow lint bench clean
+.PHONY: demo test test-slow lint bench check-install clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -32,5 +32,14 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_disk_probability.py
 	$(BIN)/python benchmarks/bench_planner.py
 
+# A normal `pip install .` into a fresh venv (no editable finder, no source tree on the
+# path), then the demo from another folder: what a user who installs the package gets.
+check-install:
+	rm -rf build/check-venv build/check-run
+	$(PYTHON) -m venv build/check-venv
+	build/check-venv/bin/python -m pip install --quiet .
+	mkdir -p build/check-run
+	cd build/check-run && ../check-venv/bin/scp-dzone demo --out out/demo
+
 clean:
-	rm -rf $(VENV) out .pytest_cache .hypothesis
+	rm -rf $(VENV) out build .pytest_cache .hypothesis

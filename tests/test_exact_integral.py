@@ -8,8 +8,8 @@ from hypothesis import HealthCheck, given, settings
 from scipy.special import ndtri
 
 import scp_dzone as sd
-from formulations import exact_integral
-from formulations.exact_integral import ExactIntegral, certified_risk, exact_rows
+from scp_dzone.formulations import exact_integral
+from scp_dzone.formulations.exact_integral import ExactIntegral, certified_risk, exact_rows
 from scp_dzone import risk
 from scp_dzone.restriction import linearize_rows
 

@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 
 import scp_dzone as sd
 from benchmarks import bench_planner
-from formulations.surrogate import (
+from scp_dzone.formulations.surrogate import (
     control_map,
     information_jacobian,
     information_linearization,
@@ -302,7 +302,7 @@ def test_conservative_exact_risk_below_eps_at_every_stage(inst):
 
 @pytest.mark.parametrize("surrogate", ["linear", "information"])
 def test_is_dpp_and_built_once(surrogate, monkeypatch):
-    from formulations.multi_step import MultiStep
+    from scp_dzone.formulations.multi_step import MultiStep
 
     builds = []
     original = MultiStep.build

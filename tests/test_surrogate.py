@@ -9,8 +9,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 
 import scp_dzone as sd
-from formulations.curvature import gradient_and_hessian
-from formulations.surrogate import information_model_hessian, path_gradient
+from scp_dzone.formulations.curvature import gradient_and_hessian
+from scp_dzone.formulations.surrogate import information_model_hessian, path_gradient
 from scp_dzone import risk
 from scp_dzone.scp import _solve_once
 
