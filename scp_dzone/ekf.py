@@ -1,44 +1,55 @@
-"""The EKF of the closed loop: random-walk prediction, simulated range-bearing measurements,
-and the update in Kalman-gain and information form (eq. cov_inv_update).
+"""The filter of the closed loop: random-walk prediction, simulated range-bearing measurements,
+and the update: one linearisation in Kalman-gain or information form (eq. cov_inv_update),
+or iterated to the maximum a posteriori estimate (:func:`iekf_update`, the closed loop's).
 
-The measurement model and its Jacobians are :mod:`scp_dzone.sensing`'s (same min-range
-guard); bearings are in the world frame (the paper's heading φ_i taken as 0). The two update
-forms agree to 1e-10 (a test checks it).
+The measurement function, its Jacobians and its noise are :mod:`scp_dzone.sensing`'s
+(:func:`~scp_dzone.sensing.range_bearing`, :func:`~scp_dzone.sensing.measurement_jacobians`,
+:func:`~scp_dzone.sensing.measurement_noise`), the same the planner predicts its information
+with; :func:`measure` draws from exactly that model. Bearings are in the world frame (the
+paper's heading φ_i taken as 0).
+
+Why iterate
+-----------
+The planner moves robots to where the predicted information is largest, a horizontal offset of
+the order of the sensor height from the estimate, which is also of the order of the estimate's
+own error. There the azimuth is far from linear over the prior, and one linearisation at the
+predicted estimate is overconfident: with it, a lone robot tracking one target had mean NEES
+9 instead of 2. Iterating the update (Gauss-Newton on the posterior, Bell & Cathey 1993) puts
+the linearisation at the estimate it returns; the step is halved until the posterior cost at
+the iterate's noise falls (the damped IEKF), so the iteration never diverges. The covariance is
+the inverse information at the returned estimate.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from .errors import SettingsError
 from .sensing import (
     SensorModel,
-    _points,
+    as_points,
     measurement_jacobians,
-    noise_information,
+    measurement_noise,
     posterior_covariance,
     predict_covariance,
+    range_bearing,
+    wrap_angle,
 )
 
 __all__ = [
     "ekf_predict",
     "ekf_update",
     "ekf_update_information",
+    "iekf_update",
+    "innovation",
     "measure",
+    "nees",
     "range_bearing",
     "wrap_angle",
 ]
 
-
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Wrap angles to (-π, π]."""
-    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
-
-
-def range_bearing(x: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """Unguarded ``[d_ij, θ_ij]`` (M, N, 2), ``θ = atan2(Δy, Δx)``, ``Δ = z_j - x_i``."""
-    delta = _points("z", z)[None, :, :] - _points("x", x)[:, None, :]
-    dx, dy = delta[..., 0], delta[..., 1]
-    return np.stack([np.hypot(dx, dy), np.arctan2(dy, dx)], axis=-1)
+#: Step halvings of one damped Gauss-Newton iteration of :func:`iekf_update`.
+_HALVINGS = 30
 
 
 def ekf_predict(
@@ -48,7 +59,7 @@ def ekf_predict(
 
     Returns ``(z_hat, P)``, shapes (N, 2), (N, 2, 2); ``Q`` and ``A`` as :func:`predict_covariance`.
     """
-    z_hat = _points("z_hat", z_hat)
+    z_hat = as_points("z_hat", z_hat)
     if A is not None:
         z_hat = np.einsum("...ab,...b->...a", np.asarray(A, dtype=float), z_hat)
     return z_hat.copy(), predict_covariance(P, Q, A)
@@ -59,23 +70,38 @@ def measure(
 ) -> np.ndarray:
     """Simulated range-bearing measurements of every target by every robot, shape (M, N, 2).
 
-    Zero-mean Gaussian noise of variance ``1/(peak·exp(-decay·d))`` at the guarded true
-    distance; the bearing is wrapped to (-π, π]. No field-of-view limit.
+    :func:`~scp_dzone.sensing.range_bearing` at the true targets plus independent zero-mean
+    Gaussian errors of the variances of :func:`~scp_dzone.sensing.measurement_noise` there;
+    the bearing is wrapped to (-π, π], and is uniform at the nadir (where its variance is
+    infinite). No field-of-view limit.
     """
-    y = range_bearing(x, z_true)
-    r_d, r_theta = noise_information(np.sqrt(y[..., 0] ** 2 + sensor.min_range**2), sensor)
-    y += np.stack([r_d, r_theta], axis=-1) ** -0.5 * rng.standard_normal(y.shape)
+    y = range_bearing(x, z_true, sensor.min_range)
+    r_d, r_az = measurement_noise(x, z_true, sensor)
+    noise = rng.standard_normal(y.shape)
+    seen = r_az > 0
+    y[..., 0] += noise[..., 0] / np.sqrt(r_d)
+    y[..., 1] += np.divide(noise[..., 1], np.sqrt(r_az, where=seen, out=np.ones_like(r_az)))
+    if not seen.all():
+        y[..., 1][~seen] = rng.uniform(-np.pi, np.pi, size=int((~seen).sum()))
     y[..., 1] = wrap_angle(y[..., 1])
     return y
 
 
-def _linearise(z_hat, x, y, sensor):
-    """Jacobians and information at the predicted estimate, and the wrapped innovation."""
-    h_d, h_theta, d = measurement_jacobians(x, z_hat, sensor.min_range)
-    r_d, r_theta = noise_information(d, sensor)
-    nu = np.asarray(y, dtype=float) - range_bearing(x, z_hat)
+def innovation(x: np.ndarray, z: np.ndarray, y: np.ndarray, sensor: SensorModel) -> np.ndarray:
+    """``ν = y - h(z)`` of measurements ``y`` (M, N, 2) at targets ``z``, bearing wrapped to
+    (-π, π]; ``h`` is :func:`~scp_dzone.sensing.range_bearing`."""
+    nu = np.asarray(y, dtype=float) - range_bearing(x, z, sensor.min_range)
     nu[..., 1] = wrap_angle(nu[..., 1])
-    return h_d, h_theta, r_d, r_theta, nu
+    return nu
+
+
+def _information_vector(x, z, y, sensor):
+    """``Σ_i H_ijᵀ R_ij⁻¹ ν_ij`` (N, 2), everything at ``z``."""
+    h_d, h_theta, _ = measurement_jacobians(x, z, sensor.min_range)
+    r_d, r_az = measurement_noise(x, z, sensor)
+    nu = innovation(x, z, y, sensor)
+    b = (r_d * nu[..., 0])[..., None] * h_d + (r_az * nu[..., 1])[..., None] * h_theta
+    return b.sum(axis=0)
 
 
 def ekf_update(
@@ -101,13 +127,17 @@ def ekf_update(
     -------
     z_hat, P : ndarray, shapes (N, 2), (N, 2, 2)
     """
-    z_hat = _points("z_hat", z_hat)
+    z_hat = as_points("z_hat", z_hat)
     P = np.asarray(P_prior, dtype=float)
-    h_d, h_theta, r_d, r_theta, nu = _linearise(z_hat, x, y, sensor)
+    h_d, h_theta, _ = measurement_jacobians(x, z_hat, sensor.min_range)
+    r_d, r_az = measurement_noise(x, z_hat, sensor)
+    nu = innovation(x, z_hat, y, sensor)
     M, N = r_d.shape
+    # An azimuth at the nadir has h_θ = 0: any finite variance gives it a zero gain column.
+    r_az = np.where(r_az > 0, r_az, 1.0)
     # (M, N, 2 rows, 2) -> (N, 2M, 2), rows ordered range_1, bearing_1, range_2, …
     H = np.stack([h_d, h_theta], axis=2).transpose(1, 0, 2, 3).reshape(N, 2 * M, 2)
-    R = (1.0 / np.stack([r_d, r_theta], axis=-1)).transpose(1, 0, 2).reshape(N, 2 * M)
+    R = (1.0 / np.stack([r_d, r_az], axis=-1)).transpose(1, 0, 2).reshape(N, 2 * M)
     nu = nu.transpose(1, 0, 2).reshape(N, 2 * M)
     HP = H @ P
     S = HP @ np.swapaxes(H, -1, -2) + R[:, :, None] * np.eye(2 * M)
@@ -125,9 +155,89 @@ def ekf_update_information(
     ``P⁺ = ((P⁻)⁻¹ + Σ_i H_ijᵀ R_ij⁻¹ H_ij)⁻¹``, ``z⁺ = z⁻ + P⁺ Σ_i H_ijᵀ R_ij⁻¹ ν_ij``; only
     2×2 inverses, so cheaper than the gain form when M is large.
     """
-    z_hat = _points("z_hat", z_hat)
-    h_d, h_theta, r_d, r_theta, nu = _linearise(z_hat, x, y, sensor)
+    z_hat = as_points("z_hat", z_hat)
     P_new = posterior_covariance(x, z_hat, P_prior, sensor)
-    # Hᵀ R⁻¹ ν per target, summed over robots: (N, 2)
-    info = (r_d * nu[..., 0])[..., None] * h_d + (r_theta * nu[..., 1])[..., None] * h_theta
-    return z_hat + (P_new @ info.sum(axis=0)[..., None])[..., 0], P_new
+    b = _information_vector(x, z_hat, y, sensor)
+    return z_hat + (P_new @ b[..., None])[..., 0], P_new
+
+
+def iekf_update(
+    z_hat: np.ndarray,
+    P_prior: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    sensor: SensorModel,
+    *,
+    max_iterations: int = 20,
+    tol: float = 1e-10,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Iterated EKF update: the maximum a posteriori estimate by damped Gauss-Newton.
+
+    At iterate ``z_i`` (``z_0 = z⁻``), with ``H`` and ``R`` at ``z_i`` and ``Y_i`` the
+    information there (:func:`~scp_dzone.sensing.information_matrices`),
+
+        Δ_i = Y_i⁻¹ (Σ_r H_rᵀ R_r⁻¹ ν_r(z_i) - (P⁻)⁻¹ (z_i - z⁻)),
+
+    the Gauss-Newton step on ``J_i(z) = ½‖z - z⁻‖²_{(P⁻)⁻¹} + ½ Σ_r R_r⁻¹(z_i) ν_r(z)²``, halved
+    until ``J_i`` falls. It stops when every target's step has ``Δᵀ Y Δ ≤ tol²``. One
+    iteration is :func:`ekf_update_information` (up to the halving). Arguments as
+    :func:`ekf_update`.
+
+    Parameters
+    ----------
+    max_iterations : int
+        Gauss-Newton iterations at most, ≥ 1.
+    tol : float
+        Step size in the posterior's own metric (dimensionless) at which to stop, > 0.
+
+    Returns
+    -------
+    z_hat, P : ndarray, shapes (N, 2), (N, 2, 2)
+        The estimate and ``Y⁻¹`` at it.
+    """
+    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int | np.integer):
+        raise SettingsError("max_iterations", max_iterations, "must be an integer >= 1")
+    if max_iterations < 1:
+        raise SettingsError("max_iterations", max_iterations, "must be an integer >= 1")
+    if not tol > 0:
+        raise SettingsError("tol", tol, "must be > 0")
+    z_prior = as_points("z_hat", z_hat)
+    P_prior = np.asarray(P_prior, dtype=float)
+    Y_prior = np.linalg.inv(P_prior)
+    z = z_prior.copy()
+    for _ in range(max_iterations):
+        b = _information_vector(x, z, y, sensor)
+        P = posterior_covariance(x, z, P_prior, sensor)
+        e = z - z_prior
+        step = (P @ (b - (Y_prior @ e[..., None])[..., 0])[..., None])[..., 0]
+        cost = _frozen_cost(x, z, z, y, sensor, z_prior, Y_prior)
+        alpha = np.ones(len(z))
+        for _ in range(_HALVINGS):
+            trial = z + alpha[:, None] * step
+            worse = _frozen_cost(x, z, trial, y, sensor, z_prior, Y_prior) > cost
+            if not worse.any():
+                break
+            alpha[worse] *= 0.5
+        z = z + alpha[:, None] * step
+        size = np.einsum("na,nab,nb->n", step, np.linalg.inv(P), step) * alpha**2
+        if size.max() <= tol * tol:
+            break
+    return z, posterior_covariance(x, z, P_prior, sensor)
+
+
+def _frozen_cost(x, z_lin, z, y, sensor, z_prior, Y_prior):
+    """``J_i(z)`` of :func:`iekf_update` per target (N,), noise weights frozen at ``z_lin``."""
+    r_d, r_az = measurement_noise(x, z_lin, sensor)
+    nu = innovation(x, z, y, sensor)
+    e = z - z_prior
+    prior = np.einsum("na,nab,nb->n", e, Y_prior, e)
+    return 0.5 * (prior + (r_d * nu[..., 0] ** 2 + r_az * nu[..., 1] ** 2).sum(axis=0))
+
+
+def nees(e: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Normalised estimation error squared ``eᵀ P⁻¹ e`` of errors ``e`` (..., 2) with
+    covariances ``P`` (..., 2, 2): χ²₂-distributed (mean 2) for a consistent filter."""
+    e, P = np.asarray(e, dtype=float), np.asarray(P, dtype=float)
+    det = P[..., 0, 0] * P[..., 1, 1] - P[..., 0, 1] * P[..., 1, 0]
+    quad = P[..., 1, 1] * e[..., 0] ** 2 - 2 * P[..., 0, 1] * e[..., 0] * e[..., 1]
+    return (quad + P[..., 0, 0] * e[..., 1] ** 2) / det

@@ -1,30 +1,50 @@
-"""Range-bearing sensing and the tracking objective Tr(P_{t+1}) (DESIGN §1); the filter that
-uses this model in the closed loop is :mod:`scp_dzone.ekf`.
+"""Range-bearing sensing and the tracking objective Tr(P_{t+1}) (DESIGN §1): one measurement
+model, used to simulate measurements, in the filter (:mod:`scp_dzone.ekf`) and in the
+planner's predicted information.
 
-Robot i at ``x_i``, target j with estimate ``z_hat_j``; ``p = x_i - z_hat_j``, ``d = ‖p‖``.
-Each robot measures range ``d`` and bearing ``θ = atan2(Δy, Δx)``, ``Δ = z - x`` (world frame:
-the robot orientation φ_i of the paper is taken as 0). The measurement matrix of the pair is
-``H_ij = [h_dᵀ; h_θᵀ]`` with ``h_d = -p/d`` and ``h_θ = J p/d²``, ``J = [[0, 1], [-1, 0]]``
-(rotation by -π/2), and the inverse noise variances are ``R_d⁻¹ = a_d exp(-λ_d d)``,
-``R_θ⁻¹ = a_θ exp(-λ_θ d)``. Per target (the team covariance is block diagonal) the
-information-form EKF update (eq. cov_inv_update) gives
+Robot i at ``x_i``, target j at ``z_j`` (estimate ``z_hat_j``); ``p = x_i - z_j``, horizontal
+offset ``ρ = ‖p‖``. The sensor rides at height ``m`` (``SensorModel.min_range``) above the
+targets' plane, as the authors' trackers fly above the ground robots, and measures
+
+    range    d = sqrt(ρ² + m²)                (the 3-D range),
+    bearing  θ = atan2(Δy, Δx),  Δ = z - x    (the azimuth, world frame: the robot
+                                              orientation φ_i of the paper is taken as 0),
+
+with independent Gaussian errors (:func:`range_bearing`, :func:`measurement_noise`). The
+range error has variance ``1/R_d⁻¹``, ``R_d⁻¹ = a_d exp(-λ_d d)``; the azimuth error has
+variance ``(d/ρ)⁴/R_θ⁻¹``, ``R_θ⁻¹ = a_θ exp(-λ_θ d)``: the paper's bearing noise away from the
+sensor's nadir, growing without bound below it, where an azimuth is undefined. The exact
+Jacobian w.r.t. the target is ``H_ij = [h_dᵀ; h_θᵀ]``, ``h_d = -p/d``, ``h_θ = J p/ρ²``,
+``J = [[0, 1], [-1, 0]]`` (rotation by -π/2), so a pair's information is
+
+    H_ijᵀ R_ij⁻¹ H_ij = R_d⁻¹ ppᵀ/d² + R_θ⁻¹ qqᵀ/d⁴,   q = J p,
+
+the paper's range-bearing information with the planar distance replaced by the 3-D range, and
+for ``m → 0`` the paper's model itself. Per target (the team covariance is block diagonal) the
+information-form update (eq. cov_inv_update) gives
 
     Y_j(x) = (P⁻_j)⁻¹ + Σ_i H_ijᵀ R_ij⁻¹ H_ij,   Tr(P_{t+1}) = Σ_j Tr(Y_j(x)⁻¹),
 
-the first term of eq. opt_approx_objective.
+the first term of eq. opt_approx_objective, with ``H`` at the estimate.
 
-Min-range guard
----------------
-``h_θ ~ 1/d`` is singular at ``d = 0``. In the Jacobians, noise weights, information and its
-derivatives the distance is replaced by ``d = sqrt(‖p‖² + m²)``, ``m = MIN_RANGE`` (or
-``SensorModel.min_range``): C∞ in ``p``, so analytic gradients match finite differences
-everywhere and nothing is NaN/inf, even at ``p = 0``. For ``‖p‖ ≫ m`` it changes the information
-by a relative ``≈ m²/‖p‖²`` (4e-4 at ‖p‖ = 0.05). Inside it, the range and bearing information
-``R_d⁻¹ ‖p‖²/d²`` and ``R_θ⁻¹ ‖p‖²/d⁴`` vanish at ``p = 0``: a robot on the estimate adds nothing
-(Tr(P_{t+1}) is the prior trace there), and the lone-robot trace increases with distance only
-for ``‖p‖ ≳ (2m²/λ_d)^{1/3}``. With this module's default m = 1e-3 that is 0.02 and the
-function is smooth but steep near the estimate; scenarios default to m = 0.3 (see
-``scp_dzone.scenario.SCENARIO_MIN_RANGE``), which keeps the closed loop's EKF consistent.
+Altitude and nadir
+------------------
+The height keeps the information finite and C∞ in ``p``, so analytic gradients match finite
+differences everywhere and nothing is NaN or inf: the range and bearing information
+``R_d⁻¹ ρ²/d²`` and ``R_θ⁻¹ ρ²/d⁴`` vanish at the nadir ``ρ = 0`` (a robot above the estimate
+adds nothing; Tr(P_{t+1}) is the prior trace there), and the lone-robot trace increases with
+distance only for ``ρ ≳ (2m²/λ_d)^{1/3}``. Within :data:`NADIR_RANGE` of the nadir ``h_θ`` is
+set to 0 and a simulated azimuth is uniform, the limit of its wrapped distribution.
+
+The azimuth variance is a modelling choice. The geometric one for an angular error across the
+line of sight, ``(d/ρ)²/R_θ⁻¹``, gives bearing information ``R_θ⁻¹/d²`` across ``p``, which
+does not vanish at the nadir: the information is then not differentiable there, and its
+strongly state-dependent azimuth noise left the iterated filter overconfident even on targets
+that follow the filter's own random walk (README, "Filter consistency").
+
+This module's default ``m = MIN_RANGE`` = 1e-3 is a numerical floor (the planar sensor up to a
+relative ``m²/ρ²``, 4e-4 at ρ = 0.05); scenarios default to ``m = 0.3``
+(``scp_dzone.scenario.SCENARIO_MIN_RANGE``).
 
 Information of one pair, written without cancellation (q = J p)::
 
@@ -60,21 +80,29 @@ from .errors import SettingsError
 
 __all__ = [
     "MIN_RANGE",
+    "NADIR_RANGE",
     "SensorModel",
+    "as_points",
     "information_gradient",
     "information_matrices",
     "measurement_information",
     "measurement_jacobians",
+    "measurement_noise",
     "noise_information",
     "posterior_covariance",
     "posterior_trace",
     "posterior_trace_and_grad",
     "predict_covariance",
+    "range_bearing",
     "weighted_information_gradient",
+    "wrap_angle",
 ]
 
-#: Minimum range m of the guard ``d = sqrt(‖p‖² + m²)`` (length units of the scenario).
+#: Default sensor height m of :class:`SensorModel` (length units of the scenario): a numerical
+#: floor, the planar sensor to a relative m²/ρ².
 MIN_RANGE = 1e-3
+#: Horizontal offset ρ below which the azimuth is taken as unmeasured (module docstring).
+NADIR_RANGE = 1e-9
 
 # Rotation by -π/2 (paper: "J is the rotational matrix applied at -π/2"); J p = (p_y, -p_x).
 _J = np.array([[0.0, 1.0], [-1.0, 0.0]])
@@ -92,7 +120,8 @@ class SensorModel:
     range_decay, bearing_decay : float
         ``λ_d``, ``λ_θ``: exponential decay rate of the information with distance, ≥ 0.
     min_range : float
-        ``m`` of the min-range guard ``d = sqrt(‖p‖² + m²)`` (module docstring), > 0.
+        ``m``, the sensor's height above the targets' plane (module docstring), > 0: the
+        measured range is ``sqrt(ρ² + m²)``.
 
     Raises
     ------
@@ -119,11 +148,23 @@ class SensorModel:
                 raise SettingsError(name, value, "must be >= 0" if decay else "must be > 0")
 
 
-def _points(name: str, a: object) -> np.ndarray:
+def as_points(name: str, a: object) -> np.ndarray:
+    """``a`` as a float array of points, shape (..., count, 2).
+
+    Raises
+    ------
+    SettingsError
+        Naming ``name`` if the shape is not (..., count, 2).
+    """
     a = np.asarray(a, dtype=float)
     if a.ndim < 2 or a.shape[-1] != 2:
         raise SettingsError(name, a.shape, "must have shape (..., count, 2)")
     return a
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Wrap angles to (-π, π]."""
+    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
 
 
 def _inv2_entries(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -151,7 +192,7 @@ def _moved(a: np.ndarray, source: int, destination: int) -> np.ndarray:
 
 def _offsets(x: np.ndarray, z_hat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Components ``(p_x, p_y)`` of ``p = x_i - z_hat_j``, each of shape (..., M, N)."""
-    x, z_hat = _points("x", x), _points("z_hat", z_hat)
+    x, z_hat = as_points("x", x), as_points("z_hat", z_hat)
     # Per component: contiguous results, and no inner loop of length 2 (3× faster).
     return x[..., :, None, 0] - z_hat[:, 0], x[..., :, None, 1] - z_hat[:, 1]
 
@@ -164,7 +205,7 @@ def _pair_offsets(x: np.ndarray, z_hat: np.ndarray) -> tuple[np.ndarray, np.ndar
     and per-target weights (N, ...) broadcast over robots without a short inner loop. The
     entries are those of :func:`_offsets`, so the sums over robots agree exactly.
     """
-    x, z_hat = _points("x", x), _points("z_hat", z_hat)
+    x, z_hat = as_points("x", x), as_points("z_hat", z_hat)
     if x.ndim == 2:  # one team: (M, N) either way
         return _offsets(x, z_hat)
     xm = _moved(x, -2, 0)[:, None]  # (M, 1, ..., 2)
@@ -176,9 +217,10 @@ def _pair_offsets(x: np.ndarray, z_hat: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 
 def noise_information(d: np.ndarray, sensor: SensorModel) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse noise variances ``(R_d⁻¹, R_θ⁻¹) = (a_d e^{-λ_d d}, a_θ e^{-λ_θ d})``, each (M, N).
+    """Inverse noise variances ``(R_d⁻¹, R_θ⁻¹) = (a_d e^{-λ_d d}, a_θ e^{-λ_θ d})`` at range d.
 
-    ``d`` (M, N) is normally the guarded distance returned by :func:`measurement_jacobians`.
+    ``R_θ⁻¹`` is the bearing sensor's angular information; the azimuth's is
+    :func:`measurement_noise`. ``d`` (any shape) is the 3-D range.
     """
     d = np.asarray(d, dtype=float)
     decay = np.empty(d.shape)  # in place below (see the note after this function)
@@ -244,36 +286,84 @@ def _summed_information(px, py, f, g, axis=-2):
     return I00, I01, a.sum(axis=axis)
 
 
+def _check_height(min_range: float) -> None:
+    if not (min_range >= 0 and math.isfinite(min_range)):
+        raise SettingsError("min_range", min_range, "must be finite and >= 0")
+
+
+def range_bearing(x: np.ndarray, z: np.ndarray, min_range: float = MIN_RANGE) -> np.ndarray:
+    """The measurement function: 3-D range and azimuth of every target from every robot.
+
+    Parameters
+    ----------
+    x, z : ndarray, shapes (M, 2), (N, 2)
+        Robots and targets.
+    min_range : float
+        Sensor height ``m`` ≥ 0 (module docstring); 0 gives the planar range.
+
+    Returns
+    -------
+    ndarray, shape (M, N, 2)
+        ``[d_ij, θ_ij]``, ``d = sqrt(ρ² + m²)``, ``θ = atan2(Δy, Δx)`` in (-π, π],
+        ``Δ = z_j - x_i``.
+    """
+    _check_height(min_range)
+    delta = as_points("z", z)[None, :, :] - as_points("x", x)[:, None, :]
+    dx, dy = delta[..., 0], delta[..., 1]
+    d = np.sqrt(dx * dx + dy * dy + min_range**2)
+    return np.stack([d, np.arctan2(dy, dx)], axis=-1)
+
+
 def measurement_jacobians(
     x: np.ndarray, z_hat: np.ndarray, min_range: float = MIN_RANGE
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rows of ``H_ij``: gradients of range and bearing w.r.t. the target position.
+    """Rows of ``H_ij``: the exact gradients of :func:`range_bearing` w.r.t. the target.
 
     Parameters
     ----------
     x, z_hat : ndarray, shapes (M, 2), (N, 2)
         Robots and the linearisation point.
     min_range : float
-        ``m`` of the guard ``d = sqrt(‖p‖² + m²)``; 0 gives the exact (singular) Jacobians.
+        Sensor height ``m`` ≥ 0.
 
     Returns
     -------
     h_d, h_theta : ndarray, shape (M, N, 2)
-        ``-p/d`` and ``J p/d²``.
+        ``-p/d`` and ``J p/ρ²`` (0 within :data:`NADIR_RANGE` of the nadir).
     d : ndarray, shape (M, N)
-        The guarded distance used in both.
+        The 3-D range ``sqrt(ρ² + m²)``.
     """
-    if not (min_range >= 0 and math.isfinite(min_range)):
-        raise SettingsError("min_range", min_range, "must be finite and >= 0")
+    _check_height(min_range)
     px, py = _offsets(x, z_hat)
-    d = np.sqrt(px * px + py * py + min_range**2)
-    d2 = d * d
-    return np.stack([-px / d, -py / d], axis=-1), np.stack([py / d2, -px / d2], axis=-1), d
+    rho2 = px * px + py * py
+    d = np.sqrt(rho2 + min_range**2)
+    inv_rho2 = np.divide(1.0, rho2, out=np.zeros_like(rho2), where=rho2 > NADIR_RANGE**2)
+    h_theta = np.stack([py * inv_rho2, -px * inv_rho2], axis=-1)
+    return np.stack([-px / d, -py / d], axis=-1), h_theta, d
+
+
+def measurement_noise(
+    x: np.ndarray, z: np.ndarray, sensor: SensorModel
+) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse variances of the range and azimuth errors of every pair, each (M, N).
+
+    ``R_d⁻¹ = a_d e^{-λ_d d}`` and ``R_az⁻¹ = a_θ e^{-λ_θ d} (ρ/d)⁴`` (module docstring; 0
+    within :data:`NADIR_RANGE` of the nadir), at the 3-D range ``d`` of the pair.
+    ``Σ_i H_ijᵀ diag(R_d⁻¹, R_az⁻¹) H_ij`` with the rows of :func:`measurement_jacobians` is
+    :func:`measurement_information`.
+    """
+    px, py = _offsets(x, z)
+    rho2 = px * px + py * py
+    d2 = rho2 + sensor.min_range**2
+    r_d, r_theta = noise_information(np.sqrt(d2), sensor)
+    ratio = np.where(rho2 > NADIR_RANGE**2, rho2, 0.0) / d2
+    r_theta *= ratio * ratio
+    return r_d, r_theta
 
 
 def measurement_information(x: np.ndarray, z_hat: np.ndarray, sensor: SensorModel) -> np.ndarray:
     """Team information ``Σ_i H_ijᵀ R_ij⁻¹ H_ij`` (eq. cov_inv_update): (..., N, 2, 2)."""
-    x = _points("x", x)
+    x = as_points("x", x)
     px, py = _pair_offsets(x, z_hat)
     info = _summed_information(px, py, *_coefficients(px, py, sensor, False), axis=0)  # (N, ...)
     return _sym(*(_moved(e, 0, -1) for e in info) if x.ndim > 2 else info)
@@ -352,7 +442,7 @@ def posterior_trace_and_grad(
     """Objective ``Σ_j Tr(Y_j⁻¹)`` and its analytic gradient w.r.t. the robot positions.
 
     ``∂/∂x_{ik} Tr(Y_j⁻¹) = -Tr(W_j ∂I_ij/∂p_k)``, ``W_j = Y_j⁻²``, with ``∂I/∂p`` of the module
-    docstring (exp weights and min-range guard included) contracted in closed form. Arguments
+    docstring (exp weights and sensor height included) contracted in closed form. Arguments
     as :func:`posterior_trace`.
 
     Returns
@@ -422,7 +512,7 @@ def weighted_information_gradient(
     contraction ``np.einsum("...jab,...ijabk->...ik", W, information_gradient(x, z_hat,
     sensor))`` in closed form (module docstring), without the (..., M, N, 2, 2, 2) tensor:
     chain rules through ``Y(x)`` reduce to it, e.g. ``W = Y⁻²`` gives minus the gradient of
-    :func:`posterior_trace_and_grad`. Same guard and exp weights.
+    :func:`posterior_trace_and_grad`. Same sensor height and exp weights.
 
     Parameters
     ----------
@@ -446,8 +536,8 @@ def weighted_information_gradient(
     SettingsError
         If ``W`` is not (..., N, 2, 2) for the N targets of ``z_hat``.
     """
-    x, W = _points("x", x), np.asarray(W, dtype=float)
-    N = _points("z_hat", z_hat).shape[0]
+    x, W = as_points("x", x), np.asarray(W, dtype=float)
+    N = as_points("z_hat", z_hat).shape[0]
     if W.ndim < 3 or W.shape[-3:] != (N, 2, 2):
         raise SettingsError("W", W.shape, f"must have shape (..., {N}, 2, 2)")
     lead = x.shape[:-2]
@@ -475,8 +565,8 @@ def information_gradient(x: np.ndarray, z_hat: np.ndarray, sensor: SensorModel) 
     """Derivative ``∂Y_j/∂x_{ik}`` of the information matrices, to linearise ``Y_j(x)``.
 
     ``Y_j(x) ≈ Y_j(x⁰) + Σ_{i,k} dY[i, j, :, :, k] (x - x⁰)_{ik}``; the prior term does not
-    depend on ``x``. Same formula and guard as :func:`posterior_trace_and_grad`; ``x`` may be
-    (..., M, 2).
+    depend on ``x``. Same formula and sensor height as :func:`posterior_trace_and_grad`; ``x``
+    may be (..., M, 2).
 
     Returns
     -------

@@ -225,7 +225,7 @@ def simulate(
             z = sc.target_positions(k + 1)
             z_hat, P_prior = ekf.ekf_predict(z_hat, P, sc.estimator.process_noise)
             y = ekf.measure(x, z, sc.sensor, rng_meas)
-            z_hat, P = ekf.ekf_update(z_hat, P_prior, x, y, sc.sensor)
+            z_hat, P = ekf.iekf_update(z_hat, P_prior, x, y, sc.sensor)
             rec.add(k + 1, x, u, z, z_hat, P, step)
             bar.update()
             bar.set_postfix_str(step.status, refresh=False)

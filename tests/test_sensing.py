@@ -19,10 +19,12 @@ from scp_dzone.errors import SettingsError
 from scp_dzone.sensing import (
     MIN_RANGE,
     SensorModel,
+    as_points,
     information_gradient,
     information_matrices,
     measurement_information,
     measurement_jacobians,
+    measurement_noise,
     noise_information,
     posterior_trace,
     posterior_trace_and_grad,
@@ -176,16 +178,20 @@ def test_weighted_information_gradient_broadcasts_and_takes_the_symmetric_part()
         weighted_information_gradient(x, z_hat, np.zeros((2, 2)), SENSOR)
 
 
-def test_measurement_information_is_stacked_HtRinvH():
+@pytest.mark.parametrize("m", [MIN_RANGE, 0.3, 2.0])
+def test_measurement_information_is_stacked_HtRinvH(m):
+    """The planner's information is Hᵀ R⁻¹ H of the filter's Jacobians and noise."""
     rng = np.random.default_rng(3)
+    sensor = SensorModel(min_range=m)
     x, z_hat = rng.uniform(-4, 4, size=(3, 2)), rng.uniform(-4, 4, size=(2, 2))
-    h_d, h_theta, d = measurement_jacobians(x, z_hat)
-    r_d, r_theta = noise_information(d, SENSOR)
+    x[1] = z_hat[0] + [0.1 * m, -0.05 * m]  # one robot near the nadir of a target
+    h_d, h_theta, _ = measurement_jacobians(x, z_hat, m)
+    r_d, r_theta = measurement_noise(x, z_hat, sensor)
     for j in range(2):
         H = np.vstack([np.vstack([h_d[i, j], h_theta[i, j]]) for i in range(3)])
         R_inv = np.diag(np.column_stack([r_d[:, j], r_theta[:, j]]).ravel())
         np.testing.assert_allclose(
-            measurement_information(x, z_hat, SENSOR)[j], H.T @ R_inv @ H, rtol=1e-12
+            measurement_information(x, z_hat, sensor)[j], H.T @ R_inv @ H, rtol=1e-12
         )
     # Unguarded eigenvalues: R_d⁻¹ along p, R_θ⁻¹/d² across it.
     p = np.array([3.0, 4.0])
@@ -196,24 +202,34 @@ def test_measurement_information_is_stacked_HtRinvH():
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_jacobians_match_measurement_functions(seed):
+@pytest.mark.parametrize("m", [0.0, MIN_RANGE, 0.3])
+def test_jacobians_match_measurement_functions(seed, m):
+    """H is the exact derivative of the simulated measurement function, at any height."""
     rng = np.random.default_rng(seed)
     x, z = rng.uniform(-5, 5, size=(3, 2)), rng.uniform(-5, 5, size=(4, 2))
-    h_d, h_theta, d = measurement_jacobians(x, z, min_range=0.0)
+    x[0] = z[1] + [0.2, 0.1]  # close in, where the azimuth bends fastest
+    h_d, h_theta, d = measurement_jacobians(x, z, min_range=m)
     h = 1e-6
     for j in range(4):
         for k in range(2):
             e = np.zeros_like(z)
             e[j, k] = h
-            diff = range_bearing(x, z + e)[:, j] - range_bearing(x, z - e)[:, j]
+            diff = range_bearing(x, z + e, m)[:, j] - range_bearing(x, z - e, m)[:, j]
             diff[:, 1] = wrap_angle(diff[:, 1])
+            # Central differences: error ~h²·(third derivative) ≤ 1e-12/ρ³ here.
             np.testing.assert_allclose(diff[:, 0] / (2 * h), h_d[:, j, k], atol=1e-8)
             np.testing.assert_allclose(diff[:, 1] / (2 * h), h_theta[:, j, k], atol=1e-8)
-    np.testing.assert_allclose(d, range_bearing(x, z)[..., 0], rtol=1e-14)
-    # The default guard changes them by a relative O(m²/d²) only.
-    g_d, g_theta, _ = measurement_jacobians(x, z)
-    bound = 2 * MIN_RANGE**2 / d.min() ** 2
-    assert relative_error(g_d, h_d) < bound and relative_error(g_theta, h_theta) < bound
+    delta = z[None] - x[:, None]
+    np.testing.assert_allclose(d, np.sqrt((delta**2).sum(-1) + m * m), rtol=1e-14)
+    np.testing.assert_allclose(range_bearing(x, z, m)[..., 0], d, rtol=1e-14)
+    np.testing.assert_allclose(
+        range_bearing(x, z, m)[..., 1], np.arctan2(delta[..., 1], delta[..., 0]), rtol=1e-14
+    )
+    # The planar sensor (m = 0) is the paper's: h_d = -p/ρ, h_θ = J p/ρ².
+    if m == 0.0:
+        rho = np.hypot(*np.moveaxis(delta, -1, 0))
+        np.testing.assert_allclose(np.linalg.norm(h_d, axis=-1), 1.0, rtol=1e-14)
+        np.testing.assert_allclose(np.linalg.norm(h_theta, axis=-1), 1 / rho, rtol=1e-14)
 
 
 def test_trace_monotone_in_distance_for_a_lone_robot():
@@ -284,19 +300,16 @@ def test_finite_on_top_of_a_target(d, h):
         assert lone == pytest.approx(np.trace(P_prior[0]), rel=1e-12)
 
 
-def test_noise_information_and_measurement_statistics():
+def test_noise_information_and_measurement_noise():
     sensor = SensorModel(range_peak=20.0, range_decay=0.3, bearing_peak=40.0, bearing_decay=0.1)
     r_d, r_theta = noise_information(np.array([0.0, 2.0]), sensor)
     np.testing.assert_allclose(r_d, [20.0, 20.0 * np.exp(-0.6)])
     np.testing.assert_allclose(r_theta, [40.0, 40.0 * np.exp(-0.2)])
-    x, z = np.array([[0.0, 0.0]]), np.array([[3.0, 4.0]])
-    rng = np.random.default_rng(2)
-    y = measure(x, np.repeat(z, 20000, axis=0), sensor, rng)[0]  # 20000 copies of the target
-    err = y - range_bearing(x, z)[0, 0]
-    variance = 1 / np.array([20.0 * np.exp(-1.5), 40.0 * np.exp(-0.5)])
-    assert np.all(np.abs(err.mean(0)) < 4 * np.sqrt(variance / 20000))
-    np.testing.assert_allclose(err.var(0), variance, rtol=0.05)
-    assert np.all(np.abs(y[:, 1]) <= np.pi)
+    high = SensorModel(range_peak=20.0, bearing_peak=40.0, min_range=4.0)
+    r_d, r_az = measurement_noise(np.zeros((1, 2)), np.array([[3.0, 0.0], [0.0, 0.0]]), high)
+    # Range 5 (3-D) for the first target; the second is at the nadir: no azimuth information.
+    np.testing.assert_allclose(r_d, [[20.0 * np.exp(-1.0), 20.0 * np.exp(-0.8)]], rtol=1e-14)
+    np.testing.assert_allclose(r_az, [[40.0 * np.exp(-1.0) * (3 / 5) ** 4, 0.0]], rtol=1e-14)
 
 
 def test_wrap_angle_range():
@@ -323,13 +336,16 @@ def test_information_form_equals_kalman_gain_form(seed):
     # (I - K H) P⁻ with the Jacobian at the predicted estimate, built here independently.
     for j in range(N):
         delta = z_hat[j] - x
-        d = np.sqrt(np.hypot(*delta.T) ** 2 + MIN_RANGE**2)  # the guarded distance
+        rho2 = (delta**2).sum(-1)
+        d = np.sqrt(rho2 + MIN_RANGE**2)  # the 3-D range of the default sensor height
         H = np.hstack(
-            [delta / d[:, None], np.column_stack([-delta[:, 1], delta[:, 0]]) / d[:, None] ** 2]
+            [delta / d[:, None], np.column_stack([-delta[:, 1], delta[:, 0]]) / rho2[:, None]]
         )
         H = H.reshape(2 * M, 2)
-        R = np.diag(1 / (15 * np.exp(-0.2 * d)).repeat(2))
-        K = P_prior[j] @ H.T @ np.linalg.inv(H @ P_prior[j] @ H.T + R)
+        variance = (
+            np.column_stack([np.ones(M), (d * d / rho2) ** 2]) / (15 * np.exp(-0.2 * d))[:, None]
+        )
+        K = P_prior[j] @ H.T @ np.linalg.inv(H @ P_prior[j] @ H.T + np.diag(variance.ravel()))
         np.testing.assert_allclose(P_i[j], (np.eye(2) - K @ H) @ P_prior[j], rtol=1e-10, atol=1e-12)
     # Trace the planner predicts equals the trace the filter produces.
     assert posterior_trace(x, z_hat, P_prior, SENSOR) == pytest.approx(
@@ -404,6 +420,10 @@ def test_bad_shapes_and_covariances_are_rejected():
         posterior_trace(np.zeros(3), np.zeros((1, 2)), np.eye(2)[None], SENSOR)
     with pytest.raises(SettingsError, match="P"):
         posterior_trace(np.zeros((1, 2)), np.ones((1, 2)), -np.eye(2)[None], SENSOR)
+    with pytest.raises(SettingsError, match="z_hat"):
+        as_points("z_hat", np.zeros((2, 3)))
+    with pytest.raises(SettingsError, match="min_range"):
+        range_bearing(np.zeros((1, 2)), np.ones((1, 2)), -1.0)
 
 
 def test_bearing_wraps_across_the_branch_cut():
