@@ -62,18 +62,21 @@ def _nonnegative_int(name: str):
 def _risk_lines(scenario) -> list[str]:
     from . import risk
 
+    def eps_text(eps: np.ndarray) -> str:  # one number when every robot shares it
+        return f"{eps[0]:g}" if np.all(eps == eps[0]) else np.array2string(eps, precision=3)
+
     x = scenario.robots.start
     lines = []
     for i, z in enumerate(scenario.sensing_zones):
         p = risk.sensing_probability(x, z.mean, z.cov, z.radius)
         lines.append(
-            f"  sensing_{i}: r = {z.radius:g}, eps = {z.eps:g}; P(inside) at start "
+            f"  sensing_{i}: r = {z.radius:g}, eps = {eps_text(z.eps)}; P(inside) at start "
             f"per robot = {np.array2string(np.atleast_1d(p), precision=3)}"
         )
     for k, z in enumerate(scenario.comm_zones):
         p = risk.jamming_probability(x, z.mean, z.cov, z.delta, scenario.robots.comm_range)
         lines.append(
-            f"  comm_{k}: delta = {z.delta:g}, eps = {z.eps:g}; P(jammed) at start "
+            f"  comm_{k}: delta = {z.delta:g}, eps = {eps_text(z.eps)}; P(jammed) at start "
             f"per robot = {np.array2string(np.atleast_1d(p), precision=3)}"
         )
     return lines

@@ -42,7 +42,7 @@ class RowLayout:
     mate: np.ndarray  # j, per row (= i for sensing rows and for M = 1)
     mu: np.ndarray  # (n, 2) zone mean per row
     Sigma: np.ndarray  # (n, 2, 2)
-    quantile: np.ndarray  # Φ⁻¹(1 − ε) per row
+    quantile: np.ndarray  # Φ⁻¹(1 − ε_i) per row, with robot i's own ε
     offset: np.ndarray  # r_l for sensing rows, 0 for comm rows
     delta: np.ndarray  # δ_k for comm rows, 0 for sensing rows
     is_comm: np.ndarray  # bool
@@ -61,14 +61,14 @@ def row_layout(scenario: Scenario) -> RowLayout:
     for z in scenario.sensing_zones:
         for i in range(M):
             robot.append(i), mate.append(i), mu.append(z.mean), Sig.append(z.cov)
-            q.append(risk.risk_quantile(z.eps)), off.append(z.radius), dl.append(0.0)
+            q.append(risk.risk_quantile(z.eps[i])), off.append(z.radius), dl.append(0.0)
             comm.append(False)
     n_s = len(robot)
     pairs = [(i, j) for i in range(M) for j in range(M) if j != i] or [(0, 0)]
     for z in scenario.comm_zones:
         for i, j in pairs:
             robot.append(i), mate.append(j), mu.append(z.mean), Sig.append(z.cov)
-            q.append(risk.risk_quantile(z.eps)), off.append(0.0), dl.append(z.delta)
+            q.append(risk.risk_quantile(z.eps[i])), off.append(0.0), dl.append(z.delta)
             comm.append(True)
     # Comm rows need comm_range (the schema enforces it); without comm zones it is unused.
     c_max = scenario.robots.comm_range if scenario.robots.comm_range is not None else 0.0

@@ -1,17 +1,17 @@
-"""Scenario model: robots, targets, danger zones and settings, loaded from TOML.
+"""Scenario files: the TOML schema, its validation, and loading by path or built-in name.
 
 A scenario is frozen and validated once, at load time, so that everything downstream can
 trust its shapes and ranges. The TOML schema is the user-facing contract and is documented
 in the README; :func:`load_scenario` accepts a path or the name of a built-in scenario
 (``scp_dzone/scenarios/*.toml``). Every violation raises :class:`~scp_dzone.errors.ScenarioError`
-with the dotted field name, the value found and the rule.
+with the dotted field name, the value found and the rule. The types themselves live in
+:mod:`scp_dzone.scenario_model` and are re-exported here.
 """
 
 from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -19,6 +19,20 @@ from typing import Any
 import numpy as np
 
 from .errors import ScenarioError, UnknownNameError
+from .scenario_model import (
+    MOTION_FIELDS,
+    CommZone,
+    Dynamics,
+    Estimator,
+    PlannerDefaults,
+    Robots,
+    Scenario,
+    SensingZone,
+    Simulation,
+    Target,
+    Weights,
+    frozen_array,
+)
 from .sensing import SensorModel
 from .validation import Table
 
@@ -26,6 +40,7 @@ __all__ = [
     "CommZone",
     "Dynamics",
     "Estimator",
+    "PlannerDefaults",
     "Robots",
     "Scenario",
     "SensingZone",
@@ -37,7 +52,7 @@ __all__ = [
     "parse_scenario",
 ]
 
-MOTIONS = ("constant-velocity", "circle")
+MOTIONS = tuple(MOTION_FIELDS)
 
 #: Default sensing standoff of a scenario ([sensor] min_range): distances enter the sensor
 #: model as sqrt(d² + m²) (scp_dzone.sensing). The bearing information ∝ 1/d² is otherwise
@@ -48,185 +63,13 @@ MOTIONS = ("constant-velocity", "circle")
 SCENARIO_MIN_RANGE = 0.3
 
 
-def _frozen(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=float)
-    a.setflags(write=False)
-    return a
-
-
-@dataclass(frozen=True, kw_only=True)
-class Robots:
-    """The team: start positions ``start`` (M, 2), per-axis bound ``u_max`` on |u|_inf, and
-    the communication range ``comm_range`` (c_max of eq. max_dist, the authors' cap)."""
-
-    start: np.ndarray
-    u_max: float = 0.3
-    comm_range: float | None = None
-
-    @property
-    def M(self) -> int:
-        return self.start.shape[0]
-
-
-@dataclass(frozen=True, kw_only=True)
-class Estimator:
-    """Random-walk target model of the EKF: Q = q I per target, P0 = p I per target."""
-
-    process_noise: float = 0.05
-    initial_cov: float = 1.0
-
-
-@dataclass(frozen=True, kw_only=True)
-class Weights:
-    """Objective weights of eq. opt_approx_objective: ``trace`` is w1, ``effort`` is w2."""
-
-    trace: float = 2.0
-    effort: float = 0.01
-
-
-@dataclass(frozen=True, kw_only=True)
-class Dynamics:
-    """Per-robot linear dynamics x_{t+1} = Phi x_t + Lambda u_t (eq. opt_dynamics)."""
-
-    Phi: np.ndarray
-    Lambda: np.ndarray
-
-
-@dataclass(frozen=True, kw_only=True)
-class Simulation:
-    """Closed-loop simulation settings.
-
-    ``localization_noise`` is the standard deviation of the error in the robot positions
-    the planner is given; ``actuation_noise`` the standard deviation of the additive error in
-    each executed displacement. Both default to 0 (off); they are how the sim-to-real
-    infeasibility of the paper's hardware runs arises.
-    """
-
-    seed: int = 0
-    localization_noise: float = 0.0
-    actuation_noise: float = 0.0
-
-
-@dataclass(frozen=True, kw_only=True)
-class Target:
-    """A target with a known-to-the-simulator motion model (the planner only sees the EKF).
-
-    ``constant-velocity``: z(t) = start + velocity t. ``circle``: counter-clockwise at linear
-    ``speed`` on the circle (``center``, ``radius``), angle ``phase`` at t = 0.
-    """
-
-    motion: str
-    start: np.ndarray
-    velocity: np.ndarray | None = None
-    center: np.ndarray | None = None
-    radius: float | None = None
-    speed: float | None = None
-    phase: float = 0.0
-    initial_mean: np.ndarray | None = None
-
-    def position(self, t: float) -> np.ndarray:
-        """True position at time ``t`` (seconds, t = step * dt)."""
-        if self.motion == "constant-velocity":
-            return self.start + self.velocity * t
-        angle = self.phase + self.speed / self.radius * t
-        return self.center + self.radius * np.array([math.cos(angle), math.sin(angle)])
-
-    @property
-    def z0_hat(self) -> np.ndarray:
-        """Estimate at t = 0 (``initial_mean``, defaulting to the true start)."""
-        return self.start if self.initial_mean is None else self.initial_mean
-
-
-@dataclass(frozen=True, kw_only=True)
-class SensingZone:
-    """Sensing danger zone: source x_S ~ N(mean, cov), clearance ``radius`` (r_l), risk ``eps``
-    (eps_1 of eq. prob_dist_small)."""
-
-    mean: np.ndarray
-    cov: np.ndarray
-    radius: float
-    eps: float
-
-
-@dataclass(frozen=True, kw_only=True)
-class CommZone:
-    """Communication danger zone: jammer x_C ~ N(mean, cov), distance ratio ``delta``
-    (delta_2 of eq. comm_constraint_chance), risk ``eps`` (eps_2)."""
-
-    mean: np.ndarray
-    cov: np.ndarray
-    delta: float
-    eps: float
-
-
-@dataclass(frozen=True, kw_only=True)
-class Scenario:
-    """A validated, immutable scenario. Build it with :func:`load_scenario`."""
-
-    name: str
-    dt: float
-    steps: int
-    robots: Robots
-    estimator: Estimator
-    sensor: SensorModel
-    weights: Weights
-    targets: tuple[Target, ...]
-    sensing_zones: tuple[SensingZone, ...] = ()
-    comm_zones: tuple[CommZone, ...] = ()
-    dynamics: Dynamics = field(default=None)  # type: ignore[assignment]
-    simulation: Simulation = field(default_factory=Simulation)
-
-    def __post_init__(self) -> None:
-        if self.dynamics is None:
-            object.__setattr__(
-                self,
-                "dynamics",
-                Dynamics(Phi=_frozen(np.eye(2)), Lambda=_frozen(self.dt * np.eye(2))),
-            )
-
-    @property
-    def M(self) -> int:
-        """Number of robots."""
-        return self.robots.M
-
-    @property
-    def N(self) -> int:
-        """Number of targets."""
-        return len(self.targets)
-
-    @property
-    def shape(self) -> tuple[int, int, int, int]:
-        """(M, N, number of sensing zones, number of comm zones): the problem shape."""
-        return (self.M, self.N, len(self.sensing_zones), len(self.comm_zones))
-
-    def target_positions(self, step: int) -> np.ndarray:
-        """True target positions (N, 2) at simulation step ``step``."""
-        return np.stack([tg.position(step * self.dt) for tg in self.targets])
-
-    def replace(self, **changes: Any) -> Scenario:
-        """A copy with top-level fields replaced (the copy is not re-validated)."""
-        return replace(self, **changes)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The scenario as a TOML-ready dictionary (the schema of :func:`parse_scenario`)."""
-        from .scenario_io import scenario_to_dict
-
-        return scenario_to_dict(self)
-
-    def to_toml(self) -> str:
-        """The scenario as TOML text; ``parse_scenario`` of it gives an equal scenario."""
-        from .scenario_io import dumps_toml
-
-        return dumps_toml(self.to_dict())
-
-
 # --------------------------------------------------------------------------- parsing
 
 
-def _zone_common(t: Table) -> tuple[np.ndarray, np.ndarray, float]:
+def _zone_common(t: Table, M: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     mean = t.vector("mean", 2)
     cov = t.covariance("cov")
-    eps = t.number("eps", rule="open01")
+    eps = t.per_robot("eps", M, rule="open01")
     return mean, cov, eps
 
 
@@ -244,7 +87,6 @@ def _parse_target(t: Table) -> Target:
     has_phase = "phase" in t.data
     phase = t.number("phase", default=0.0, rule="finite")
     start = t.vector("start", 2, required=False)
-    on_circle = center + radius * np.array([math.cos(phase), math.sin(phase)])
     if start is not None:
         # `start` may stand in for `phase`; when both are given they must agree.
         dist = float(np.linalg.norm(start - center))
@@ -257,18 +99,27 @@ def _parse_target(t: Table) -> Target:
         derived = math.atan2(start[1] - center[1], start[0] - center[0])
         if has_phase and abs(math.remainder(derived - phase, 2 * math.pi)) > 1e-6:
             t.fail("phase", phase, "disagrees with start; give one of them")
-        phase = derived
-        on_circle = _frozen(start)
+        phase = phase if has_phase else derived
     t.done()
+    # The start always follows from the phase, so that a written scenario (which keeps the
+    # phase only) loads back to the same start.
+    on_circle = center + radius * np.array([math.cos(phase), math.sin(phase)])
     return Target(
         motion=motion,
-        start=_frozen(on_circle),
+        start=frozen_array(on_circle),
         center=center,
         radius=radius,
         speed=speed,
         phase=phase,
         initial_mean=initial_mean,
     )
+
+
+def _parse_planner(t: Table) -> PlannerDefaults:
+    formulation = t.string("formulation", required=False)
+    settings = {key: t.setting(key) for key in list(t.data)}
+    t.done()
+    return PlannerDefaults(formulation=formulation, settings=settings)
 
 
 def parse_scenario(
@@ -327,16 +178,17 @@ def parse_scenario(
 
     targets = tuple(_parse_target(t) for t in top.array_of_tables("targets", minimum=1))
 
+    M = start.shape[0]
     sensing = []
     for t in top.array_of_tables("sensing_zones", minimum=0):
-        mean, cov, eps = _zone_common(t)
+        mean, cov, eps = _zone_common(t, M)
         sensing.append(
             SensingZone(mean=mean, cov=cov, radius=t.number("radius", rule="positive"), eps=eps)
         )
         t.done()
     comm = []
     for t in top.array_of_tables("comm_zones", minimum=0):
-        mean, cov, eps = _zone_common(t)
+        mean, cov, eps = _zone_common(t, M)
         comm.append(CommZone(mean=mean, cov=cov, delta=t.number("delta", rule="positive"), eps=eps))
         t.done()
     if comm and comm_range is None:
@@ -347,8 +199,8 @@ def parse_scenario(
     Lambda = dyn_t.matrix("Lambda", rows=2, cols=2, required=False)
     dyn_t.done()
     dynamics = Dynamics(
-        Phi=Phi if Phi is not None else _frozen(np.eye(2)),
-        Lambda=Lambda if Lambda is not None else _frozen(dt * np.eye(2)),
+        Phi=Phi if Phi is not None else frozen_array(np.eye(2)),
+        Lambda=Lambda if Lambda is not None else frozen_array(dt * np.eye(2)),
     )
 
     sim_t = top.table("simulation", required=False)
@@ -358,6 +210,7 @@ def parse_scenario(
         actuation_noise=sim_t.number("actuation_noise", default=0.0, rule="nonnegative"),
     )
     sim_t.done()
+    planner = _parse_planner(top.table("planner", required=False))
     top.done()
 
     return Scenario(
@@ -373,6 +226,7 @@ def parse_scenario(
         comm_zones=tuple(comm),
         dynamics=dynamics,
         simulation=simulation,
+        planner=planner,
     )
 
 
@@ -385,11 +239,11 @@ def builtin_scenarios() -> list[str]:
     return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
-def _read_toml(text: str, source: str) -> dict[str, Any]:
+def _read_toml(text: str, field: str, source: str) -> dict[str, Any]:
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError("toml", None, f"not valid TOML ({exc})", source) from None
+        raise ScenarioError(field, source, f"not valid TOML ({exc})") from None
 
 
 def load_scenario(source: str | Path | Scenario) -> Scenario:
@@ -417,15 +271,17 @@ def load_scenario(source: str | Path | Scenario) -> Scenario:
         return source
     path = Path(source)
     if path.suffix == ".toml" or path.exists():
+        if path.is_dir():
+            raise ScenarioError("path", str(source), "is a directory, not a scenario file")
         if not path.is_file():
             raise ScenarioError("path", str(source), "no such scenario file")
         try:
             text = path.read_text(encoding="utf-8")
         except OSError as exc:
             raise ScenarioError("path", str(source), f"cannot be read ({exc.strerror})") from None
-        return parse_scenario(_read_toml(text, str(path)), name=path.stem, source=str(path))
+        return parse_scenario(_read_toml(text, "file", str(path)), name=path.stem, source=str(path))
     name = str(source)
     if name not in builtin_scenarios():
         raise UnknownNameError("scenario", name, builtin_scenarios())
     text = resources.files("scp_dzone.scenarios").joinpath(f"{name}.toml").read_text("utf-8")
-    return parse_scenario(_read_toml(text, name), name=name, source=name)
+    return parse_scenario(_read_toml(text, "scenario", name), name=name, source=name)

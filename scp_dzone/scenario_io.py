@@ -226,9 +226,9 @@ def import_authors_config(path: str | Path) -> dict[str, Any]:
         means = _columns(cfg, "typeI_mu", L, source)
         covs = _diag_blocks(cfg, "typeI_cov", L, source)
         radii = _per_entity(cfg, "typeI_d", L, source)
-        eps = _per_entity(cfg, "eps1", L, source)
+        eps = _per_entity(cfg, "eps1", M, source)  # their eps1(iRobot): one per robot
         d["sensing_zones"] = [
-            {"mean": means[i], "cov": covs[i], "radius": radii[i], "eps": eps[i]} for i in range(L)
+            {"mean": means[i], "cov": covs[i], "radius": radii[i], "eps": eps} for i in range(L)
         ]
     if K:
         means = _columns(cfg, "typeII_mu", K, source)

@@ -69,7 +69,8 @@ def _noise(name: str, value: Any) -> float:
 
 
 def _zone_risk(scenario: Scenario, x: np.ndarray) -> list[tuple]:
-    """(zone, kind, robots-frame column, exact probability (M,), eps, margin (M,)) per zone.
+    """(zone, kind, robots-frame column, exact probability (M,), eps (M,), margin (M,)) per
+    zone; eps is each robot's own bound.
 
     The margin is g of eq. type_I_determin or h of eq. type_II_determin at the paper's
     direction a = (μ − x)/‖μ − x‖; margin ≥ 0 implies probability ≤ ε.
@@ -116,7 +117,7 @@ class _Recorder:
         rob = _cols(_ROBOT_COLS, (np.full(M, k), np.arange(M), *x.T, *u.T))
         for zone, kind, col, p, eps, margin in _zone_risk(self.sc, x):
             rob[col] = p
-            values = (np.full(M, k), np.arange(M), [zone] * M, [kind] * M, p, [eps] * M, margin)
+            values = (np.full(M, k), np.arange(M), [zone] * M, [kind] * M, p, eps, margin)
             self.risk.append(_cols(_RISK_COLS, values))
         self.robots.append(rob)
         est = (*z.T, *z_hat.T, P[:, 0, 0], P[:, 0, 1], P[:, 1, 1])

@@ -107,12 +107,32 @@ class Table:
             self.fail(key, v, f"must be an integer >= {minimum}")
         return int(v)
 
-    def string(self, key: str, *, default: str | None = None) -> str:
-        v = self._take(key, default is None)
+    def string(
+        self, key: str, *, default: str | None = None, required: bool | None = None
+    ) -> str | None:
+        required = default is None if required is None else required
+        v = self._take(key, required)
         if v is None:
-            return default  # type: ignore[return-value]
+            return default
         if not isinstance(v, str) or not v:
             self.fail(key, v, "must be a non-empty string")
+        return v
+
+    def raw(self, key: str, *, required: bool = True) -> Any:
+        """The entry as found (None when absent and not required), marked as known."""
+        return self._take(key, required)
+
+    def setting(self, key: str) -> Any:
+        """A free-form setting: a TOML scalar (number, string, boolean) or an array of them."""
+        v = self._take(key, True)
+
+        def plain(x: Any) -> bool:
+            if isinstance(x, list):
+                return all(plain(y) for y in x)
+            return isinstance(x, bool | int | float | str)
+
+        if not plain(v):
+            self.fail(key, v, "must be a number, string, boolean or array of them")
         return v
 
     def choice(self, key: str, options: tuple[str, ...]) -> str:
@@ -145,6 +165,24 @@ class Table:
             self.fail(key, v, f"must be a list of {n} numbers")
         return a
 
+    def per_robot(self, key: str, M: int, *, rule: str = "finite") -> np.ndarray:
+        """A number for every robot, or a list of M numbers (one per robot), each obeying
+        ``rule``; returned as a read-only array of shape (M,)."""
+        v = self._take(key, True)
+        if isinstance(v, list):
+            a = self._array(key, v)
+            if a.shape != (M,):
+                self.fail(key, v, f"must be a number or a list of M = {M} numbers (one per robot)")
+        elif _is_number(v) and math.isfinite(v):
+            a = np.full(M, float(v))
+        else:
+            self.fail(key, v, "must be a finite number or a list of them (one per robot)")
+        text, ok = _RULES[rule]
+        if not all(ok(x) for x in a):
+            self.fail(key, v, text)
+        a.setflags(write=False)
+        return a
+
     def matrix(
         self, key: str, *, rows: int | None = None, cols: int, required: bool = True
     ) -> np.ndarray | None:
@@ -152,7 +190,8 @@ class Table:
         if v is None:
             return None
         if not isinstance(v, list) or not v or not all(isinstance(r, list) for r in v):
-            self.fail(key, v, f"must be a list of [{', '.join(['x'] * cols)}] rows")
+            row = "[x, y]" if cols == 2 else f"[{cols} numbers]"
+            self.fail(key, v, f"must be a list of {row} rows")
         a = self._array(key, v) if len({len(r) for r in v}) == 1 else None
         if (
             a is None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import math
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -100,8 +101,104 @@ def test_comm_zones_require_comm_range():
 
 def test_eps_above_half_is_accepted_and_quantile_negative():
     sc = sd.parse_scenario(_with("sensing_zones[0].eps", 0.7))
-    assert sc.sensing_zones[0].eps == 0.7
+    assert sc.sensing_zones[0].eps.tolist() == [0.7]
     assert risk.risk_quantile(0.7) < 0
+
+
+TWO_ROBOTS = {"start": [[-2.0, 0.0], [2.0, 0.0]], "u_max": 0.3, "comm_range": 1.2}
+ZONE = {"mean": [0.0, 3.0], "cov": [[0.1, 0.0], [0.0, 0.1]], "radius": 1.0}
+JAMMER = {"mean": [0.0, -3.0], "cov": [[0.01, 0.0], [0.0, 0.01]], "delta": 0.5}
+
+
+@pytest.mark.parametrize(("eps", "expected"), [(0.2, [0.2, 0.2]), ([0.05, 0.4], [0.05, 0.4])])
+def test_eps_is_a_read_only_array_per_robot_for_both_zone_kinds(eps, expected):
+    sc = make_scenario(
+        robots=TWO_ROBOTS,
+        sensing_zones=[{**ZONE, "eps": eps}],
+        comm_zones=[{**JAMMER, "eps": eps}],
+    )
+    for z in (*sc.sensing_zones, *sc.comm_zones):
+        assert z.eps.dtype == float and z.eps.shape == (2,) and z.eps.tolist() == expected
+        assert not z.eps.flags.writeable
+    # the file keeps one number when every robot shares it, else the list
+    text = sc.to_toml()
+    assert text.count("eps = 0.2\n") == (2 if eps == 0.2 else 0)
+    assert sd.parse_scenario(tomllib.loads(text)) == sc
+
+
+@pytest.mark.parametrize("kind", ["sensing_zones", "comm_zones"])
+@pytest.mark.parametrize(
+    ("eps", "rule"),
+    [
+        ([0.1, 0.2, 0.3], "list of M = 2 numbers"),
+        ([0.1], "list of M = 2 numbers"),
+        ([0.1, 1.0], "open interval (0, 1)"),
+        ([0.1, "x"], "array of numbers"),
+        ("0.1", "finite number or a list"),
+    ],
+)
+def test_per_robot_eps_of_wrong_length_or_range_is_one_line_naming_the_zone(kind, eps, rule):
+    zone = {**(ZONE if kind == "sensing_zones" else JAMMER), "eps": eps}
+    with pytest.raises(sd.ScenarioError) as exc:
+        make_scenario(robots=TWO_ROBOTS, **{kind: [zone]})
+    assert exc.value.field == f"{kind}[0].eps"
+    assert rule in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_per_robot_eps_is_checked_when_a_scenario_is_built_in_code():
+    sc = make_scenario(robots=TWO_ROBOTS, sensing_zones=[{**ZONE, "eps": 0.2}])
+    z = sc.sensing_zones[0]
+    three = sd.scenario.SensingZone(mean=z.mean, cov=z.cov, radius=z.radius, eps=[0.1] * 3)
+    with pytest.raises(sd.ScenarioError, match=r"sensing_zones\[0\]\.eps .*M = 2"):
+        sc.replace(sensing_zones=(three,))
+    one = sd.scenario.SensingZone(mean=z.mean, cov=z.cov, radius=z.radius, eps=0.3)
+    assert sc.replace(sensing_zones=(one,)).sensing_zones[0].eps.tolist() == [0.3, 0.3]
+
+
+def test_planner_table_is_optional_and_read_only():
+    assert make_scenario().planner == sd.scenario.PlannerDefaults()
+    assert make_scenario().planner.formulation is None and not make_scenario().planner.settings
+    sc = make_scenario(
+        planner={
+            "formulation": "multi-step",
+            "horizon": 3,
+            "effort": "squared",
+            "fallback_solvers": ["SCS", "CLARABEL"],
+            "trust_radius": 0.25,
+            "warm_start": True,
+        }
+    )
+    assert sc.planner.formulation == "multi-step"
+    assert dict(sc.planner.settings) == {
+        "horizon": 3,
+        "effort": "squared",
+        "fallback_solvers": ("SCS", "CLARABEL"),
+        "trust_radius": 0.25,
+        "warm_start": True,
+    }
+    with pytest.raises(TypeError):
+        sc.planner.settings["horizon"] = 4  # type: ignore[index]
+    again = sd.parse_scenario(tomllib.loads(sc.to_toml()))
+    assert again.planner == sc.planner and again == sc
+    # settings only, no formulation: the table still round-trips
+    only = make_scenario(planner={"max_iterations": 7})
+    assert only.planner.formulation is None
+    assert sd.parse_scenario(tomllib.loads(only.to_toml())).planner == only.planner
+
+
+@pytest.mark.parametrize(
+    ("planner", "field", "rule"),
+    [
+        ({"formulation": ""}, "planner.formulation", "non-empty string"),
+        ({"formulation": 3}, "planner.formulation", "non-empty string"),
+        ({"nested": {"a": 1}}, "planner.nested", "number, string, boolean or array"),
+        ({"rows": [{"a": 1}]}, "planner.rows", "number, string, boolean or array"),
+    ],
+)
+def test_planner_values_must_be_toml_scalars_or_arrays(planner, field, rule):
+    with pytest.raises(sd.ScenarioError) as exc:
+        make_scenario(planner=planner)
+    assert exc.value.field == field and rule in str(exc.value)
 
 
 def test_defaults_and_shapes(tiny):
@@ -170,12 +267,12 @@ def test_paper_study_settings_match_the_paper():
     assert s1.shape == (2, 2, 1, 0) and s1.sensing_zones[0].radius == 2.0
     assert (s1.weights.trace, s1.weights.effort) == (2.0, 0.01)
     assert s2.sensing_zones[0].cov[0, 0] > s1.sensing_zones[0].cov[0, 0]
-    assert s3.sensing_zones[0].eps < s1.sensing_zones[0].eps
+    assert np.all(s3.sensing_zones[0].eps < s1.sensing_zones[0].eps)
     c1, c2, c3 = (sd.load_scenario(f"paper-comm-{i}") for i in (1, 2, 3))
     assert c1.shape == (4, 2, 0, 1) and c1.weights.effort == 0.002
     assert all(t.motion == "circle" for t in c1.targets)
     assert c2.comm_zones[0].cov[0, 0] > c1.comm_zones[0].cov[0, 0]
-    assert c3.comm_zones[0].eps == 0.02
+    assert c3.comm_zones[0].eps.tolist() == [0.02] * 4
     mixed = sd.load_scenario("paper-mixed")
     assert mixed.shape == (3, 3, 2, 1)
     assert sorted(t.motion for t in mixed.targets) == [
@@ -209,8 +306,8 @@ def test_import_authors_config_reads_columns_and_conventions():
     np.testing.assert_allclose(sc.targets[1].velocity, [0.05, 0.01])
     np.testing.assert_allclose(sc.sensing_zones[1].mean, [0.3, 0.5])
     np.testing.assert_allclose(sc.sensing_zones[1].cov, np.diag([0.04, 0.05]))
-    assert [z.eps for z in sc.sensing_zones] == [0.4, 0.3]
-    assert sc.comm_zones[0].eps == 0.25 and sc.comm_zones[0].delta == 0.5
+    assert [z.eps.tolist() for z in sc.sensing_zones] == [[0.4, 0.3, 0.45]] * 2
+    assert sc.comm_zones[0].eps.tolist() == [0.25] * 3 and sc.comm_zones[0].delta == 0.5
     np.testing.assert_allclose(sc.comm_zones[0].cov, np.diag([0.002, 0.003]))
     assert sc.robots.comm_range == 1.2
     # target 3 circles as in the authors' main loop: angle advances v / r per step
