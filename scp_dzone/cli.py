@@ -112,18 +112,31 @@ def cmd_show(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_import_config(args: argparse.Namespace) -> int:
-    from .scenario import parse_scenario
-    from .scenario_io import dumps_toml, import_authors_config
+def _output_file(path: str, force: bool) -> Path:
+    """Check where ``-o`` will write before any work: an existing folder, no clobbering."""
+    out = Path(path)
+    if out.is_dir():
+        raise SettingsError("--output", path, "is a directory; give a file name")
+    if not out.parent.is_dir():
+        raise SettingsError("--output", path, f"folder {str(out.parent)!r} does not exist")
+    if out.exists() and not force:
+        raise SettingsError("--output", path, "exists; pass --force to overwrite it")
+    return out
 
-    d = import_authors_config(args.config)
-    scen = parse_scenario(d, source=str(args.config))  # validate before writing
-    text = dumps_toml(scen.to_dict())
-    if args.output:
-        Path(args.output).write_text(text, encoding="utf-8")
-        print(f"wrote {args.output}")
-    else:
+
+def cmd_import_config(args: argparse.Namespace) -> int:
+    from .authors_config import import_authors_config
+
+    out = _output_file(args.output, args.force) if args.output else None
+    result = import_authors_config(args.config)
+    for note in result.notes:  # stderr, so that the TOML on stdout stays clean
+        print(f"note: {note}", file=sys.stderr)
+    text = result.to_toml(Path(args.config).name)
+    if out is None:
         print(text, end="")
+        return 0
+    out.write_text(text, encoding="utf-8")
+    print(f"wrote {out}")
     return 0
 
 
@@ -205,6 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("import-config", help="convert the authors' MATLAB config.json to TOML")
     s.add_argument("config", help="path to config.json")
     s.add_argument("-o", "--output", default=None, help="write here instead of stdout")
+    s.add_argument("--force", action="store_true", help="overwrite an existing --output file")
     s.set_defaults(func=cmd_import_config)
     return p
 

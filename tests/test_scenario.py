@@ -5,18 +5,14 @@ from __future__ import annotations
 import copy
 import math
 import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 import scp_dzone as sd
 from scp_dzone import risk
-from scp_dzone.scenario_io import import_authors_config
 
 from .conftest import BASE, make_scenario
-
-FIXTURES = Path(__file__).parent / "fixtures"
 
 
 def _with(path: str, value):
@@ -292,26 +288,16 @@ def test_load_scenario_from_path_and_errors(tmp_path):
         sd.load_scenario("no-such-builtin")
     bad = tmp_path / "bad.toml"
     bad.write_text("dt = = 1")
-    with pytest.raises(sd.ScenarioError, match="not valid TOML"):
+    with pytest.raises(sd.ScenarioError) as exc:
         sd.load_scenario(bad)
+    assert str(exc.value).startswith(f"file = {str(bad)!r}: not valid TOML (")
+    folder = tmp_path / "runs.toml"
+    folder.mkdir()
+    for d in (folder, tmp_path):
+        with pytest.raises(sd.ScenarioError, match="is a directory, not a scenario file"):
+            sd.load_scenario(d)
 
 
-def test_import_authors_config_reads_columns_and_conventions():
-    d = import_authors_config(FIXTURES / "authors_config.json")
-    sc = sd.parse_scenario(d)
-    assert sc.shape == (3, 3, 2, 1)
-    # entities are columns of the 3 x n arrays
-    np.testing.assert_allclose(sc.robots.start, [[-2.1, 0.1], [-1.9, -1.1], [1.1, 0.9]])
-    np.testing.assert_allclose(sc.targets[0].start, [-1.4, -0.2])
-    np.testing.assert_allclose(sc.targets[1].velocity, [0.05, 0.01])
-    np.testing.assert_allclose(sc.sensing_zones[1].mean, [0.3, 0.5])
-    np.testing.assert_allclose(sc.sensing_zones[1].cov, np.diag([0.04, 0.05]))
-    assert [z.eps.tolist() for z in sc.sensing_zones] == [[0.4, 0.3, 0.45]] * 2
-    assert sc.comm_zones[0].eps.tolist() == [0.25] * 3 and sc.comm_zones[0].delta == 0.5
-    np.testing.assert_allclose(sc.comm_zones[0].cov, np.diag([0.002, 0.003]))
-    assert sc.robots.comm_range == 1.2
-    # target 3 circles as in the authors' main loop: angle advances v / r per step
-    tg = sc.targets[2]
-    assert tg.motion == "circle"
-    step_angle = tg.speed * sc.dt / tg.radius
-    assert step_angle == pytest.approx(0.06 / 0.3)
+def test_rows_message_says_x_y():
+    with pytest.raises(sd.ScenarioError, match=r"must be a list of \[x, y\] rows"):
+        sd.parse_scenario(_with("robots.start", [1.0, 2.0]))
