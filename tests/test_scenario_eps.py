@@ -12,6 +12,7 @@ import pytest
 
 import scp_dzone as sd
 from scp_dzone import risk
+from scp_dzone.cli import main
 from scp_dzone.planner import escape_control
 from scp_dzone.restriction import row_layout
 from scp_dzone.simulate import RISK_TOL
@@ -99,3 +100,13 @@ def test_every_formulation_keeps_each_robot_within_its_own_eps(name, kind):
     assert np.all(_exact(sc, step.x_next) <= np.array(EPS) + RISK_TOL)
     # the plan uses the room it has: robot 1 moves inside robot 0's boundary
     assert np.hypot(*step.x_next[1]) < bound[0]
+
+
+def test_show_prints_each_robots_eps(tmp_path, capsys):
+    path = tmp_path / "two.toml"
+    path.write_text(_two_robots({"sensing_zones": [ZONE], "comm_zones": [JAMMER]}).to_toml())
+    assert main(["show", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "eps = [\n    0.05,\n    0.4,\n]" in out  # the TOML keeps the list
+    risk_lines = [ln for ln in out.splitlines() if ln.startswith("#  ")]
+    assert len(risk_lines) == 2 and all("eps = [0.05 0.4 ]" in ln for ln in risk_lines)
