@@ -187,6 +187,71 @@ def _z_note(r: _Reader, z: dict[str, np.ndarray]) -> None:
     )
 
 
+def _difference_notes(
+    r: _Reader, *, exp: float, eps2: float | None, v_circle: float, N: int
+) -> None:
+    """The known differences between their code and the toolkit, each checked in their code."""
+    if exp != 0:
+        r.note(
+            "exp",
+            f"exp = {exp:g} is their hardware mode (Controller_exp, "
+            f"{HARDWARE_ITERATIONS} iterations, robot starts from motion capture, real "
+            f"targets); imported as their simulation mode: steps = {SIM_ITERATIONS}, robots "
+            "start at quadStartPos, simulated targets",
+        )
+    r.note(
+        "weights",
+        "their effort is w2·Σ‖u_i‖² (mpc_objective_chance.m), not the paper's "
+        'w2·Σ‖u_i‖; wrote [planner] effort = "squared" to reproduce their objective',
+    )
+    r.note(
+        "initial_mean",
+        "their target estimates start at (0, 0) (Controller_new: "
+        "target_est_ = zeros); wrote initial_mean = [0, 0] for every target",
+    )
+    if N > CIRCLE_TARGET:
+        r.note(
+            "targetStartPos",
+            f"target {CIRCLE_TARGET + 1} moves on their fixed circle "
+            f"(CTarget.circleMotion: center {CIRCLE_CENTER}, radius {CIRCLE_RADIUS}, "
+            f"{v_circle:g} m per step from targetStartVel(1, 1)); its own "
+            "targetStartPos and targetStartVel are not used",
+        )
+    if eps2 is not None:
+        if eps2 == 0.5:
+            effect = "at eps2 = 0.5 both are 0, so the imported comm zone matches theirs"
+        elif eps2 < 0.5:
+            effect = (
+                "not conservative for eps2 < 1/2; the toolkit keeps the paper's sign, so the "
+                "imported comm zone is more cautious than theirs"
+            )
+        else:
+            effect = (
+                "theirs then bounds the risk by 1 - eps2; the toolkit keeps the paper's "
+                "sign, so the imported comm zone allows the risk eps2"
+            )
+        r.note(
+            "eps2",
+            "their comm bound uses erfinv(2·eps2 − 1) (mpc_nonlinIneq_chance.m), the "
+            f"negative of the paper's erfinv(1 − 2·eps2): {effect}",
+        )
+    r.note(
+        "noise",
+        "their measurement noise is drawn with std = 1/R⁻¹ (Controller_new.ekf: "
+        "normrnd(0, 1/R_real_range)) while their filter assumes the variance 1/R⁻¹; the "
+        "toolkit draws with std 1/√R⁻¹, the noise its filter assumes",
+    )
+    r.note(
+        "sensor",
+        "their sensor model has no standoff (d → 0 is singular there); the import "
+        f"keeps the toolkit's [sensor] min_range = {SCENARIO_MIN_RANGE:g}",
+    )
+    r.note(
+        "typeII_d",
+        "dropped: their code loads it but never reads it (the jamming radius is delta·c*)",
+    )
+
+
 def convert_authors_config(cfg: Mapping[str, Any], *, source: str = "config.json") -> AuthorsImport:
     """Convert their config (the decoded JSON) to a scenario; see the module docstring.
 
@@ -291,65 +356,7 @@ def convert_authors_config(cfg: Mapping[str, Any], *, source: str = "config.json
     z.update({"sensing zones": mu1[2]} if L else {})
     z.update({"comm zones": mu2[2]} if K else {})
     _z_note(r, z)
-    if exp != 0:
-        r.note(
-            "exp",
-            f"exp = {exp:g} is their hardware mode (Controller_exp, "
-            f"{HARDWARE_ITERATIONS} iterations, robot starts from motion capture, real "
-            f"targets); imported as their simulation mode: steps = {SIM_ITERATIONS}, robots "
-            "start at quadStartPos, simulated targets",
-        )
-    r.note(
-        "weights",
-        "their effort is w2·Σ‖u_i‖² (mpc_objective_chance.m), not the paper's "
-        'w2·Σ‖u_i‖; wrote [planner] effort = "squared" to reproduce their objective',
-    )
-    r.note(
-        "initial_mean",
-        "their target estimates start at (0, 0) (Controller_new: "
-        "target_est_ = zeros); wrote initial_mean = [0, 0] for every target",
-    )
-    if N > CIRCLE_TARGET:
-        r.note(
-            "targetStartPos",
-            f"target {CIRCLE_TARGET + 1} moves on their fixed circle "
-            f"(CTarget.circleMotion: center {CIRCLE_CENTER}, radius {CIRCLE_RADIUS}, "
-            f"{float(tvel[0, 0]):g} m per step from targetStartVel(1, 1)); its own "
-            "targetStartPos and targetStartVel are not used",
-        )
-    if K:
-        if eps2 == 0.5:
-            effect = "at eps2 = 0.5 both are 0, so the imported comm zone matches theirs"
-        elif eps2 < 0.5:
-            effect = (
-                "not conservative for eps2 < 1/2; the toolkit keeps the paper's sign, so the "
-                "imported comm zone is more cautious than theirs"
-            )
-        else:
-            effect = (
-                "theirs then bounds the risk by 1 - eps2; the toolkit keeps the paper's "
-                "sign, so the imported comm zone allows the risk eps2"
-            )
-        r.note(
-            "eps2",
-            "their comm bound uses erfinv(2·eps2 − 1) (mpc_nonlinIneq_chance.m), the "
-            f"negative of the paper's erfinv(1 − 2·eps2): {effect}",
-        )
-    r.note(
-        "noise",
-        "their measurement noise is drawn with std = 1/R⁻¹ (Controller_new.ekf: "
-        "normrnd(0, 1/R_real_range)) while their filter assumes the variance 1/R⁻¹; the "
-        "toolkit draws with std 1/√R⁻¹, the noise its filter assumes",
-    )
-    r.note(
-        "sensor",
-        "their sensor model has no standoff (d → 0 is singular there); the import "
-        f"keeps the toolkit's [sensor] min_range = {SCENARIO_MIN_RANGE:g}",
-    )
-    r.note(
-        "typeII_d",
-        "dropped: their code loads it but never reads it (the jamming radius is delta·c*)",
-    )
+    _difference_notes(r, exp=exp, eps2=eps2 if K else None, v_circle=float(tvel[0, 0]), N=N)
     if np.any(quad_vel != 0):
         r.note("quadStartVel", "dropped: their first-order dynamics ignores robot velocities")
     if plot is not None:
