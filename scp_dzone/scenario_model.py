@@ -227,6 +227,14 @@ class PlannerDefaults(_ValueEquality):
         plain = {str(k): _plain(v, f"planner.{k}") for k, v in self.settings.items()}
         object.__setattr__(self, "settings", MappingProxyType(plain))
 
+    def __reduce__(self):
+        # A mappingproxy cannot be pickled; scenarios travel to process pools and Dask workers.
+        return (_planner_defaults, (self.formulation, dict(self.settings)))
+
+
+def _planner_defaults(formulation: str | None, settings: dict[str, Any]) -> PlannerDefaults:
+    return PlannerDefaults(formulation=formulation, settings=settings)
+
 
 def _zone_eps(zone: SensingZone | CommZone, where: str, M: int) -> SensingZone | CommZone:
     eps = np.array(zone.eps, dtype=float)

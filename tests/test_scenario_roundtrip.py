@@ -11,6 +11,7 @@ from __future__ import annotations
 import ast
 import dataclasses
 import math
+import pickle
 import tomllib
 import typing
 from pathlib import Path
@@ -276,6 +277,8 @@ def test_load_dump_load_is_the_identity_and_dump_is_stable(d):
     again = sd.parse_scenario(tomllib.loads(text))
     assert again == s
     assert again.to_toml() == text
+    # Scenarios travel to process-pool and Dask workers: pickling must keep every field.
+    assert pickle.loads(pickle.dumps(s)) == s
 
 
 def test_saved_min_range_and_comm_range_survive():
