@@ -24,7 +24,7 @@ from .planner import Planner, PlanStep, StepState
 from .registry import formulation_names
 from .scenario import Scenario, builtin_scenarios, load_scenario, parse_scenario
 from .scp import SCPSettings
-from .simulate import SimulationResult, simulate
+from .simulate import SimulationResult, rerun, simulate
 
 __all__ = [
     "MissingExtraError",
@@ -43,6 +43,7 @@ __all__ = [
     "formulation_names",
     "load_scenario",
     "parse_scenario",
+    "rerun",
     "risk",
     "sensing",
     "simulate",

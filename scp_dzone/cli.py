@@ -1,10 +1,13 @@
 """The ``scp-dzone`` command line.
 
 Subcommands: ``scenarios`` (list built-ins), ``show`` (a scenario's resolved TOML and risk
-summary), ``run`` (closed-loop simulation to an output folder), ``demo`` (the mixed built-in
-scenario, summary and figure), ``formulations`` (registered names), ``import-config``
-(convert the authors' MATLAB ``config.json``). A user error — bad scenario file, unknown
-name, bad setting — prints one line ``scp-dzone: error: …`` and exits with code 2.
+summary), ``run`` (closed-loop simulation to a run folder, or ``--from`` a run folder to
+rerun it), ``demo`` (the mixed built-in scenario, summary and figure), ``formulations``
+(registered names), ``import-config`` (convert the authors' MATLAB ``config.json``).
+
+A user error — bad scenario file, unknown name, bad setting, an output folder that would
+lose or clobber a result — prints one line ``scp-dzone: error: …`` and exits with code 2,
+before any simulation starts (the folder rules are in :mod:`scp_dzone.runs`).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from .errors import MissingExtraError, ScpDzoneError, SettingsError
+from .runs import DEFAULT_RUNS_DIR
 
 DEFAULT_OUT = Path("out")
 DEMO_SCENARIO = "paper-mixed"
@@ -124,47 +128,98 @@ def cmd_import_config(args: argparse.Namespace) -> int:
     return 0
 
 
-def _simulate_and_save(
-    scenario_src: str,
-    formulation: str,
-    steps: int | None,
-    seed: int | None,
-    out: Path,
-    settings: dict[str, Any],
-    figure: bool,
-) -> int:
-    from .scenario import load_scenario
-    from .simulate import simulate
+def _positive_int(name: str):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} = {text!r}: must be an integer") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} = {v}: must be an integer >= 1")
+        return v
 
-    scenario = load_scenario(scenario_src)
-    n = scenario.steps if steps is None else steps
-    run = simulate(scenario, formulation, steps=n, seed=seed, progress=n >= 20, **settings)
-    run.save(out)
-    print(run.summary_text())
-    if figure:
-        path = out / "trajectories.png"
-        run.plot(path=path)
-        print(f"figure: {path}")
-    print(f"results: {out}/")
-    return 0
+    return parse
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    out = Path(args.out) if args.out else DEFAULT_OUT / Path(args.scenario).stem
-    return _simulate_and_save(
-        args.scenario,
-        args.formulation,
-        args.steps,
-        args.seed,
-        out,
-        _parse_set(args.set),
-        figure=not args.no_figure,
+def _holds_same_run(folder: Path, setup) -> bool:
+    """Whether ``folder`` is a complete run folder of the very run ``setup`` describes
+    (scenario name, formulation, settings in force, noise, seed and steps)."""
+    import tomllib
+
+    from .runs import read_run_record
+
+    try:
+        record = read_run_record(folder)
+        name = tomllib.loads((folder / "scenario.toml").read_text(encoding="utf-8")).get("name")
+    except (ScpDzoneError, OSError, ValueError):
+        return False
+    mine = setup.record
+    same = (record.settings_hash, record.seed, record.steps, record.formulation)
+    return name == setup.scenario.name and same == (
+        mine.settings_hash,
+        mine.seed,
+        mine.steps,
+        mine.formulation,
     )
 
 
+def _run_and_save(setup, out: Path, *, force: bool, figure: bool) -> Any:
+    """Check ``out`` (before simulating), run, save, print the summary; returns the result."""
+    from .runs import check_output_dir
+
+    check_output_dir(out, force=force)
+    result = setup.run(progress=setup.steps >= 20)
+    result.save(out, overwrite=force, figure=figure)
+    print(result.summary_text())
+    if figure:
+        print(f"figure: {out / 'trajectories.png'}")
+    print(f"results: {out}/")
+    return result
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .runs import default_run_dir
+    from .simulate import SimulationResult, frames_differ, prepare, prepare_rerun
+
+    if args.from_dir is None:
+        if args.scenario is None:
+            args.parser.error("give a scenario (file or built-in name), or --from RUN_DIR")
+        settings = _parse_set(args.set)
+        setup = prepare(args.scenario, args.formulation, steps=args.steps, seed=args.seed,
+                        **settings)  # fmt: skip
+        out = Path(args.out) if args.out else default_run_dir(setup.scenario.name, setup.record)
+        _run_and_save(setup, out, force=args.force, figure=not args.no_figure)
+        return 0
+
+    given = [name for name, v in (("scenario", args.scenario), ("--formulation", args.formulation),
+             ("--steps", args.steps), ("--seed", args.seed), ("--set", args.set)) if v]  # fmt: skip
+    if given:
+        args.parser.error(f"--from reruns a saved run exactly; drop {', '.join(given)}")
+    source = Path(args.from_dir)
+    setup = prepare_rerun(source, name="--from")
+    out = Path(args.out) if args.out else source.with_name(source.name + "-rerun")
+    if out.resolve() == source.resolve():
+        raise SettingsError("--out", str(out), "is the folder being rerun; choose another")
+    for change in setup.record.version_differences():
+        print(f"note: {change} since the run was made; results may differ")
+    result = _run_and_save(setup, out, force=args.force, figure=not args.no_figure)
+    differ = frames_differ(SimulationResult.load(source), result)
+    if differ:
+        print(f"rerun differs from {source}/ in: {', '.join(differ)}")
+    else:
+        print(f"rerun identical to {source}/ (every frame; solve_ms is wall-clock time)")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
+    from .simulate import prepare
+
     out = Path(args.out) if args.out else DEFAULT_OUT / "demo"
-    return _simulate_and_save(DEMO_SCENARIO, "paper-baseline", None, None, out, {}, figure=True)
+    setup = prepare(DEMO_SCENARIO, "paper-baseline")
+    # Rerunning the demo replaces its own earlier output, never another run's folder.
+    force = args.force or _holds_same_run(out, setup)
+    _run_and_save(setup, out, force=force, figure=True)
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -180,11 +235,29 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_show)
 
     s = sub.add_parser("run", help="simulate a scenario in closed loop")
-    s.add_argument("scenario", help="path to a .toml file or a built-in name")
-    s.add_argument("--formulation", default="paper-baseline")
-    s.add_argument("--steps", type=_nonnegative_int("--steps"), default=None)
+    s.add_argument(
+        "scenario", nargs="?", default=None, help="path to a .toml file or a built-in name"
+    )
+    s.add_argument(
+        "--from",
+        dest="from_dir",
+        default=None,
+        metavar="RUN_DIR",
+        help="rerun a saved run folder exactly (default output RUN_DIR-rerun)",
+    )
+    s.add_argument(
+        "--formulation",
+        default=None,
+        help="registered name (default: the scenario's [planner] formulation, else paper-baseline)",
+    )
+    s.add_argument("--steps", type=_positive_int("--steps"), default=None)
     s.add_argument("--seed", type=_nonnegative_int("--seed"), default=None)
-    s.add_argument("--out", default=None, help=f"output folder (default {DEFAULT_OUT}/NAME)")
+    s.add_argument(
+        "--out",
+        default=None,
+        help=f"output folder (default {DEFAULT_RUNS_DIR}/SCENARIO-FORMULATION-HASH-sSEED)",
+    )
+    s.add_argument("--force", action="store_true", help="replace the run files of a used folder")
     s.add_argument(
         "--set",
         action="append",
@@ -193,10 +266,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="engine or formulation setting, repeatable (e.g. --set max_iterations=10)",
     )
     s.add_argument("--no-figure", action="store_true", help="skip the trajectory figure")
-    s.set_defaults(func=cmd_run)
+    s.set_defaults(func=cmd_run, parser=s)
 
     s = sub.add_parser("demo", help="run the mixed built-in scenario; summary and figure")
     s.add_argument("--out", default=None, help=f"output folder (default {DEFAULT_OUT}/demo)")
+    s.add_argument("--force", action="store_true", help="replace the run files of a used folder")
     s.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("import-config", help="convert the authors' MATLAB config.json to TOML")

@@ -14,7 +14,7 @@ is in :attr:`PlanStep.status`; no solver trouble raises out of :meth:`Planner.pl
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -27,6 +27,7 @@ from .scenario import Scenario, load_scenario
 from .scp import Evaluation, SCPResult, SCPSettings
 
 __all__ = [
+    "DEFAULT_FORMULATION",
     "PlanStep",
     "Planner",
     "StepState",
@@ -34,6 +35,10 @@ __all__ = [
     "next_positions",
     "paper_objective",
 ]
+
+
+#: Formulation used when neither the caller nor the scenario's ``[planner]`` table names one.
+DEFAULT_FORMULATION = "paper-baseline"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -177,10 +182,14 @@ class Planner:
     ----------
     scenario : Scenario, str or Path
         The scenario (or what :func:`~scp_dzone.scenario.load_scenario` accepts).
-    formulation : str
-        Registered name (see :func:`scp_dzone.registry.formulation_names`).
+    formulation : str, optional
+        Registered name (see :func:`scp_dzone.registry.formulation_names`); default the
+        scenario's ``[planner] formulation``, else ``"paper-baseline"``.
     **settings
         Engine settings (fields of :class:`SCPSettings`) and formulation settings, by name.
+        They override the scenario's ``[planner]`` settings, which apply only when the
+        formulation in use is the one the table names (``"paper-baseline"`` when it names
+        none): another formulation starts from its own defaults.
 
     Examples
     --------
@@ -192,10 +201,13 @@ class Planner:
     (3, 2)
     """
 
-    def __init__(
-        self, scenario: Scenario | str, formulation: str = "paper-baseline", **settings: Any
-    ):
+    def __init__(self, scenario: Scenario | str, formulation: str | None = None, **settings: Any):
         self.scenario = load_scenario(scenario)
+        table = self.scenario.planner
+        named = table.formulation or DEFAULT_FORMULATION
+        formulation = named if formulation is None else formulation
+        if formulation == named:
+            settings = {**table.settings, **settings}
         cls = formulation_class(formulation)
         engine_keys = SCPSettings.field_names()
         engine = {k: v for k, v in settings.items() if k in engine_keys}
@@ -215,6 +227,26 @@ class Planner:
         if self._model is None:
             self._model = self.formulation.build(self.scenario)
         return self._model
+
+    def settings_in_force(self) -> dict[str, Any]:
+        """Every setting this planner runs with, defaults included, as plain TOML values.
+
+        Returns
+        -------
+        dict
+            ``{"formulation": name, "engine": {...}, "settings": {...}}``: the fields of
+            :class:`SCPSettings` and of the formulation's settings dataclass. Tuples become
+            lists; a field left at ``None`` (derived from the scenario, e.g. ``radius_init``)
+            is omitted, since TOML has no null and omitting it gives the same default back.
+        """
+
+        def plain(obj: Any) -> dict[str, Any]:
+            values = {f.name: getattr(obj, f.name) for f in fields(obj)}
+            return {k: list(v) if isinstance(v, tuple) else v
+                    for k, v in values.items() if v is not None}  # fmt: skip
+
+        engine, own = plain(self.settings), plain(self.formulation.settings)
+        return {"formulation": self.name, "engine": engine, "settings": own}
 
     def reset(self) -> None:
         """Forget the warm start carried from the previous step."""

@@ -10,19 +10,32 @@ the backend is never forced: an interactive session keeps its backend, and a hea
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from .errors import SettingsError
 
 if TYPE_CHECKING:
+    import pandas as pd
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-    from .simulate import SimulationResult
+    from .scenario import Scenario
 
-__all__ = ["plot_risk", "plot_trace", "plot_trajectories", "save_figure"]
+__all__ = ["RunFrames", "plot_risk", "plot_trace", "plot_trajectories", "save_figure"]
+
+
+class RunFrames(Protocol):
+    """What the figures read: a :class:`~scp_dzone.simulate.SimulationResult`, or any object
+    with its scenario and tidy frames (so this module does not import the simulator)."""
+
+    scenario: Scenario
+    robots: pd.DataFrame
+    targets: pd.DataFrame
+    steps: pd.DataFrame
+    risk: pd.DataFrame
+
 
 _SENSING, _COMM = "tab:red", "tab:blue"
 
@@ -72,7 +85,7 @@ def _circle(ax: Axes, mu, radius: float, color: str, label=None) -> None:
     )
 
 
-def plot_trajectories(result: SimulationResult, ax: Axes | None = None) -> Axes:
+def plot_trajectories(result: RunFrames, ax: Axes | None = None) -> Axes:
     """Robot and target paths with the danger zones.
 
     Robots: shades of green, a dot at the start and a triangle at the end. Targets: true
@@ -155,7 +168,7 @@ def plot_trajectories(result: SimulationResult, ax: Axes | None = None) -> Axes:
     return ax
 
 
-def plot_risk(result: SimulationResult, ax: Axes | None = None) -> Axes:
+def plot_risk(result: RunFrames, ax: Axes | None = None) -> Axes:
     """Exact risk per step, the maximum over robots, one line per zone, with dashed ε.
 
     Parameters
@@ -195,7 +208,7 @@ def plot_risk(result: SimulationResult, ax: Axes | None = None) -> Axes:
     return ax
 
 
-def plot_trace(result: SimulationResult, ax: Axes | None = None) -> Axes:
+def plot_trace(result: RunFrames, ax: Axes | None = None) -> Axes:
     """Tracking uncertainty Σ_j Tr P_j per step (step 0 is the prior P0).
 
     Parameters

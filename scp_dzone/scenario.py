@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -26,6 +28,7 @@ __all__ = [
     "CommZone",
     "Dynamics",
     "Estimator",
+    "PlannerDefaults",
     "Robots",
     "Scenario",
     "SensingZone",
@@ -90,6 +93,18 @@ class Dynamics:
 
     Phi: np.ndarray
     Lambda: np.ndarray
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlannerDefaults:
+    """The optional ``[planner]`` table: a default formulation and its settings.
+
+    ``settings`` are engine or formulation settings by name (validated when a planner is
+    built, not at load).
+    """
+
+    formulation: str | None = None
+    settings: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -175,6 +190,7 @@ class Scenario:
     comm_zones: tuple[CommZone, ...] = ()
     dynamics: Dynamics = field(default=None)  # type: ignore[assignment]
     simulation: Simulation = field(default_factory=Simulation)
+    planner: PlannerDefaults = field(default_factory=PlannerDefaults)
 
     def __post_init__(self) -> None:
         if self.dynamics is None:
@@ -358,6 +374,13 @@ def parse_scenario(
         actuation_noise=sim_t.number("actuation_noise", default=0.0, rule="nonnegative"),
     )
     sim_t.done()
+    planner_t = top.table("planner", required=False)
+    formulation = planner_t.data.pop("formulation", None)
+    if formulation is not None and not isinstance(formulation, str):
+        planner_t.fail("formulation", formulation, "must be a string")
+    planner = PlannerDefaults(
+        formulation=formulation, settings=MappingProxyType(dict(planner_t.data))
+    )
     top.done()
 
     return Scenario(
@@ -373,6 +396,7 @@ def parse_scenario(
         comm_zones=tuple(comm),
         dynamics=dynamics,
         simulation=simulation,
+        planner=planner,
     )
 
 

@@ -81,6 +81,11 @@ def scenario_to_dict(s: Scenario) -> dict[str, Any]:
             {"mean": z.mean, "cov": z.cov, "delta": z.delta, "eps": z.eps} for z in s.comm_zones
         ],
     }
+    planner = dict(s.planner.settings)
+    if s.planner.formulation is not None:
+        planner = {"formulation": s.planner.formulation, **planner}
+    if planner:
+        d["planner"] = planner
     return _clean(d)
 
 

@@ -20,16 +20,19 @@ estimate (ẑ, P):
 Three generators spawned from ``np.random.SeedSequence(seed)`` (measurement, localisation,
 actuation) make a run reproducible from its seed, and switching one noise source on leaves
 the draws of the others unchanged.
+
+:func:`prepare` does every check of a run without simulating (a caller can then check its
+output folder before the long work); :func:`rerun` runs a saved run folder again from its
+``scenario.toml`` and ``run.toml`` (:mod:`scp_dzone.runs`), with identical frames on the
+same machine except the wall-clock ``solve_ms``.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import numbers
 import time
-import tomllib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -40,18 +43,24 @@ from tqdm.auto import tqdm
 from . import ekf, risk
 from .errors import SettingsError
 from .planner import Planner, PlanStep, next_positions
-from .scenario import Scenario, load_scenario, parse_scenario
+from .result import RISK_TOL, SimulationResult, frames_differ
+from .runs import RunRecord, read_run_record
+from .scenario import Scenario, load_scenario
 
-__all__ = ["SimulationResult", "simulate"]
+__all__ = [
+    "RISK_TOL",
+    "RunSetup",
+    "SimulationResult",
+    "frames_differ",
+    "prepare",
+    "prepare_rerun",
+    "rerun",
+    "simulate",
+]
 
-#: Tolerance on ε when counting risk violations (the exact probability is accurate to 1e-10).
-RISK_TOL = 1e-9
-#: Statuses that are not a fallback (``fallbacks`` counts every other status).
-_NORMAL = ("optimal", "initial")
 #: Simulation settings that may be overridden by keyword (the rest of ``**settings`` go
 #: to the planner).
 _NOISE_KEYS = ("localization_noise", "actuation_noise")
-_FILES = ("robots", "targets", "steps", "risk")
 
 
 def _count(name: str, value: Any) -> int:
@@ -141,9 +150,107 @@ class _Recorder:
                 "risk": stack(self.risk, _RISK_COLS)}  # fmt: skip
 
 
+@dataclass(frozen=True, kw_only=True)
+class RunSetup:
+    """A validated run, ready to go: what :func:`prepare` checked before any simulation.
+
+    Attributes
+    ----------
+    scenario : Scenario
+        The scenario as it will run: ``steps`` (when ≥ 1), seed and noise overrides applied.
+    planner : Planner
+        The planner (its convex model is built on the first step).
+    steps, seed : int
+        Control steps and seed of the run.
+    record : RunRecord
+        What ``run.toml`` will hold (settings in force, noise, seed, steps, versions).
+    """
+
+    scenario: Scenario
+    planner: Any
+    steps: int
+    seed: int
+    record: RunRecord
+
+    def run(self, *, progress: bool = False) -> SimulationResult:
+        """Simulate this set-up (:func:`simulate`)."""
+        return simulate(self.scenario, steps=self.steps, seed=self.seed, progress=progress,
+                        planner=self.planner)  # fmt: skip
+
+
+def prepare(
+    scenario: Scenario | str | Path,
+    formulation: str | None = None,
+    *,
+    steps: int | None = None,
+    seed: int | None = None,
+    planner: Any = None,
+    **settings: Any,
+) -> RunSetup:
+    """Validate everything a run needs, without simulating (arguments of :func:`simulate`).
+
+    Every user error (scenario, steps, seed, noise, planner settings) is raised here, so a
+    caller can also check its output folder (:func:`scp_dzone.runs.check_output_dir`, with
+    :func:`scp_dzone.runs.default_run_dir` of ``record``) before the long work starts.
+
+    Returns
+    -------
+    RunSetup
+    """
+    sc = load_scenario(scenario)
+    T = sc.steps if steps is None else _count("steps", steps)
+    seed = sc.simulation.seed if seed is None else _count("seed", seed)
+    noise = {k: _noise(k, settings.pop(k)) for k in _NOISE_KEYS if k in settings}
+    # The scenario as run: its TOML reproduces the run (a 0-step run keeps the scenario's
+    # own steps, since a scenario file needs steps >= 1; run.toml records the 0).
+    sim = replace(sc.simulation, seed=seed, **noise)
+    sc = replace(sc, steps=T if T >= 1 else sc.steps, simulation=sim)
+    if planner is None:
+        planner = Planner(sc, formulation, **settings)
+    else:
+        if settings:
+            rule = "give planner settings to the Planner, not with planner="
+            raise SettingsError("settings", sorted(settings), rule)
+        if planner.scenario.shape != sc.shape:
+            rule = f"must match the scenario's shape {sc.shape}"
+            raise SettingsError("planner", f"shape {planner.scenario.shape}", rule)
+    in_force = getattr(planner, "settings_in_force", None)
+    in_force = in_force() if in_force is not None else {"engine": {}, "settings": {}}
+    record = RunRecord(formulation=planner.name, engine=in_force["engine"],
+                       settings=in_force["settings"], seed=seed, steps=T,
+                       localization_noise=sim.localization_noise,
+                       actuation_noise=sim.actuation_noise)  # fmt: skip
+    return RunSetup(scenario=sc, planner=planner, steps=T, seed=seed, record=record)
+
+
+def prepare_rerun(run_dir: str | Path, *, name: str = "run_dir") -> RunSetup:
+    """The set-up of a saved run: its ``scenario.toml`` and every setting of its ``run.toml``
+    passed explicitly (so a ``[planner]`` table or a changed default cannot alter it).
+
+    Raises
+    ------
+    SettingsError
+        When ``run_dir`` is not a complete run folder (no ``run.toml``).
+    """
+    record = read_run_record(run_dir, name=name)
+    path = Path(run_dir) / "scenario.toml"
+    if not path.is_file():
+        raise SettingsError(name, str(run_dir), "has no scenario.toml: not a run folder")
+    return prepare(path, record.formulation, steps=record.steps, seed=record.seed,
+                   **record.noise, **record.planner_settings())  # fmt: skip
+
+
+def rerun(run_dir: str | Path, *, progress: bool = False) -> SimulationResult:
+    """Run a saved run folder again; on the same machine its frames are identical.
+
+    Equal except the wall-clock column ``steps.solve_ms`` (see :func:`prepare_rerun`).
+    """
+    return prepare_rerun(run_dir).run(progress=progress)
+
+
 def simulate(
     scenario: Scenario | str | Path,
-    formulation: str = "paper-baseline",
+    formulation: str | None = None,
     *,
     steps: int | None = None,
     seed: int | None = None,
@@ -157,8 +264,10 @@ def simulate(
     ----------
     scenario : Scenario, str or Path
         The scenario, or anything :func:`~scp_dzone.scenario.load_scenario` accepts.
-    formulation : str
-        Registered formulation name, used when ``planner`` is not given.
+    formulation : str, optional
+        Registered formulation name, used when ``planner`` is not given; default the
+        scenario's ``[planner] formulation``, else ``"paper-baseline"``
+        (:class:`~scp_dzone.planner.Planner`).
     steps : int, optional
         Control steps T ≥ 0 (default ``scenario.steps``); 0 records only the initial state.
     seed : int, optional
@@ -171,7 +280,8 @@ def simulate(
     **settings
         ``localization_noise`` / ``actuation_noise`` override the scenario's simulation
         settings (standard deviations ≥ 0); everything else goes to
-        ``Planner(scenario, formulation, **settings)``.
+        ``Planner(scenario, formulation, **settings)``, over the scenario's ``[planner]``
+        defaults.
 
     Returns
     -------
@@ -182,24 +292,15 @@ def simulate(
     SettingsError
         For a bad ``steps``, ``seed``, noise level or planner setting, or a planner whose
         shape differs from the scenario's.
+
+    See Also
+    --------
+    prepare : the same checks without simulating; rerun : a saved run folder again.
     """
-    sc = load_scenario(scenario)
-    T = sc.steps if steps is None else _count("steps", steps)
-    seed = sc.simulation.seed if seed is None else _count("seed", seed)
-    noise = {k: _noise(k, settings.pop(k)) for k in _NOISE_KEYS if k in settings}
-    # Record the noise actually used in the scenario, so that save() reproduces the run.
-    sc = replace(sc, simulation=replace(sc.simulation, seed=seed, **noise))
-    if planner is None:
-        planner = Planner(sc, formulation, **settings)
-    else:
-        if settings:
-            rule = "give planner settings to the Planner, not with planner="
-            raise SettingsError("settings", sorted(settings), rule)
-        if planner.scenario.shape != sc.shape:
-            rule = f"must match the scenario's shape {sc.shape}"
-            raise SettingsError("planner", f"shape {planner.scenario.shape}", rule)
-        formulation = planner.name
-        planner.reset()
+    setup = prepare(scenario, formulation, steps=steps, seed=seed, planner=planner, **settings)
+    sc, T, seed, planner = setup.scenario, setup.steps, setup.seed, setup.planner
+    formulation = planner.name
+    planner.reset()
     sigma_loc, sigma_act = sc.simulation.localization_noise, sc.simulation.actuation_noise
     seeds = np.random.SeedSequence(seed).spawn(3)
     rng_meas, rng_loc, rng_act = map(np.random.default_rng, seeds)
@@ -232,168 +333,6 @@ def simulate(
     finally:
         bar.close()
     return SimulationResult(scenario=sc, formulation=formulation, seed=seed,
-                            settings=dict(settings), elapsed_s=time.perf_counter() - t0,
-                            **rec.frames())  # fmt: skip
-
-
-def _json(v: Any) -> Any:
-    """JSON-ready scalars: numpy to Python, NaN/inf to None (JSON has no NaN)."""
-    if isinstance(v, np.generic):
-        v = v.item()
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    return v
-
-
-@dataclass(kw_only=True, eq=False, repr=False)
-class SimulationResult:
-    """A closed-loop run: the tidy frames and summary metrics on top.
-
-    Attributes
-    ----------
-    scenario : Scenario
-        As simulated (noise overrides and seed included).
-    formulation : str
-    seed : int
-    robots : DataFrame
-        One row per step × robot: ``step, robot, x, y, ux, uy`` (the control executed to
-        reach the step; 0 at step 0), ``p_sensing_{l}`` and ``p_jamming_{k}`` (exact risk).
-    targets : DataFrame
-        One row per step × target: ``step, target, x, y`` (true), ``x_hat, y_hat, P_xx,
-        P_xy, P_yy`` (the estimate after the step's update).
-    steps : DataFrame
-        One row per step: ``step, trace`` (Σ_j Tr P_j), ``objective, iterations, solve_ms,
-        status, violation, solver, error``; step 0 is the initial state, status "initial".
-    risk : DataFrame
-        Long form, one row per step × robot × zone: ``step, robot, zone, kind,
-        probability, eps, margin`` (margin: g or h of eqs. type_I_determin / type_II_determin).
-    settings : dict
-        Planner settings passed by keyword.
-    elapsed_s : float
-        Wall time of the loop, seconds.
-    """
-
-    scenario: Scenario
-    formulation: str
-    seed: int
-    robots: pd.DataFrame
-    targets: pd.DataFrame
-    steps: pd.DataFrame
-    risk: pd.DataFrame
-    settings: dict[str, Any] = field(default_factory=dict)
-    elapsed_s: float = math.nan
-
-    def __repr__(self) -> str:
-        s = f"{self.scenario.name!r}, {self.formulation!r}, steps={self.n_steps}"
-        return f"SimulationResult({s}, seed={self.seed})"
-
-    @property
-    def n_steps(self) -> int:
-        """Control steps executed (rows of :attr:`steps` minus the initial state)."""
-        return len(self.steps) - 1
-
-    def _executed(self) -> pd.DataFrame:
-        # Summary metrics judge the closed loop, so they skip the initial state when there
-        # is anything else to judge.
-        s = self.steps
-        return s[s["step"] > 0] if len(s) > 1 else s
-
-    @property
-    def mean_trace(self) -> float:
-        """Mean of Σ_j Tr P_j over the executed steps (the initial state if there are none)."""
-        return float(self._executed()["trace"].mean())
-
-    @property
-    def final_trace(self) -> float:
-        """Σ_j Tr P_j after the last step."""
-        return float(self.steps["trace"].iloc[-1])
-
-    @property
-    def median_solve_ms(self) -> float:
-        """Median planner wall time per step, ms (NaN for a run of 0 steps)."""
-        return float(self._executed()["solve_ms"].median())
-
-    @property
-    def max_risk(self) -> pd.DataFrame:
-        """Per zone: ``zone, kind, eps, max_probability`` over every recorded step × robot
-        (step 0 included), and ``violated_steps``, the step × robot pairs with
-        probability > ε + 1e-9."""
-        cols = ["zone", "kind", "eps", "max_probability", "violated_steps"]
-        r = self.risk
-        if r.empty:
-            return pd.DataFrame({c: [] for c in cols})
-        over = r["probability"] > r["eps"] + RISK_TOL
-        g = r.assign(over=over).groupby(["zone", "kind", "eps"], sort=False)
-        return g.agg(
-            max_probability=("probability", "max"), violated_steps=("over", "sum")
-        ).reset_index()[cols]
-
-    @property
-    def fallbacks(self) -> dict[str, int]:
-        """Count of each status other than "optimal" and "initial" (recoveries, early stops)."""
-        s = self.steps["status"]
-        counts = s[~s.isin(_NORMAL)].value_counts()
-        return {str(k): int(v) for k, v in counts.items()}
-
-    def to_frame(self) -> pd.DataFrame:
-        """The per-step frame (:attr:`steps`)."""
-        return self.steps
-
-    def summary(self) -> dict[str, Any]:
-        """JSON-ready summary: scenario, formulation, steps, seed, traces, median solve time,
-        the max risk of each zone with its ε, and the fallbacks used."""
-        zones = {row.zone: {"kind": row.kind, "eps": _json(row.eps),
-                            "max_probability": _json(row.max_probability),
-                            "violated_steps": int(row.violated_steps)}
-                 for row in self.max_risk.itertuples()}  # fmt: skip
-        return {"scenario": self.scenario.name, "formulation": self.formulation,
-                "steps": self.n_steps, "seed": int(self.seed),
-                "mean_trace": _json(self.mean_trace), "final_trace": _json(self.final_trace),
-                "median_solve_ms": _json(self.median_solve_ms), "max_risk": zones,
-                "fallbacks": self.fallbacks}  # fmt: skip
-
-    def summary_text(self) -> str:
-        """A short human-readable summary (one line per metric and per zone)."""
-        head = f"{self.scenario.name} / {self.formulation}: {self.n_steps} steps"
-        lines = [f"{head}, seed {self.seed}",
-                 f"  mean trace {self.mean_trace:.4g}, final trace {self.final_trace:.4g}",
-                 f"  median solve {self.median_solve_ms:.1f} ms"]  # fmt: skip
-        for r in self.max_risk.itertuples():
-            verdict = f"EXCEEDED ({r.violated_steps} step×robot)" if r.violated_steps else "OK"
-            lines.append(f"  {r.zone:<10} max risk {r.max_probability:.3g} vs eps {r.eps:g}: "
-                         f"{verdict}")  # fmt: skip
-        used = ", ".join(f"{k} x{v}" for k, v in self.fallbacks.items())
-        return "\n".join([*lines, f"  fallbacks: {used or 'none'}"])
-
-    def save(self, out_dir: str | Path) -> Path:
-        """Write robots/targets/steps/risk ``.parquet``, ``scenario.toml`` and
-        ``summary.json`` into ``out_dir`` (created if needed); returns the directory."""
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        for name in _FILES:
-            getattr(self, name).to_parquet(out / f"{name}.parquet", index=False)
-        (out / "scenario.toml").write_text(self.scenario.to_toml(), encoding="utf-8")
-        with open(out / "summary.json", "w", encoding="utf-8") as fh:
-            json.dump(self.summary(), fh, indent=2)
-        return out
-
-    @classmethod
-    def load(cls, out_dir: str | Path) -> SimulationResult:
-        """Read back a directory written by :meth:`save`."""
-        out = Path(out_dir)
-        text = (out / "scenario.toml").read_text(encoding="utf-8")
-        scenario = parse_scenario(tomllib.loads(text), source=str(out / "scenario.toml"))
-        summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
-        frames = {name: pd.read_parquet(out / f"{name}.parquet") for name in _FILES}
-        meta = {"formulation": summary["formulation"], "seed": summary["seed"]}
-        return cls(scenario=scenario, **meta, **frames)
-
-    def plot(self, ax=None, path: str | Path | None = None):
-        """Trajectories and zones (:func:`scp_dzone.plotting.plot_trajectories`), saved to
-        ``path`` if given (:func:`scp_dzone.plotting.save_figure`); returns the Axes."""
-        from . import plotting  # matplotlib only when plotting
-
-        ax = plotting.plot_trajectories(self, ax=ax)
-        if path is not None:
-            plotting.save_figure(ax.figure, path)
-        return ax
+                            settings={k: v for k, v in settings.items() if k not in _NOISE_KEYS},
+                            record=setup.record,
+                            elapsed_s=time.perf_counter() - t0, **rec.frames())  # fmt: skip
