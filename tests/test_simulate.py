@@ -3,6 +3,7 @@ EKF consistency, persistence and figures."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import matplotlib
@@ -11,11 +12,17 @@ import pandas as pd
 import pytest
 
 import scp_dzone as sd
+import scp_dzone.result
 import scp_dzone.scp
 from scp_dzone import plotting, risk
 from scp_dzone.errors import SettingsError
 from scp_dzone.planner import Planner, PlanStep
-from scp_dzone.simulate import RISK_TOL, SimulationResult, simulate
+from scp_dzone.registry import formulation_class, formulation_names
+from scp_dzone.runs import read_run_record
+from scp_dzone.scp import SCPSettings
+from scp_dzone.simulate import RISK_TOL, SimulationResult, frames_differ, prepare, rerun, simulate
+
+from .conftest import make_scenario
 
 matplotlib.use("Agg")  # tests are headless
 
@@ -57,7 +64,17 @@ class ZeroPlanner:
 
 
 def without_timing(frame: pd.DataFrame) -> pd.DataFrame:
+    """The frame without ``solve_ms``, the one wall-clock (time-dependent) column."""
     return frame.drop(columns=["solve_ms"], errors="ignore")
+
+
+def assert_same_run(a: SimulationResult, b: SimulationResult) -> None:
+    """Bit-for-bit equal frames (``check_exact``), excluding only ``steps.solve_ms``."""
+    for name in ("robots", "targets", "risk"):
+        pd.testing.assert_frame_equal(getattr(a, name), getattr(b, name), check_exact=True)
+    pd.testing.assert_frame_equal(without_timing(a.steps), without_timing(b.steps),
+                                  check_exact=True)  # fmt: skip
+    assert frames_differ(a, b) == []
 
 
 def nees(result: SimulationResult) -> np.ndarray:
@@ -160,7 +177,9 @@ def test_frame_shapes_and_initial_state(mixed):
 def test_zero_steps_records_only_the_initial_state():
     r = simulate(MIXED, steps=0)
     assert len(r.steps) == 1 and r.steps["status"].tolist() == ["initial"]
-    assert len(r.robots) == r.scenario.M and r.fallbacks == {}
+    assert len(r.robots) == r.scenario.M and r.fallbacks == {} and r.events == {}
+    assert np.isnan(r.rmse) and np.isnan(r.mean_nees) and len(r.nees) == 0
+    assert r.record.steps == 0 and r.scenario.steps == sd.load_scenario(MIXED).steps
 
 
 def test_robots_follow_the_dynamics_within_bounds(mixed):
@@ -236,7 +255,10 @@ def test_actuation_noise_triggers_recorded_recovery(infeasible, recovery):
     T = 30
     r = simulate(MIXED, steps=T, seed=0, actuation_noise=0.1, infeasible=infeasible)
     status = r.steps.set_index("step")["status"]
-    assert r.fallbacks.get(recovery, 0) == (status == recovery).sum() >= 2
+    # Elastic recovery is a benign event; the escape control is a true fallback.
+    counts = r.events if recovery == "elastic" else r.fallbacks
+    assert counts.get(recovery, 0) == (status == recovery).sum() >= 2
+    assert recovery not in (r.fallbacks if recovery == "elastic" else r.events)
     # Recovery acted exactly where the noise had pushed a robot across a deterministic
     # margin (no localisation noise: the planner saw the true positions of step k − 1).
     min_margin = r.risk.groupby("step")["margin"].min()
@@ -336,12 +358,15 @@ def test_max_risk_summary_and_text_count_violations(mixed):
             "status": ["initial", "elastic", "optimal"],
         }
     )
+    P = {"P_xx": 1.0, "P_xy": 0.0, "P_yy": 1.0}
+    targets = pd.DataFrame({"step": [0, 1], "target": [0, 0], "x": 0.0, "y": 0.0,
+                            "x_hat": 0.0, "y_hat": 0.0, **P})  # fmt: skip
     r = SimulationResult(
         scenario=mixed.scenario,
         formulation="f",
         seed=0,
         robots=mixed.robots,
-        targets=mixed.targets,
+        targets=targets,
         steps=steps,
         risk=risk_frame,
     )
@@ -349,18 +374,21 @@ def test_max_risk_summary_and_text_count_violations(mixed):
     assert mr.loc["sensing_0", "max_probability"] == 0.25
     assert mr.loc["sensing_0", "violated_steps"] == 1  # 0.2 + 1e-12 is within tolerance
     assert mr.loc["comm_0", "violated_steps"] == 0
-    assert r.fallbacks == {"elastic": 1}
+    assert r.fallbacks == {} and r.events == {"elastic": 1}
     assert r.mean_trace == 1.5 and r.final_trace == 1.0 and r.median_solve_ms == 20.0
     text = r.summary_text()
-    assert "sensing_0" in text and "EXCEEDED" in text and "elastic" in text
-    assert "comm_0" in text and "OK" in text
+    assert "sensing_0" in text and "EXCEEDED" in text and "benign events: elastic x1" in text
+    assert "comm_0" in text and "OK" in text and "fallbacks: none" in text
     s = r.summary()
     assert s["max_risk"]["sensing_0"] == {
         "kind": "sensing",
         "eps": 0.2,
         "max_probability": 0.25,
         "violated_steps": 1,
+        "started_inside": [],
     }
+    assert s["fallbacks"] == {} and s["events"] == {"elastic": 1}
+    assert s["rmse"] == 0.0 and s["mean_nees"] == 0.0
     json.dumps(s, allow_nan=False)
 
 
@@ -373,8 +401,9 @@ def test_save_writes_files_that_round_trip(mixed, tmp_path):
         "risk.parquet",
         "scenario.toml",
         "summary.json",
+        "run.toml",
     }
-    assert names <= {p.name for p in out.iterdir()}
+    assert names == {p.name for p in out.iterdir()}
     for name in ("robots", "targets", "steps", "risk"):
         pd.testing.assert_frame_equal(
             pd.read_parquet(out / f"{name}.parquet"), getattr(mixed, name)
@@ -390,7 +419,12 @@ def test_save_writes_files_that_round_trip(mixed, tmp_path):
         "median_solve_ms",
         "max_risk",
         "fallbacks",
+        "events",
+        "rmse",
+        "mean_nees",
     } <= set(summary)
+    assert summary["rmse"] == pytest.approx(mixed.rmse, rel=1e-15)
+    assert summary["mean_nees"] == pytest.approx(mixed.mean_nees, rel=1e-15)
     assert summary["steps"] == 10 and summary["max_risk"].keys() == {
         "sensing_0",
         "sensing_1",
@@ -398,6 +432,7 @@ def test_save_writes_files_that_round_trip(mixed, tmp_path):
     }
     back = SimulationResult.load(out)
     assert back.scenario.name == MIXED and back.summary() == mixed.summary()
+    assert back.record == mixed.record and back.scenario.steps == 10  # the steps run
 
 
 # ----------------------------------------------------------------------- figures
@@ -422,3 +457,203 @@ def test_figures_draw_the_run(mixed, tmp_path):
     with pytest.raises(SettingsError, match="suffix"):
         plotting.save_figure(rax, tmp_path / "x.jpg")
     plt.close("all")
+
+
+# ----------------------------------------------------------------------- summaries
+
+
+def test_rmse_and_nees_against_hand_computed_values(mixed):
+    """e = (3, 4) with P = [[1, 0.5], [0.5, 2]]: ‖e‖ = 5 and eᵀP⁻¹e from the explicit inverse;
+    the initial state (step 0) is excluded."""
+    P = np.array([[1.0, 0.5], [0.5, 2.0]])
+    e = np.array([3.0, 4.0])
+    targets = pd.DataFrame({"step": [0, 1, 1], "target": [0, 0, 1], "x": [9.0, 1.0, 0.0],
+                            "y": [9.0, 2.0, 0.0], "x_hat": [0.0, 4.0, 0.0],
+                            "y_hat": [0.0, 6.0, 0.0], "P_xx": P[0, 0], "P_xy": P[0, 1],
+                            "P_yy": P[1, 1]})  # fmt: skip
+    r = SimulationResult(scenario=mixed.scenario, formulation="f", seed=0, robots=mixed.robots,
+                         targets=targets, steps=mixed.steps, risk=mixed.risk)  # fmt: skip
+    assert r.rmse == pytest.approx(np.sqrt((25.0 + 0.0) / 2), rel=1e-15)
+    np.testing.assert_allclose(r.nees, [e @ np.linalg.solve(P, e), 0.0], rtol=1e-14)
+    assert r.mean_nees == pytest.approx(e @ np.linalg.inv(P) @ e / 2, rel=1e-14)
+
+
+def test_rmse_and_nees_of_a_run_match_the_frames(mixed):
+    np.testing.assert_allclose(mixed.nees, nees(mixed), rtol=1e-12)
+    t = mixed.targets[mixed.targets["step"] > 0]
+    assert mixed.rmse == pytest.approx(
+        np.sqrt(np.mean((t.x - t.x_hat) ** 2 + (t.y - t.y_hat) ** 2))
+    )
+    text = mixed.summary_text()
+    assert f"estimate RMSE {mixed.rmse:.3g} m, mean NEES {mixed.mean_nees:.3g}" in text
+
+
+def test_started_inside_is_told_apart_from_a_violation(mixed):
+    """Robot 0 is over ε at steps 0-1 (started inside, out after 2 steps) and again at step 3
+    (a violation); robot 1 is over ε from step 0 to the end (still inside)."""
+    prob = {0: [0.5, 0.3, 0.1, 0.25], 1: [0.4, 0.4, 0.4, 0.4]}
+    risk_frame = pd.DataFrame(
+        {
+            "step": [0, 1, 2, 3] * 2,
+            "robot": [0] * 4 + [1] * 4,
+            "zone": "sensing_0",
+            "kind": "sensing",
+            "probability": prob[0] + prob[1],
+            "eps": 0.2,
+            "margin": 0.0,
+        }
+    )
+    r = SimulationResult(scenario=mixed.scenario, formulation="f", seed=0, robots=mixed.robots,
+                         targets=mixed.targets, steps=mixed.steps, risk=risk_frame)  # fmt: skip
+    assert r.started_inside == {"sensing_0": {0: 2, 1: None}}
+    row = r.max_risk.iloc[0]
+    assert row.violated_steps == 1 and row.started_inside == 2 and row.max_probability == 0.5
+    text = r.summary_text()
+    assert "started inside (robot 0 out after 2 steps, robot 1 still inside)" in text
+    assert "EXCEEDED (1 step×robot)" in text
+    assert r.summary()["max_risk"]["sensing_0"]["started_inside"] == [
+        {"robot": 0, "steps_to_leave": 2},
+        {"robot": 1, "steps_to_leave": None},
+    ]
+
+
+def test_a_run_that_starts_inside_a_zone_reports_it_not_exceeded():
+    """The INSIDE robot starts within the zone; the elastic step moves it out, after which the
+    chance constraint holds: started inside, no violation, elastic counted as benign."""
+    r = simulate(sd.parse_scenario(INSIDE), steps=6, seed=0)
+    over = r.risk["probability"] > r.risk["eps"] + RISK_TOL
+    first_ok = int(r.risk.loc[~over, "step"].min())
+    assert first_ok >= 1 and not over[r.risk["step"] >= first_ok].any()
+    assert r.started_inside == {"sensing_0": {0: first_ok}}
+    assert r.max_risk.iloc[0].violated_steps == 0
+    assert r.events.get("elastic", 0) >= 1 and r.fallbacks == {}
+    text = r.summary_text()
+    assert f"started inside (robot 0 out after {first_ok} steps)" in text
+    assert "EXCEEDED" not in text
+
+
+def test_statuses_split_into_fallbacks_and_benign_events(mixed):
+    status = ["initial", "optimal", "elastic", "max_iterations", "radius_min", "escape",
+              "zero", "fallback-baseline", "elastic"]  # fmt: skip
+    steps = pd.DataFrame({"step": range(len(status)), "trace": 1.0, "solve_ms": 1.0,
+                          "status": status})  # fmt: skip
+    r = SimulationResult(scenario=mixed.scenario, formulation="f", seed=0, robots=mixed.robots,
+                         targets=mixed.targets, steps=steps, risk=mixed.risk)  # fmt: skip
+    assert r.events == {"elastic": 2, "max_iterations": 1, "radius_min": 1}
+    assert r.fallbacks == {"escape": 1, "zero": 1, "fallback-baseline": 1}
+    text = r.summary_text()
+    assert "fallbacks: escape x1, zero x1, fallback-baseline x1" in text
+    assert "benign events: elastic x2, max_iterations x1, radius_min x1" in text
+
+
+# ----------------------------------------------------------------------- run folders
+
+
+def test_rerun_of_a_saved_run_is_bit_for_bit(tmp_path):
+    """Noise on both streams and non-default settings, so every recorded input matters.
+    Compared exactly; only the wall-clock column solve_ms is left out."""
+    run = simulate(MIXED, steps=6, seed=5, localization_noise=0.03, actuation_noise=0.03,
+                   max_iterations=4, curvature="none")  # fmt: skip
+    folder = run.save(tmp_path / "a")
+    assert_same_run(run, rerun(folder))
+    assert_same_run(run, SimulationResult.load(folder))
+    record = read_run_record(folder)
+    assert record.engine["max_iterations"] == 4 and record.settings["curvature"] == "none"
+    assert (record.localization_noise, record.actuation_noise) == (0.03, 0.03)
+
+
+def test_rerun_ignores_a_changed_planner_table(tmp_path):
+    """run.toml passes every setting explicitly, so the [planner] table of the saved
+    scenario (or a default that changed) cannot alter a rerun."""
+    run = simulate(MIXED, steps=3, seed=0, max_iterations=2)
+    folder = run.save(tmp_path / "a")
+    text = (folder / "scenario.toml").read_text()
+    (folder / "scenario.toml").write_text(text + "\n[planner]\nmax_iterations = 30\n")
+    assert_same_run(run, rerun(folder))
+
+
+@pytest.mark.parametrize("name", formulation_names())
+def test_settings_in_force_hold_every_field_and_rebuild_the_same_planner(name):
+    if name == "reference-nlp":
+        pytest.importorskip("casadi")
+    sc = sd.load_scenario(MIXED)
+    planner = Planner(sc, name)
+    in_force = planner.settings_in_force()
+    engine_fields = {
+        f for f in SCPSettings.field_names() if getattr(planner.settings, f) is not None
+    }
+    own_fields = {f.name for f in dataclasses.fields(formulation_class(name).Settings)}
+    assert in_force["formulation"] == name
+    assert set(in_force["engine"]) == engine_fields and set(in_force["settings"]) == own_fields
+    record = prepare(sc, name, steps=1).record
+    again = Planner(sc, record.formulation, **record.planner_settings())
+    assert again.settings == planner.settings
+    assert again.formulation.settings == planner.formulation.settings
+
+
+PLANNER_TABLE = {"formulation": "multi-step", "horizon": 2, "max_iterations": 1}
+
+
+def test_planner_table_gives_defaults_that_keywords_override():
+    sc = make_scenario(planner=PLANNER_TABLE)
+    p = Planner(sc)
+    assert p.name == "multi-step" and p.formulation.settings.horizon == 2
+    assert p.settings.max_iterations == 1
+    p = Planner(sc, horizon=4)
+    assert p.formulation.settings.horizon == 4 and p.settings.max_iterations == 1
+    # Another formulation: the table's settings are the named formulation's only.
+    p = Planner(sc, "paper-baseline")
+    assert p.name == "paper-baseline" and p.settings == SCPSettings()
+    # A table without a formulation names paper-baseline.
+    p = Planner(make_scenario(planner={"max_iterations": 3}))
+    assert p.name == "paper-baseline" and p.settings.max_iterations == 3
+    assert Planner(make_scenario(planner={"max_iterations": 3}), "multi-step").settings == (
+        SCPSettings()
+    )
+
+
+def test_planner_table_acts_in_the_closed_loop():
+    sc = make_scenario(planner={"max_iterations": 1})
+    r = simulate(sc, steps=3)
+    assert r.formulation == "paper-baseline" and r.steps["iterations"].iloc[1:].max() == 1
+    assert r.record.engine["max_iterations"] == 1
+    assert simulate(sc, steps=3, max_iterations=5).record.engine["max_iterations"] == 5
+    with pytest.raises(SettingsError, match="horizon"):
+        simulate(make_scenario(planner={"horizon": 2}), steps=1)  # not a baseline setting
+
+
+def test_save_refuses_to_clobber_and_replaces_only_run_files(mixed, tmp_path):
+    folder = mixed.save(tmp_path / "run", figure=True)
+    (folder / "notes.txt").write_text("mine")
+    before = {p.name: p.read_bytes() for p in folder.iterdir()}
+    with pytest.raises(SettingsError, match="is not empty; pass force=True"):
+        mixed.save(folder)
+    assert {p.name: p.read_bytes() for p in folder.iterdir()} == before
+    other = simulate(MIXED, steps=2, seed=1)
+    other.save(folder, overwrite=True)
+    names = {p.name for p in folder.iterdir()}
+    assert "trajectories.png" not in names  # the stale figure of the earlier run is gone
+    assert (folder / "notes.txt").read_text() == "mine"
+    assert_same_run(SimulationResult.load(folder), other)
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary left
+    with pytest.raises(SettingsError, match="lies under the file"):
+        mixed.save(folder / "notes.txt" / "x")
+
+
+def test_interrupted_save_leaves_no_folder_that_looks_complete(mixed, tmp_path, monkeypatch):
+    def crash(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(scp_dzone.result, "write_run_toml", crash)
+    with pytest.raises(KeyboardInterrupt):
+        mixed.save(tmp_path / "run")
+    assert list(tmp_path.iterdir()) == []  # neither the folder nor its temporary
+    with pytest.raises(SettingsError, match=r"run\.toml"):
+        SimulationResult.load(tmp_path)
+
+
+def test_a_result_without_record_cannot_be_saved(mixed, tmp_path):
+    bare = dataclasses.replace(mixed, record=None)
+    with pytest.raises(SettingsError, match="record"):
+        bare.save(tmp_path / "x")
+    assert not (tmp_path / "x").exists()
