@@ -178,20 +178,20 @@ class RunRecord:
         def entry(key: str, kind: type | tuple[type, ...], where: Mapping = d) -> Any:
             v = where.get(key)
             if not isinstance(v, kind) or isinstance(v, bool):
-                raise SettingsError(f"{source}: {key}", v, f"must be a {_kind_name(kind)}")
+                need = f"must be {_kind_name(kind)}"
+                raise SettingsError(
+                    f"{source}: {key}", v, need if key in where else f"missing; {need}"
+                )
             return v
 
+        values = {"formulation": entry("formulation", str), "seed": entry("seed", int),
+                  "steps": entry("steps", int)}  # fmt: skip
         noise = entry("noise", dict)
-        return cls(
-            formulation=entry("formulation", str),
-            engine=entry("engine", dict),
-            settings=entry("settings", dict),
-            seed=entry("seed", int),
-            steps=entry("steps", int),
-            localization_noise=float(entry("localization_noise", (int, float), noise)),
-            actuation_noise=float(entry("actuation_noise", (int, float), noise)),
-            versions=entry("versions", dict),
-        )
+        for key in _NOISE_KEYS:
+            values[key] = float(entry(key, (int, float), noise))
+        for key in ("engine", "settings", "versions"):
+            values[key] = entry(key, dict)
+        return cls(**values)
 
     def version_differences(self) -> list[str]:
         """``"numpy 2.4.6 -> 2.4.7"`` for each library whose version differs here."""
@@ -201,7 +201,7 @@ class RunRecord:
 
 
 def _kind_name(kind: type | tuple[type, ...]) -> str:
-    names = {dict: "table", str: "string", int: "integer", float: "number"}
+    names = {dict: "a table", str: "a string", int: "an integer", float: "a number"}
     kinds = kind if isinstance(kind, tuple) else (kind,)
     return " or ".join(dict.fromkeys(names[k] for k in kinds))
 
