@@ -15,7 +15,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -100,11 +99,11 @@ class PlannerDefaults:
     """The optional ``[planner]`` table: a default formulation and its settings.
 
     ``settings`` are engine or formulation settings by name (validated when a planner is
-    built, not at load).
+    built, not at load). A plain dict, so that a scenario pickles (process pools, Dask).
     """
 
     formulation: str | None = None
-    settings: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+    settings: Mapping[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -378,9 +377,7 @@ def parse_scenario(
     formulation = planner_t.data.pop("formulation", None)
     if formulation is not None and not isinstance(formulation, str):
         planner_t.fail("formulation", formulation, "must be a string")
-    planner = PlannerDefaults(
-        formulation=formulation, settings=MappingProxyType(dict(planner_t.data))
-    )
+    planner = PlannerDefaults(formulation=formulation, settings=dict(planner_t.data))
     top.done()
 
     return Scenario(

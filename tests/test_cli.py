@@ -306,3 +306,20 @@ def test_console_entry_point_refuses_a_file_as_output(tmp_path):
     ]
     assert r.stdout == "" and target.read_text() == "precious"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results.txt"]
+
+
+def test_planner_table_of_a_scenario_file_and_its_overrides(tmp_path):
+    text = sd.load_scenario("paper-sensing-1").to_toml()
+    path = tmp_path / "tabled.toml"
+    path.write_text(text + '\n[planner]\nformulation = "multi-step"\nhorizon = 2\n')
+    base = ["run", str(path), "--steps", "1", "--no-figure"]
+    assert main([*base, "--out", str(tmp_path / "a")]) == 0
+    a = read_run_record(tmp_path / "a")
+    assert a.formulation == "multi-step" and a.settings["horizon"] == 2
+    assert main([*base, "--set", "horizon=3", "--out", str(tmp_path / "b")]) == 0
+    assert read_run_record(tmp_path / "b").settings["horizon"] == 3
+    # Another formulation: the table's settings are not its own, its defaults apply.
+    assert main([*base, "--formulation", "paper-baseline", "--out", str(tmp_path / "c")]) == 0
+    c = read_run_record(tmp_path / "c")
+    assert c.formulation == "paper-baseline" and "horizon" not in c.settings
+    assert c.engine == sd.Planner("paper-sensing-1").settings_in_force()["engine"]
