@@ -16,13 +16,14 @@ import argparse
 import ast
 import re
 import sys
+import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .errors import MissingExtraError, ScpDzoneError, SettingsError
-from .runs import DEFAULT_RUNS_DIR
+from .runs import DEFAULT_RUNS_DIR, check_output_dir, default_run_dir, read_run_record
 
 DEFAULT_OUT = Path("out")
 DEMO_SCENARIO = "paper-mixed"
@@ -142,31 +143,23 @@ def _positive_int(name: str):
 
 
 def _holds_same_run(folder: Path, setup) -> bool:
-    """Whether ``folder`` is a complete run folder of the very run ``setup`` describes
-    (scenario name, formulation, settings in force, noise, seed and steps)."""
-    import tomllib
-
-    from .runs import read_run_record
-
+    """Whether ``folder`` is a complete run folder of the very run ``setup`` describes:
+    same scenario name, formulation, settings in force, noise, seed and steps."""
     try:
         record = read_run_record(folder)
-        name = tomllib.loads((folder / "scenario.toml").read_text(encoding="utf-8")).get("name")
-    except (ScpDzoneError, OSError, ValueError):
+        text = (folder / "scenario.toml").read_text(encoding="utf-8")
+        name = tomllib.loads(text).get("name")
+    except (ScpDzoneError, OSError, ValueError):  # not a (readable) run folder
         return False
-    mine = setup.record
-    same = (record.settings_hash, record.seed, record.steps, record.formulation)
-    return name == setup.scenario.name and same == (
-        mine.settings_hash,
-        mine.seed,
-        mine.steps,
-        mine.formulation,
-    )
+
+    def key(r):
+        return (r.formulation, r.settings_hash, r.seed, r.steps)
+
+    return name == setup.scenario.name and key(record) == key(setup.record)
 
 
 def _run_and_save(setup, out: Path, *, force: bool, figure: bool) -> Any:
     """Check ``out`` (before simulating), run, save, print the summary; returns the result."""
-    from .runs import check_output_dir
-
     check_output_dir(out, force=force)
     result = setup.run(progress=setup.steps >= 20)
     result.save(out, overwrite=force, figure=figure)
@@ -178,8 +171,8 @@ def _run_and_save(setup, out: Path, *, force: bool, figure: bool) -> Any:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .runs import default_run_dir
-    from .simulate import SimulationResult, frames_differ, prepare, prepare_rerun
+    from .result import SimulationResult, frames_differ
+    from .simulate import prepare, prepare_rerun
 
     if args.from_dir is None:
         if args.scenario is None:
