@@ -184,6 +184,9 @@ class RunRecord:
                 )
             return v
 
+        if d.get("format", RUN_FORMAT) != RUN_FORMAT:
+            rule = f"unsupported layout (this version reads format {RUN_FORMAT})"
+            raise SettingsError(f"{source}: format", d.get("format"), rule)
         values = {"formulation": entry("formulation", str), "seed": entry("seed", int),
                   "steps": entry("steps", int)}  # fmt: skip
         noise = entry("noise", dict)

@@ -50,6 +50,9 @@ def test_malformed_run_toml_names_the_entry(tmp_path):
     (tmp_path / RUN_FILE).write_text('formulation = "paper-baseline"\nseed = 1\nsteps = 2\n')
     with pytest.raises(SettingsError, match=r"noise = None: missing; must be a table"):
         read_run_record(tmp_path)
+    (tmp_path / RUN_FILE).write_text("format = 99\n")
+    with pytest.raises(SettingsError, match="format = 99: unsupported layout"):
+        read_run_record(tmp_path)
     (tmp_path / RUN_FILE).write_text("seed = [")
     with pytest.raises(SettingsError, match="not valid TOML"):
         read_run_record(tmp_path, name="--from")
