@@ -562,6 +562,15 @@ def test_rerun_of_a_saved_run_is_bit_for_bit(tmp_path):
     assert (record.localization_noise, record.actuation_noise) == (0.03, 0.03)
 
 
+@pytest.mark.parametrize("name", formulation_names())
+def test_every_formulation_reruns_bit_for_bit(name, tmp_path):
+    if name == "reference-nlp":
+        pytest.importorskip("casadi")
+    run = simulate(MIXED, name, steps=3, seed=2, actuation_noise=0.05)
+    assert run.record.formulation == name
+    assert_same_run(run, rerun(run.save(tmp_path / name)))
+
+
 def test_rerun_ignores_a_changed_planner_table(tmp_path):
     """run.toml passes every setting explicitly, so the [planner] table of the saved
     scenario (or a default that changed) cannot alter a rerun."""
