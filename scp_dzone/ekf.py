@@ -15,9 +15,12 @@ the order of the sensor height from the estimate, which is also of the order of 
 own error. There the azimuth is far from linear over the prior, and one linearisation at the
 predicted estimate is overconfident: with it, a lone robot tracking one target had mean NEES
 9 instead of 2. Iterating the update (Gauss-Newton on the posterior, Bell & Cathey 1993) puts
-the linearisation at the estimate it returns; the step is halved until the posterior cost at
-the iterate's noise falls (the damped IEKF), so the iteration never diverges. The covariance is
-the inverse information at the returned estimate.
+the linearisation at the estimate it returns. The noise of this sensor depends on the target's
+position, so a plain Gauss-Newton iteration (noise re-evaluated at each iterate) minimises no
+fixed function and can wander between the modes of a posterior that is bent around a nearby
+robot; here each step is halved until the exact negative log posterior
+(:func:`neg_log_posterior`) falls, and a target stops when it no longer does. The covariance
+is the inverse information at the returned estimate.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ __all__ = [
     "innovation",
     "measure",
     "nees",
+    "neg_log_posterior",
     "range_bearing",
     "wrap_angle",
 ]
@@ -178,10 +182,10 @@ def iekf_update(
 
         Δ_i = Y_i⁻¹ (Σ_r H_rᵀ R_r⁻¹ ν_r(z_i) - (P⁻)⁻¹ (z_i - z⁻)),
 
-    the Gauss-Newton step on ``J_i(z) = ½‖z - z⁻‖²_{(P⁻)⁻¹} + ½ Σ_r R_r⁻¹(z_i) ν_r(z)²``, halved
-    until ``J_i`` falls. It stops when every target's step has ``Δᵀ Y Δ ≤ tol²``. One
-    iteration is :func:`ekf_update_information` (up to the halving). Arguments as
-    :func:`ekf_update`.
+    the Gauss-Newton step with the noise at ``z_i``, halved until :func:`neg_log_posterior`
+    falls (at most 30 times; if it never does, the target's estimate is final). A target
+    stops when its step has ``Δᵀ Y Δ ≤ tol²``. The first iteration with a full step is
+    :func:`ekf_update_information`. Arguments as :func:`ekf_update`.
 
     Parameters
     ----------
@@ -193,7 +197,8 @@ def iekf_update(
     Returns
     -------
     z_hat, P : ndarray, shapes (N, 2), (N, 2, 2)
-        The estimate and ``Y⁻¹`` at it.
+        The estimate, whose :func:`neg_log_posterior` is no larger than at ``z⁻``, and
+        ``Y⁻¹`` at it.
     """
     if isinstance(max_iterations, bool) or not isinstance(max_iterations, int | np.integer):
         raise SettingsError("max_iterations", max_iterations, "must be an integer >= 1")
@@ -205,33 +210,59 @@ def iekf_update(
     P_prior = np.asarray(P_prior, dtype=float)
     Y_prior = np.linalg.inv(P_prior)
     z = z_prior.copy()
+    cost = _cost(x, z, y, sensor, z_prior, Y_prior)
+    active = np.ones(len(z), dtype=bool)  # targets still iterating
     for _ in range(max_iterations):
         b = _information_vector(x, z, y, sensor)
         P = posterior_covariance(x, z, P_prior, sensor)
-        e = z - z_prior
-        step = (P @ (b - (Y_prior @ e[..., None])[..., 0])[..., None])[..., 0]
-        cost = _frozen_cost(x, z, z, y, sensor, z_prior, Y_prior)
+        step = (P @ (b - (Y_prior @ (z - z_prior)[..., None])[..., 0])[..., None])[..., 0]
+        step[~active] = 0.0
         alpha = np.ones(len(z))
         for _ in range(_HALVINGS):
-            trial = z + alpha[:, None] * step
-            worse = _frozen_cost(x, z, trial, y, sensor, z_prior, Y_prior) > cost
+            trial_cost = _cost(x, z + alpha[:, None] * step, y, sensor, z_prior, Y_prior)
+            worse = trial_cost > cost
             if not worse.any():
                 break
             alpha[worse] *= 0.5
+        else:  # no decrease along the step: this target's estimate is final
+            alpha[worse] = 0.0
+            active &= ~worse
         z = z + alpha[:, None] * step
+        cost = np.minimum(cost, trial_cost)
         size = np.einsum("na,nab,nb->n", step, np.linalg.inv(P), step) * alpha**2
-        if size.max() <= tol * tol:
+        active &= size > tol * tol
+        if not active.any():
             break
     return z, posterior_covariance(x, z, P_prior, sensor)
 
 
-def _frozen_cost(x, z_lin, z, y, sensor, z_prior, Y_prior):
-    """``J_i(z)`` of :func:`iekf_update` per target (N,), noise weights frozen at ``z_lin``."""
-    r_d, r_az = measurement_noise(x, z_lin, sensor)
+def neg_log_posterior(
+    z: np.ndarray,
+    z_prior: np.ndarray,
+    P_prior: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    sensor: SensorModel,
+) -> np.ndarray:
+    """Negative log posterior density of each target at ``z`` (N,), up to a constant.
+
+    ``½ (z - z⁻)ᵀ (P⁻)⁻¹ (z - z⁻) + ½ Σ_r (R_r⁻¹ ν_r² - log R_r⁻¹)``, with the noise
+    :func:`~scp_dzone.sensing.measurement_noise` and innovations :func:`innovation` at ``z``;
+    an azimuth at the nadir, which carries no information, is left out.
+    """
+    z = as_points("z", z)
+    return _cost(x, z, y, sensor, as_points("z_prior", z_prior), np.linalg.inv(P_prior))
+
+
+def _cost(x, z, y, sensor, z_prior, Y_prior):
+    r_d, r_az = measurement_noise(x, z, sensor)
     nu = innovation(x, z, y, sensor)
     e = z - z_prior
-    prior = np.einsum("na,nab,nb->n", e, Y_prior, e)
-    return 0.5 * (prior + (r_d * nu[..., 0] ** 2 + r_az * nu[..., 1] ** 2).sum(axis=0))
+    seen = r_az > 0
+    log_r_az = np.log(r_az, where=seen, out=np.zeros_like(r_az))
+    bearing = np.where(seen, r_az * nu[..., 1] ** 2 - log_r_az, 0.0)
+    meas = r_d * nu[..., 0] ** 2 - np.log(r_d) + bearing
+    return 0.5 * (np.einsum("na,nab,nb->n", e, Y_prior, e) + meas.sum(axis=0))
 
 
 def nees(e: np.ndarray, P: np.ndarray) -> np.ndarray:

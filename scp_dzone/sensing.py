@@ -163,8 +163,10 @@ def as_points(name: str, a: object) -> np.ndarray:
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Wrap angles to (-π, π]."""
-    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2.0 * np.pi)
+    """Wrap angles to (-π, π]; angles already in it are returned unchanged (bit for bit)."""
+    a = np.asarray(a, dtype=float)
+    inside = (a > -np.pi) & (a <= np.pi)
+    return np.where(inside, a, np.pi - np.mod(np.pi - a, 2.0 * np.pi))
 
 
 def _inv2_entries(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
