@@ -3,36 +3,34 @@
 ``REGISTRY`` maps a name to its class; it is published to :mod:`scp_dzone.registry` as the
 entry point ``scp_dzone.formulations: builtin`` (pyproject), so that
 ``scp_dzone.Planner(scenario, formulation=NAME)`` finds it without the core importing this
-layer. Add a formulation by deriving from :class:`~formulations.base.Formulation` and
-decorating it with :func:`register`.
+layer. Add a formulation by deriving from :class:`scp_dzone.formulation.Formulation` and
+calling :func:`register` (also at run time: the registry is read on every lookup).
+``reference-nlp`` is registered too: a peer planner, not a formulation.
 """
 
 from __future__ import annotations
 
-from .base import Formulation
+from scp_dzone.formulation import Formulation
 
 __all__ = ["REGISTRY", "Formulation", "register"]
 
-REGISTRY: dict[str, type[Formulation]] = {}
+REGISTRY: dict[str, type] = {}
 
 
-def register(cls: type[Formulation]) -> type[Formulation]:
-    """Class decorator: add ``cls`` to :data:`REGISTRY` under ``cls.name``."""
-    if not cls.name or cls.name in REGISTRY:
-        raise ValueError(f"formulation name {cls.name!r} is empty or taken")
+def register(cls: type) -> type:
+    """Add ``cls`` to :data:`REGISTRY` under ``cls.name`` (usable as a class decorator)."""
+    if not getattr(cls, "name", "") or cls.name in REGISTRY:
+        raise ValueError(f"formulation name {getattr(cls, 'name', '')!r} is empty or taken")
     REGISTRY[cls.name] = cls
     return cls
 
 
-from .paper_baseline import PaperBaseline  # noqa: E402
-
-register(PaperBaseline)
-from .reference_nlp import ReferenceNLP  # noqa: E402
-
-register(ReferenceNLP)
+from .deterministic import Deterministic  # noqa: E402
 from .exact_integral import ExactIntegral  # noqa: E402
-
-register(ExactIntegral)
 from .multi_step import MultiStep  # noqa: E402
+from .paper_baseline import PaperBaseline  # noqa: E402
+from .reference_nlp import ReferenceNLP  # noqa: E402
+from .risk_neutral import RiskNeutral  # noqa: E402
 
-register(MultiStep)
+for _cls in (PaperBaseline, ReferenceNLP, ExactIntegral, MultiStep, RiskNeutral, Deterministic):
+    register(_cls)

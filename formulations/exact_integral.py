@@ -19,18 +19,17 @@ radius). Why probit rather than P or log P: outside a zone P decays like a Gauss
 and log P are strongly curved in x (log P ~ −d²/2σ²) while Φ⁻¹(P) is close to affine,
 ≈ (r − d)/σ — it is exactly affine for the tangent bound the paper uses — so the first-order
 model stays accurate over a whole trust region, and every row is well scaled whatever ε or Σ
-(1 unit ≈ one standard deviation). Measured along a ray out of isotropic zones (σ² = 0.01–0.1,
-r = 0.5–1), over one full step (0.32): the slope of Φ⁻¹(P) changes by 0.3–5 %, that of log P
-by 60–170 %, that of P by −50 to −99.6 %; and Φ⁻¹(P) bends below its tangent (conservative).
+(1 unit ≈ one standard deviation); Φ⁻¹(P) bends below its tangent (conservative). The
+measurements behind this choice are in ``benchmarks/NOTES.md``.
 The dependence of a comm pair on its radius enters as (∂q/∂ρ)·δ·‖x_i − x_j‖ with ∂q/∂ρ ≥ 0:
 the same second-order cone as the baseline, so the convex model IS :class:`PaperBaseline`'s
-(same cvxpy problem, other parameter values), and the violation at the iterate equals the
-merit's, max(0, q − Φ⁻¹(ε)).
+(same cvxpy problem and blocks, other row values), and the violation at the iterate equals
+the merit's, max(0, q − Φ⁻¹(ε)).
 
 These rows are not restrictions: the ratio test of the engine runs on the true merit (objective
 + W·Σ max(0, Φ⁻¹(P) − Φ⁻¹(ε))), and :meth:`ExactIntegral.finalize` checks exact P ≤ ε + 1e-9
 at the final iterate; a step that fails falls back to paper-baseline's (status
-``"fallback-baseline"``).
+``"fallback-baseline"``): the engine wrapper :class:`scp_dzone.certify.CertifyOrFallback`.
 
 Three cases keep the tangent half-space (the baseline's row, in probit units) instead:
 
@@ -51,30 +50,32 @@ phase is skipped. ``start="iterate"`` runs only this SCP from the planner's iter
 runs the baseline only if the fallback needs it. The history concatenates both phases
 (iterations numbered on), so ``iterations`` counts every convex solve of the plan; the baseline
 phase's merit is in its own (distance) units, the exact phase's and ``PlanStep.violation`` in
-probit units. :meth:`ExactIntegral.solve` keeps the baseline's result for the
-:meth:`~ExactIntegral.finalize` of the same state (one planner, one plan at a time).
+probit units.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
-from typing import Any
+from dataclasses import dataclass, fields
 
 import numpy as np
 from scipy.special import ndtr, ndtri
 
-from scp_dzone import risk
+from scp_dzone import kernels, risk
+from scp_dzone.certify import CertifyOrFallback
 from scp_dzone.errors import SettingsError
-from scp_dzone.planner import StepState
-from scp_dzone.restriction import RowLayout, linearize_rows
+from scp_dzone.formulation import Engine
+from scp_dzone.problem import StepState
+from scp_dzone.restriction import RowLayout, Rows, linearize_rows, violation
 from scp_dzone.scenario import Scenario
-from scp_dzone.scp import ConvexModel, Evaluation, SCPResult, SCPSettings, solve_scp
+from scp_dzone.scp import SCPResult
 
-from .paper_baseline import FEASIBILITY_TOL, PaperBaseline, PaperBaselineSettings
+from .paper_baseline import PaperBaseline
+from .tracking import TrackingEvaluation, TrackingLinearization, TrackingSettings
 
 __all__ = [
     "ACTIVE_TOL",
     "EXACT_TOL",
+    "ExactEvaluation",
     "ExactIntegral",
     "ExactIntegralSettings",
     "certified_risk",
@@ -96,14 +97,14 @@ _INV_SQRT_2PI = 1.0 / np.sqrt(2.0 * np.pi)
 
 
 @dataclass(frozen=True, kw_only=True)
-class ExactIntegralSettings(PaperBaselineSettings):
+class ExactIntegralSettings(TrackingSettings):
     """Settings of ``exact-integral``: paper-baseline's trace/effort model, and the start.
 
     Parameters
     ----------
     effort, curvature, fd_step, ...
-        Every setting of :class:`~formulations.paper_baseline.PaperBaselineSettings`, with
-        its meaning there (shared by the baseline phase and the fallback).
+        Every setting of :class:`~formulations.tracking.TrackingSettings`, with its meaning
+        there (shared by the baseline phase and the fallback).
     start : {"baseline", "iterate"}
         Start the exact SCP from paper-baseline's solution (default; never worse than the
         baseline by construction), or from the planner's iterate (u = 0).
@@ -117,14 +118,14 @@ class ExactIntegralSettings(PaperBaselineSettings):
             raise SettingsError("start", self.start, "must be 'baseline' or 'iterate'")
 
 
-def _screen(layout: RowLayout, X: np.ndarray, halfspace, screen: float = SCREEN):
+def _screen(layout: RowLayout, X: np.ndarray, halfspace: Rows, screen: float = SCREEN):
     """Per row: the half-space margin in probit units h, the radius ρ, the pair distance, the
     tangent bound on P, and which rows need the integral (``live``)."""
-    a, _, _, margin = halfspace
-    sigma_a = np.sqrt(np.einsum("ni,nij,nj->n", a, layout.Sigma, a))
-    h = margin / sigma_a
+    sigma_a = np.sqrt(kernels.quadratic_form(halfspace.a, layout.Sigma))
+    h = halfspace.margin / sigma_a
     dist = np.linalg.norm(X[layout.robot] - X[layout.mate], axis=1)
-    radius = np.where(layout.is_comm, layout.delta * np.minimum(dist, layout.c_max), layout.offset)
+    c_star = kernels.capped_distance(dist, layout.c_max)
+    radius = np.where(layout.is_comm, layout.delta * c_star, layout.offset)
     # Tangent bound Φ((ρ − aᵀm)/σ_a) = Φ(Φ⁻¹(ε) − h); a zero radius (M = 1) holds nothing.
     bound = np.where(radius > 0, ndtr(-layout.quantile - h), 0.0)
     live = (h < screen) & (radius > 0)
@@ -135,7 +136,7 @@ def certified_risk(layout: RowLayout, X: np.ndarray, screen: float = 0.0) -> np.
     """An upper bound on the risk of every row at positions ``X`` (M, 2), exact where it
     matters: the exact P, except on rows whose half-space margin is ≥ ``screen`` tangent
     standard deviations, where the tangent bound (≤ ε) is returned. Independent of the SCP's
-    model: it is what :meth:`ExactIntegral.finalize` checks."""
+    model: it is what the certificate of :class:`ExactIntegral` checks."""
     X = np.asarray(X, dtype=float)
     _, _, _, radius, P, live = _screen(layout, X, linearize_rows(layout, X), screen)
     if live.any():
@@ -144,7 +145,7 @@ def certified_risk(layout: RowLayout, X: np.ndarray, screen: float = 0.0) -> np.
     return P
 
 
-def exact_rows(layout: RowLayout, X: np.ndarray, halfspace):
+def exact_rows(layout: RowLayout, X: np.ndarray, halfspace: Rows):
     """Exact rows at positions ``X`` (M, 2) in probit units, in paper-baseline's row format.
 
     Parameters
@@ -152,14 +153,14 @@ def exact_rows(layout: RowLayout, X: np.ndarray, halfspace):
     layout : RowLayout
     X : ndarray (M, 2)
         Positions x_{t+1} at the iterate.
-    halfspace : tuple
+    halfspace : Rows
         :func:`~scp_dzone.restriction.linearize_rows` at ``X`` (the screening and the
         fallback rows).
 
     Returns
     -------
-    rows : tuple (A, b, sel, margin)
-        Row i of the model reads ``A_i·x_{robot} + sel_i·‖x_{robot} − x_{mate}‖ ≤ b_i``, with
+    rows : Rows
+        Row i of the model reads ``a_i·x_{robot} + sel_i·‖x_{robot} − x_{mate}‖ ≤ b_i``, with
         ``margin = b − lhs(X)``: Φ⁻¹(ε) − Φ⁻¹(P) on exact rows (negative = violated).
     violation : ndarray (n,)
         max(0, Φ⁻¹(P) − Φ⁻¹(ε)) beyond FEASIBILITY_TOL (the merit's units).
@@ -167,10 +168,10 @@ def exact_rows(layout: RowLayout, X: np.ndarray, halfspace):
         Exact P on live rows, the tangent bound on screened rows.
     """
     sigma_a, h, dist, radius, P, live = _screen(layout, X, halfspace)
-    a, _, sel_h, _ = halfspace
     c = -layout.quantile  # Φ⁻¹(ε)
     # Default: the baseline's half-space row scaled to probit units, relaxed to hold at X.
-    A, sel, margin = a / sigma_a[:, None], sel_h / sigma_a, np.maximum(h, 0.0)
+    A, sel = halfspace.a / sigma_a[:, None], halfspace.sel / sigma_a
+    margin = np.maximum(h, 0.0)
     inert = layout.is_comm & (layout.robot == layout.mate)  # M = 1: c* = 0, P ≡ 0
     A[inert], sel[inert], margin[inert] = 0.0, 0.0, 1.0
     if live.any():
@@ -191,22 +192,16 @@ def exact_rows(layout: RowLayout, X: np.ndarray, halfspace):
         sel[j] = np.where(capped, 0.0, layout.delta[j] * dPdr[e] * inv_phi)
         margin[j] = c[j] - q
     lhs = np.einsum("ni,ni->n", A, X[layout.robot]) + sel * dist
-    violation = np.where(margin < -FEASIBILITY_TOL, -margin, 0.0)
-    return (A, lhs + margin, sel, margin), violation, P
+    return Rows(a=A, b=lhs + margin, sel=sel, margin=margin), violation(margin), P
 
 
-def _chain(first: SCPResult, second: SCPResult, **changes: Any) -> SCPResult:
-    """One record of two consecutive SCP runs (iterations numbered on), then ``changes``."""
-    k = len(first.records)
-    records = [*first.records, *({**r, "iteration": r["iteration"] + k} for r in second.records)]
-    merged = replace(
-        second,
-        iterations=len(records),
-        solve_ms=first.solve_ms + second.solve_ms,
-        records=records,
-        solvers_used=list(dict.fromkeys(first.solvers_used + second.solvers_used)),
-    )
-    return replace(merged, **changes)
+@dataclass(kw_only=True)
+class ExactEvaluation(TrackingEvaluation):
+    """The tracking evaluation with exact rows; ``halfspace`` are the restriction's rows
+    (their directions are the ones kept), ``P`` the exact or certified probabilities."""
+
+    halfspace: Rows | None = None
+    P: np.ndarray | None = None
 
 
 class ExactIntegral(PaperBaseline):
@@ -214,77 +209,57 @@ class ExactIntegral(PaperBaseline):
 
     name = "exact-integral"
     Settings = ExactIntegralSettings
+    risk_aware = True
 
     def __init__(self, scenario: Scenario, settings: ExactIntegralSettings):
         super().__init__(scenario, settings)
         self.eps = ndtr(-self.layout.quantile)  # ε per row
         # The baseline phase and the fallback use the same trace and effort model.
-        shared = {f.name: getattr(settings, f.name) for f in fields(PaperBaselineSettings)}
-        self.baseline = PaperBaseline(scenario, PaperBaselineSettings(**shared))
-        self._model: ConvexModel | None = None
-        self._engine: SCPSettings | None = None
-        self._last: tuple[StepState, SCPResult] | None = None
+        shared = {f.name: getattr(settings, f.name) for f in fields(TrackingSettings)}
+        self.baseline = PaperBaseline(scenario, TrackingSettings(**shared))
 
-    # -- build once: the baseline phase shares the very same cvxpy problem -----------
-    def build(self, scenario: Scenario) -> ConvexModel:
-        self._model = super().build(scenario)
-        return self._model
-
-    def evaluate(self, state: StepState, iterate: np.ndarray) -> Evaluation:
-        ev = super().evaluate(state, iterate)
-        if self.layout.n:
-            x1 = self.next_positions(state, self.control(iterate))
-            rows, ev.violation, P = exact_rows(self.layout, x1, ev.aux["rows"])
-            ev.aux.update(halfspace=ev.aux["rows"], rows=rows, P=P)
-        return ev
-
-    # -- the two phases ------------------------------------------------------------
-    def _run_baseline(self, state: StepState, iterate0: np.ndarray) -> SCPResult:
-        result = solve_scp(
-            self.baseline,
-            self._model,
-            state,
-            iterate0,
-            self._engine,
-            u_max=self.scenario.robots.u_max,
+    def evaluate(self, state: StepState, iterate: np.ndarray, at=None) -> ExactEvaluation:
+        ev = super().evaluate(state, iterate, at)
+        if not self.layout.n:
+            return ExactEvaluation(**vars(ev))
+        rows, viol, P = exact_rows(self.layout, ev.X[0], ev.rows)
+        return ExactEvaluation(
+            objective=ev.objective,
+            violation=viol,
+            X=ev.X,
+            horizon=ev.horizon,
+            rows=rows,
+            halfspace=ev.rows,
+            P=P,
         )
-        self._last = (state, result)
-        return result
 
-    def solve(
-        self, model: ConvexModel, state: StepState, iterate0: np.ndarray, settings: SCPSettings
-    ) -> SCPResult:
-        self._model, self._engine, self._last = model, settings, None
-        if self.settings.start == "iterate":
-            return super().solve(model, state, iterate0, settings)
-        base = self._run_baseline(state, iterate0)
-        if not self.layout.n:  # no danger rows: the two formulations are one
-            return base
-        if base.status == "solver_failed":  # nothing to warm-start from
-            return super().solve(model, state, iterate0, settings)
-        # The start's exact violation (for the "elastic" status): the half-space implies it.
-        initial = base.initial
-        if initial.total_violation > 0:
-            initial = self.evaluate(state, iterate0)
-        if base.status == "converged" and np.all(base.evaluation.aux["rows"][3] > ACTIVE_TOL):
-            # No danger row near binding: at the baseline's optimum the exact model's rows are
-            # slack too (exact P < bound ≤ ε), so its convex model has the same minimiser.
-            return replace(base, initial=initial)
-        exact = super().solve(model, state, base.iterate, settings)
-        if exact.status == "solver_failed":  # the exact phase never moved: keep the baseline
-            return self._fallback(state, _chain(base, exact, initial=initial), base)
-        return _chain(base, exact, initial=initial)
+    def linearize(self, state: StepState, iterate: np.ndarray, evaluation: ExactEvaluation):
+        lin: TrackingLinearization = super().linearize(state, iterate, evaluation)
+        if evaluation.halfspace is None:
+            return lin
+        return TrackingLinearization(
+            iterate=lin.iterate,
+            positions=lin.positions,
+            trace=lin.trace,
+            rows=evaluation.rows,
+            directions=evaluation.halfspace.a,
+        )
 
-    def finalize(self, state: StepState, result: SCPResult) -> SCPResult:
-        """Keep the result if exact P ≤ ε + EXACT_TOL on every row at x_{t+1}; otherwise
-        replace it by paper-baseline's plan from the same state (``"fallback-baseline"``)."""
-        if result.status.startswith("fallback") or self.exact_feasible(state, result.iterate):
-            return result
-        if self._last is not None and self._last[0] is state:
-            base = self._last[1]
-            return self._fallback(state, result, base)
-        base = self._run_baseline(state, self.initial_iterate(state, None))
-        return self._fallback(state, _chain(result, base), base)
+    def engine(self) -> Engine:
+        return CertifyOrFallback(
+            baseline=self.baseline,
+            certify=self.exact_feasible,
+            settled=self._settled,
+            start=self.settings.start,
+        )
+
+    def _settled(self, base: SCPResult) -> bool:
+        """No danger row near binding at the baseline's converged optimum: the exact rows
+        are slack there too (exact P < bound ≤ ε), so the exact model has the same minimiser."""
+        rows = base.evaluation.rows
+        return rows is None or (
+            base.status == "converged" and bool(np.all(rows.margin > ACTIVE_TOL))
+        )
 
     def exact_feasible(self, state: StepState, iterate: np.ndarray) -> bool:
         """Whether exact P ≤ ε + EXACT_TOL on every row after ``iterate``."""
@@ -292,11 +267,3 @@ class ExactIntegral(PaperBaseline):
             return True
         x1 = self.next_positions(state, self.control(iterate))
         return bool(np.all(certified_risk(self.layout, x1) <= self.eps + EXACT_TOL))
-
-    def _fallback(self, state: StepState, result: SCPResult, base: SCPResult) -> SCPResult:
-        return replace(
-            result,
-            iterate=base.iterate,
-            evaluation=self.evaluate(state, base.iterate),
-            status="fallback-baseline",
-        )

@@ -6,26 +6,25 @@
 
 with the targets predicted by the estimator's random walk (the mean stays, the covariance
 grows by Q each stage) and the information accumulated along the planned path,
-P_{t+h}⁻¹ = (P_{t+h−1} + Q)⁻¹ + Σ_i Hᵀ R⁻¹ H (x_{t+h}) (:mod:`formulations.surrogate`).
+P_{t+h}⁻¹ = (P_{t+h−1} + Q)⁻¹ + Σ_i Hᵀ R⁻¹ H (x_{t+h}) (:mod:`formulations.horizon`).
 c_h = 1 for every stage (``stage_cost="sum"``) or only for the last
 (``stage_cost="terminal"``, as the authors' code does); γ is ``discount``.
 
-The convex model is :class:`~formulations.paper_baseline.PaperBaseline`'s, over all stages:
-the trace model (``surrogate``, ``curvature``) is taken w.r.t. every stage's position
-through the recursion, and each stage's danger rows are the frozen-direction restriction
-at that stage's iterate. With H = 1 it is ``paper-baseline``.
+The convex model is :class:`~formulations.paper_baseline.PaperBaseline`'s over all stages:
+the trace model is taken w.r.t. every stage's position through the recursion, and each
+stage's danger rows are the frozen-direction restriction at that stage's iterate. With
+H = 1 it is ``paper-baseline``.
 
 Receding horizon: the first control is executed; the next step starts from the previous
 plan shifted by one stage (zeros appended) when that is feasible in the new state, else
 from u = 0 (which keeps the robots where they are: feasible whenever the start is, with
-Φ = I). The engine steps the stage-major stack of the controls, shape (H·M, 2) (a 3-D
-cvxpy variable would switch cvxpy to its slower SciPy canonicalisation); the plan in
+Φ = I). The engine steps the stage-major stack of the controls, shape (H·M, 2) (a 3-D cvxpy
+variable would switch cvxpy to its slower SciPy canonicalisation); the plan in
 :attr:`~scp_dzone.planner.PlanStep.plan` is (H, M, 2).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -33,16 +32,17 @@ from typing import Any
 import numpy as np
 
 from scp_dzone.errors import SettingsError
-from scp_dzone.planner import StepState
-from scp_dzone.scp import SCPResult
+from scp_dzone.problem import StepState
+from scp_dzone.restriction import FEASIBILITY_TOL
 
-from .paper_baseline import FEASIBILITY_TOL, PaperBaseline, PaperBaselineSettings
+from .paper_baseline import PaperBaseline
+from .tracking import TrackingSettings, stage_rows
 
 __all__ = ["MultiStep", "MultiStepSettings"]
 
 
 @dataclass(frozen=True, kw_only=True)
-class MultiStepSettings(PaperBaselineSettings):
+class MultiStepSettings(TrackingSettings):
     """Settings of ``multi-step``: those of ``paper-baseline`` and
 
     Parameters
@@ -92,7 +92,6 @@ class MultiStep(PaperBaseline):
             trace[:-1] = 0.0
         return trace, gamma
 
-    # -- the iterate is the stage-major stack of the controls ------------------------
     def initial_iterate(self, state: StepState, previous: Any) -> np.ndarray:
         """The previous plan shifted by one stage (zeros last) if it is feasible now, else 0."""
         H, M = self.horizon, self.scenario.M
@@ -104,21 +103,8 @@ class MultiStep(PaperBaseline):
         shifted = shifted.reshape(H * M, 2)
         if not np.all(np.abs(shifted) <= self.scenario.robots.u_max):
             return zeros
-        if self.layout.n:
-            # The paper's directions only: what the engine's first evaluation will use.
-            margin = self._rows(self._path(state, self._stages(shifted)), None)[3]
-            if np.any(margin < -FEASIBILITY_TOL):
-                return zeros
+        # The paper's directions only: what the engine's first evaluation will use.
+        rows = stage_rows(self.layout, self.path(state, shifted), None)
+        if rows is not None and np.any(rows.margin < -FEASIBILITY_TOL):
+            return zeros
         return shifted
-
-    def control(self, iterate: np.ndarray) -> np.ndarray:
-        return self._stages(iterate)[0]
-
-    def iterate_from_control(self, u: np.ndarray) -> np.ndarray:
-        plan = np.zeros((self.horizon, self.scenario.M, 2))
-        plan[0] = np.asarray(u, dtype=float).reshape(self.scenario.M, 2)
-        return plan
-
-    def finalize(self, state: StepState, result: SCPResult) -> SCPResult:
-        """Return the plan as (H, M, 2) (the engine steps its (H·M, 2) stack)."""
-        return dataclasses.replace(result, iterate=self._stages(result.iterate))

@@ -34,8 +34,13 @@ Details that keep the NLP the paper's problem:
   on the conservative side. Inside √(aᵀΣa) the same guard adds DISTANCE_GUARD²·Tr(Σ)/2 to
   vᵀΣv, so γ stays smooth on the mean too.
 
-The solver is built once per scenario shape in :meth:`ReferenceNLP.build`, every per-step
-datum (x, ẑ, P⁻) being an NLP parameter; :meth:`ReferenceNLP.solve` only calls it. CasADi is
+It is a peer of the SCP planner, not a formulation: :class:`ReferenceNLP` is a
+:class:`~scp_dzone.planner.Planner` (same ``plan``/``PlanStep``/``settings_in_force``,
+same recovery: a failed IPOPT solve falls back to the escape or zero control) whose engine
+is :func:`ipopt_engine` on the problem :class:`NLPProblem` (true values and the decision's
+shape; no convex model). ``Planner(scenario, formulation="reference-nlp")`` returns one.
+The solver is built once per scenario shape in :meth:`NLPProblem.build`, every per-step
+datum (x, ẑ, P⁻) being an NLP parameter; :func:`ipopt_engine` only calls it. CasADi is
 an optional extra (``pip install 'scp_dzone[reference]'``), imported when the model is built.
 """
 
@@ -50,15 +55,21 @@ import numpy as np
 
 from scp_dzone import sensing
 from scp_dzone.errors import MissingExtraError, SettingsError
-from scp_dzone.planner import StepState
-from scp_dzone.restriction import RowLayout, row_layout, row_margins
-from scp_dzone.scenario import Scenario
+from scp_dzone.formulation import Decision, unknown_setting
+from scp_dzone.planner import Planner, planner_defaults, split_settings
+from scp_dzone.problem import StepState, paper_objective
+from scp_dzone.restriction import RowLayout, row_layout, row_margins, violation
+from scp_dzone.scenario import Scenario, load_scenario
 from scp_dzone.scp import Evaluation, SCPResult, SCPSettings
 
-from .base import Formulation
-from .paper_baseline import FEASIBILITY_TOL
-
-__all__ = ["DISTANCE_GUARD", "NLPModel", "ReferenceNLP", "ReferenceNLPSettings"]
+__all__ = [
+    "DISTANCE_GUARD",
+    "NLPModel",
+    "NLPProblem",
+    "ReferenceNLP",
+    "ReferenceNLPSettings",
+    "ipopt_engine",
+]
 
 #: Guard ε of the distances ``sqrt(‖v‖² + ε²)`` in the danger rows (module docstring).
 DISTANCE_GUARD = 1e-9
@@ -200,26 +211,24 @@ def _row_exprs(ca, x1: list, lay: RowLayout) -> list:
         if lay.is_comm[r] and i != j:
             dx, dy = x1[i][0] - x1[j][0], x1[i][1] - x1[j][1]
             dist = ca.sqrt(dx * dx + dy * dy + eps2)
-            # The authors' cap c* = min(‖x_i − x_j‖, c_max): non-smooth at c_max.
+            # The authors' cap c* = min(‖x_i − x_j‖, c_max), non-smooth at c_max: the
+            # symbolic twin of scp_dzone.kernels.capped_distance.
             margin = margin - lay.delta[r] * ca.fmin(dist, lay.c_max)
         rows.append(margin)
     return rows
 
 
-class ReferenceNLP(Formulation):
-    """The original one-step NLP of eq. opt_approx, solved by IPOPT (module docstring).
+class NLPProblem(Decision):
+    """The original one-step NLP of eq. opt_approx: its IPOPT model and its true values.
 
-    Not an SCP: :meth:`solve` replaces the engine, and :meth:`set_parameters` is unused.
+    The decision is the controls u (M, 2) (the :class:`~scp_dzone.formulation.Decision`
+    defaults with H = 1).
     """
-
-    name = "reference-nlp"
-    Settings = ReferenceNLPSettings
 
     def __init__(self, scenario: Scenario, settings: ReferenceNLPSettings):
         super().__init__(scenario, settings)
         self.layout = row_layout(scenario)
 
-    # -- build once ----------------------------------------------------------------
     def build(self, scenario: Scenario) -> NLPModel:
         """Build the IPOPT solver for the scenario's shape (all step data are parameters).
 
@@ -311,89 +320,108 @@ class ReferenceNLP(Formulation):
             return np.concatenate([u.ravel(), np.linalg.norm(u, axis=1)])
         return u.ravel().copy()
 
-    # -- hooks ---------------------------------------------------------------------
-    def set_parameters(self, model, state, iterate, evaluation) -> None:
-        raise NotImplementedError(
-            "reference-nlp is solved by IPOPT in solve(), not by the SCP engine; "
-            "it has no convex model to set parameters of"
-        )
-
-    def evaluate(self, state: StepState, iterate: np.ndarray) -> Evaluation:
+    def evaluate(self, state: StepState, iterate: np.ndarray, at: Any = None) -> Evaluation:
         """True objective (effort per the settings) and row violations at ``iterate`` = u."""
-        sc = self.scenario
-        u = np.asarray(iterate, dtype=float).reshape(sc.M, 2)
-        x1 = self.next_positions(state, u)
-        trace = sensing.posterior_trace(x1, state.z_hat, state.P_prior, sc.sensor)
-        effort = (
-            float(np.sum(np.linalg.norm(u, axis=1)))
-            if self.settings.effort == "norm"
-            else float(np.sum(u * u))
-        )
-        objective = sc.weights.trace * trace + sc.weights.effort * effort
-        aux: dict[str, Any] = {"x_next": x1, "trace": trace}
-        if self.layout.n:
-            margin = row_margins(self.layout, x1)
-            violation = np.where(margin < -FEASIBILITY_TOL, -margin, 0.0)
-            aux["margin"] = margin
-        else:
-            violation = np.zeros(0)
-        return Evaluation(objective=float(objective), violation=violation, aux=aux)
+        u = self.control(iterate)
+        objective = paper_objective(self.scenario, state, u, effort=self.settings.effort)
+        if not self.layout.n:
+            return Evaluation(objective=objective, violation=np.zeros(0))
+        margin = row_margins(self.layout, self.next_positions(state, u))
+        return Evaluation(objective=objective, violation=violation(margin))
 
-    def solve(
-        self, model: NLPModel, state: StepState, iterate0: np.ndarray, settings: SCPSettings
-    ) -> SCPResult:
-        """Run IPOPT from ``iterate0``; never raises for solver trouble.
 
-        ``settings`` (the SCP engine's) does not apply. Status ``"converged"`` when IPOPT
-        reports Solve_Succeeded or Solved_To_Acceptable_Level, else ``"solver_failed"`` (the
-        planner then falls back to the escape or zero control) with ``iterate0`` returned.
-        """
-        M, u_max = self.scenario.M, self.scenario.robots.u_max
-        initial = self.evaluate(state, iterate0)
-        u0 = np.clip(np.asarray(iterate0, dtype=float).reshape(M, 2), -u_max, u_max)
-        t0 = time.perf_counter()
-        try:
-            sol = model.solver(
-                x0=self.decision(u0),
-                p=self.parameters(state),
-                lbx=model.lbx,
-                ubx=model.ubx,
-                lbg=model.lbg,
-                ubg=model.ubg,
-            )
-            stats = model.solver.stats()
-            ipopt_status = str(stats.get("return_status", "unknown"))
-            iterations = int(stats.get("iter_count", 0))
-            u = np.asarray(sol["x"], dtype=float).ravel()[: model.n_u].reshape(M, 2)
-            ok = ipopt_status in _SUCCESS and bool(np.all(np.isfinite(u)))
-        except RuntimeError as exc:  # CasADi evaluation errors surface as RuntimeError
-            ipopt_status, iterations, u, ok = f"error: {exc}".splitlines()[0], 0, u0, False
-        ms = 1e3 * (time.perf_counter() - t0)
-        if ok:
-            # IPOPT honours the box up to rounding; clip so |u|∞ ≤ u_max holds exactly.
-            u = np.clip(u, -u_max, u_max)
-            ev = self.evaluate(state, u)
-        else:
-            u, ev = u0, self.evaluate(state, u0)
-        record = {
-            "iteration": 0,
-            "solver": "IPOPT",
-            "solver_status": ipopt_status,
-            "solve_ms": ms,
-            "merit": initial.objective,
-            "objective": ev.objective,
-            "violation": ev.total_violation,
-            "accepted": ok,
-            "ipopt_iterations": iterations,
-            "step": float(np.max(np.abs(u - u0))) if u.size else 0.0,
-        }
-        return SCPResult(
-            iterate=u,
-            evaluation=ev,
-            status="converged" if ok else "solver_failed",
-            iterations=iterations,
-            solve_ms=ms,
-            records=[record],
-            solvers_used=["IPOPT"] if ok else [],
-            initial=initial,
+def ipopt_engine(
+    problem: NLPProblem,
+    model: NLPModel,
+    state: StepState,
+    iterate0: np.ndarray,
+    settings: SCPSettings,
+) -> SCPResult:
+    """Run IPOPT from ``iterate0``; never raises for solver trouble.
+
+    ``settings`` (the SCP engine's) does not apply. Status ``"converged"`` when IPOPT
+    reports Solve_Succeeded or Solved_To_Acceptable_Level, else ``"solver_failed"`` (the
+    planner then falls back to the escape or zero control) with ``iterate0`` returned.
+    """
+    M, u_max = problem.scenario.M, problem.scenario.robots.u_max
+    initial = problem.evaluate(state, iterate0)
+    u0 = np.clip(np.asarray(iterate0, dtype=float).reshape(M, 2), -u_max, u_max)
+    t0 = time.perf_counter()
+    try:
+        sol = model.solver(
+            x0=problem.decision(u0),
+            p=problem.parameters(state),
+            lbx=model.lbx,
+            ubx=model.ubx,
+            lbg=model.lbg,
+            ubg=model.ubg,
         )
+        stats = model.solver.stats()
+        ipopt_status = str(stats.get("return_status", "unknown"))
+        iterations = int(stats.get("iter_count", 0))
+        u = np.asarray(sol["x"], dtype=float).ravel()[: model.n_u].reshape(M, 2)
+        ok = ipopt_status in _SUCCESS and bool(np.all(np.isfinite(u)))
+    except RuntimeError as exc:  # CasADi evaluation errors surface as RuntimeError
+        ipopt_status, iterations, u, ok = f"error: {exc}".splitlines()[0], 0, u0, False
+    ms = 1e3 * (time.perf_counter() - t0)
+    if ok:
+        # IPOPT honours the box up to rounding; clip so |u|∞ ≤ u_max holds exactly.
+        u = np.clip(u, -u_max, u_max)
+        ev = problem.evaluate(state, u)
+    else:
+        u, ev = u0, problem.evaluate(state, u0)
+    record = {
+        "iteration": 0,
+        "solver": "IPOPT",
+        "solver_status": ipopt_status,
+        "solve_ms": ms,
+        "merit": initial.objective,
+        "objective": ev.objective,
+        "violation": ev.total_violation,
+        "accepted": ok,
+        "ipopt_iterations": iterations,
+        "step": float(np.max(np.abs(u - u0))) if u.size else 0.0,
+    }
+    return SCPResult(
+        iterate=u,
+        evaluation=ev,
+        status="converged" if ok else "solver_failed",
+        iterations=iterations,
+        solve_ms=ms,
+        records=[record],
+        solvers_used=["IPOPT"] if ok else [],
+        initial=initial,
+    )
+
+
+class ReferenceNLP(Planner):
+    """The original one-step NLP of eq. opt_approx solved by IPOPT: a peer planner.
+
+    Parameters
+    ----------
+    scenario : Scenario, str or Path
+    formulation : ignored
+        Accepted so that ``Planner(scenario, formulation="reference-nlp")`` can hand over.
+    **settings
+        Fields of :class:`ReferenceNLPSettings`, and engine settings (only ``infeasible``
+        acts: the escape control before the solve).
+    """
+
+    name = "reference-nlp"
+    Settings = ReferenceNLPSettings
+    #: Every executed step satisfies the deterministic rows with a = a(x), which imply the
+    #: chance constraints (DESIGN §1).
+    risk_aware = True
+
+    def __init__(self, scenario: Scenario | str, formulation: Any = None, **settings: Any):
+        self.scenario = load_scenario(scenario)
+        _, defaults = planner_defaults(self.scenario, type(self))
+        self.settings, own = split_settings(type(self), {**defaults, **settings})
+        allowed = [f.name for f in ReferenceNLPSettings.__dataclass_fields__.values()]
+        for key, value in own.items():
+            if key not in allowed:
+                raise unknown_setting(self.name, key, value, allowed)
+        self.formulation = NLPProblem(self.scenario, ReferenceNLPSettings(**own))
+        self._engine = ipopt_engine
+        self._model = None
+        self._previous = None

@@ -11,7 +11,7 @@ nodes (divergence theorem): ∇_m P = −r∮f(ru)u dθ, ∂P/∂r = r∮f(ru) d
 Measured: absolute error ≤ 3e-15 against ``scipy.stats.ncx2`` (isotropic) and ≤ 2e-13
 against nested quadrature (condition number up to 1e6); see ``benchmarks/`` for speed.
 Generalised chi-square packages were measured not to reach 1e-10 on this case, hence this
-module. The validation helpers here are shared with :mod:`scp_dzone.risk`.
+module. Arguments are checked by :mod:`scp_dzone.checks`.
 """
 
 from __future__ import annotations
@@ -24,14 +24,13 @@ from functools import lru_cache
 import numpy as np
 from scipy.special import erfc
 
-from scp_dzone.errors import SettingsError
+from .checks import COND_MAX, covariance, positive, vec2
 
-__all__ = ["disk_probability"]
+__all__ = ["disk_probability", "disk_probability_unchecked"]
 
 _SQRT_PI = math.sqrt(math.pi)
 _GRAD_SIGNS = np.array([1.0, 1.0, -1.0, -1.0, -1.0, -1.0])  # ∂P/∂r = +r∮f, ∇_m P = −r∮f u
 _TOL = 1e-12  # |P_N − P_2N| accepted; the 2N sum is then far more accurate still
-_COND_MAX = 1e8  # beyond this the node count 30·√cond explodes; Σ is numerically singular
 _FAR_T = -40.0  # Φ(−40) < 1e-348: the tangent bound already proves P == 0.0 in doubles
 _CHUNK = 1 << 13  # rows × nodes per block: temporaries stay in cache and below malloc's mmap
 # threshold (bigger ones page-fault on every allocation, measured 1.6× slower per node)
@@ -39,58 +38,6 @@ _CHUNK = 1 << 13  # rows × nodes per block: temporaries stay in cache and below
 # into few groups and the node tables are cached; more nodes than the formula asks only helps.
 _LADDER = [2 * math.ceil(16 * 2 ** (j / 8)) for j in range(121)]  # 32 … ≈ 1.05e6
 _N_MAX = _LADDER[-1]
-
-
-# ---------------------------------------------------------------- validation (public entry)
-def _show(v):
-    """A short repr of an offending value for the one-line error."""
-    v = np.asarray(v)
-    return v.tolist() if v.size <= 8 else f"<array of shape {v.shape}>"
-
-
-def _vec2(name, value):
-    v = np.asarray(value, dtype=float)
-    if v.ndim < 1 or v.shape[-1] != 2:
-        raise SettingsError(name, _show(v), f"must have shape (..., 2), got {v.shape}")
-    if not np.all(np.isfinite(v)):
-        raise SettingsError(name, _show(v), "must be finite (no NaN or inf)")
-    return v
-
-
-def _positive(name, value, *, allow_zero=False, allow_inf=False):
-    v = np.asarray(value, dtype=float)
-    ok = ((v >= 0) if allow_zero else (v > 0)) & (np.isfinite(v) | allow_inf)
-    if not np.all(ok):  # NaN fails every comparison
-        rule = ("must be >= 0" if allow_zero else "must be > 0") + ("" if allow_inf else ", finite")
-        raise SettingsError(name, _show(v[~ok] if v.ndim else v), rule)
-    return v
-
-
-def _cov(name, value):
-    """(S11, S12, S22) of a batch of symmetric positive definite 2×2 matrices."""
-    S = np.asarray(value, dtype=float)
-    if S.ndim < 2 or S.shape[-2:] != (2, 2):
-        raise SettingsError(name, _show(S), f"must have shape (..., 2, 2), got {S.shape}")
-    if not np.all(np.isfinite(S)):
-        raise SettingsError(name, _show(S), "must be finite (no NaN or inf)")
-    S11, S12, S21, S22 = S[..., 0, 0], S[..., 0, 1], S[..., 1, 0], S[..., 1, 1]
-    asym = np.abs(S12 - S21) > 1e-10 * (np.abs(S11) + np.abs(S22))
-    if np.any(asym):
-        raise SettingsError(name, _show(S[asym][0] if S.ndim > 2 else S), "must be symmetric")
-    S12 = 0.5 * (S12 + S21)
-    det, lmax = S11 * S22 - S12 * S12, 0.5 * (S11 + S22) + np.hypot(0.5 * (S11 - S22), S12)
-    bad = ~((S11 > 0) & (lmax * lmax <= _COND_MAX * det))  # λmax/λmin = λmax²/det > 0
-    if np.any(bad):
-        rule = f"must be positive definite, condition number <= {_COND_MAX:.0e}"
-        raise SettingsError(name, _show(S[bad][0] if S.ndim > 2 else S), rule)
-    return S11, S12, S22
-
-
-def _unit(name, a):
-    n = np.linalg.norm(a, axis=-1, keepdims=True)
-    if np.any(n == 0):
-        raise SettingsError(name, _show(a), "must be a non-zero vector")
-    return a / n
 
 
 # ---------------------------------------------------------------- exact disk probability
@@ -249,7 +196,7 @@ def _batch(m1, m2, S11, S12, S22, r, grad):
     return P, np.stack([ct * gx - st * gy, st * gx + ct * gy], axis=-1), res[:, 1]
 
 
-def _disk_probability_unchecked(mean, cov, radius, grad=False):
+def disk_probability_unchecked(mean, cov, radius, grad=False):
     """:func:`disk_probability` without validation, for hot paths that validated once.
 
     ``cov`` may also be the tuple (S11, S12, S22) returned by the validator.
@@ -283,7 +230,7 @@ def _scalar_args(mean, cov, radius):
     v = m1, m2, a, b, c, d, r = [float(x) for x in (m1, m2, a, b, c, d, radius)]
     det, lmax = a * d - b * c, 0.5 * (a + d) + math.hypot(0.5 * (a - d), b)
     ok = all(map(math.isfinite, v)) and r > 0 and a > 0 and det > 0
-    if ok and abs(b - c) <= 1e-10 * (a + d) and lmax * lmax <= _COND_MAX * det:
+    if ok and abs(b - c) <= 1e-10 * (a + d) and lmax * lmax <= COND_MAX * det:
         return m1, m2, a, 0.5 * (b + c), d, r
     return None
 
@@ -318,8 +265,8 @@ def disk_probability(mean, cov, radius, *, grad=False):
     fast = _scalar_args(mean, cov, radius)
     if fast is not None:
         return _scalar(*fast, grad)
-    m, r = _vec2("mean", mean), _positive("radius", radius)
-    return _disk_probability_unchecked(m, _cov("cov", cov), r, grad)
+    m, r = vec2("mean", mean), positive("radius", radius)
+    return disk_probability_unchecked(m, covariance("cov", cov), r, grad)
 
 
 # ---------------------------------------------------------------- tangent bound and margins

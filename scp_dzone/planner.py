@@ -13,56 +13,36 @@ is in :attr:`PlanStep.status`; no solver trouble raises out of :meth:`Planner.pl
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from . import risk, sensing
-from .errors import SettingsError
-from .registry import formulation_class
+from . import kernels, risk
+from .problem import StepState, next_positions, paper_objective
+from .registry import resolve_formulation
 from .scenario import Scenario, load_scenario
 from .scp import Evaluation, SCPResult, SCPSettings
 
 __all__ = [
+    "DEFAULT_FORMULATION",
     "PlanStep",
     "Planner",
     "StepState",
+    "engine_settings_in_force",
     "escape_control",
     "next_positions",
     "paper_objective",
+    "planner_defaults",
+    "split_settings",
 ]
 
-
-@dataclass(frozen=True, kw_only=True)
-class StepState:
-    """What the team knows at time t: robots ``x`` (M, 2), estimates ``z_hat`` (N, 2),
-    covariances ``P`` (N, 2, 2), and the EKF prediction ``P_prior`` = A P Aᵀ + Q."""
-
-    x: np.ndarray
-    z_hat: np.ndarray
-    P: np.ndarray
-    P_prior: np.ndarray
-
-    @classmethod
-    def from_arrays(cls, scenario: Scenario, x: Any, z_hat: Any, P: Any) -> StepState:
-        M, N = scenario.M, scenario.N
-        x = _checked("x", x, (M, 2))
-        z_hat = _checked("z_hat", z_hat, (N, 2))
-        P = _checked("P", P, (N, 2, 2))
-        P_prior = sensing.predict_covariance(P, scenario.estimator.process_noise)
-        return cls(x=x, z_hat=z_hat, P=P, P_prior=P_prior)
-
-
-def _checked(name: str, a: Any, shape: tuple[int, ...]) -> np.ndarray:
-    arr = np.asarray(a, dtype=float)
-    if arr.shape != shape:
-        raise SettingsError(name, f"array of shape {arr.shape}", f"must have shape {shape}")
-    if not np.all(np.isfinite(arr)):
-        raise SettingsError(name, "array with non-finite entries", "every entry must be finite")
-    return arr
+#: The formulation of a planner that names none (and whose scenario names none).
+DEFAULT_FORMULATION = "paper-baseline"
 
 
 @dataclass(kw_only=True)
@@ -117,20 +97,6 @@ class PlanStep:
         return self.scp.history
 
 
-def next_positions(scenario: Scenario, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """x_{t+1} = Φ x_t + Λ u_t per robot (eq. opt_approx_dynamics)."""
-    dyn = scenario.dynamics
-    return x @ dyn.Phi.T + u @ dyn.Lambda.T
-
-
-def paper_objective(scenario: Scenario, state: StepState, u: np.ndarray) -> float:
-    """w1·Tr(P_{t+1}(x_{t+1})) + w2·Σ_i ‖u_i‖₂ (eq. opt_approx_objective), at controls ``u``."""
-    x1 = next_positions(scenario, state.x, u)
-    trace = sensing.posterior_trace(x1, state.z_hat, state.P_prior, scenario.sensor)
-    w = scenario.weights
-    return float(w.trace * trace + w.effort * np.sum(np.linalg.norm(u, axis=1)))
-
-
 def escape_control(scenario: Scenario, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The paper's one-step escape: for every robot inside a zone (deterministic margin < 0),
     full speed along the sum of unit vectors from each violated zone's mean to the robot.
@@ -162,25 +128,79 @@ def escape_control(scenario: Scenario, x: np.ndarray) -> tuple[np.ndarray, np.nd
 def _push(
     direction: np.ndarray, inside: np.ndarray, x: np.ndarray, mu: np.ndarray, mask: np.ndarray
 ) -> None:
-    away = x - mu
-    dist = np.linalg.norm(away, axis=1)
     # A robot exactly on the mean has no "away" direction; any fixed one is as good.
-    away = np.where(dist[:, None] > 1e-12, away / np.maximum(dist, 1e-12)[:, None], [1.0, 0.0])
+    away = kernels.unit_or_e1(x - mu)
     direction[mask] += away[mask]
     inside |= mask
 
 
+def planner_defaults(scenario: Scenario, formulation: str | type | None):
+    """The formulation to use and the scenario's default settings for it.
+
+    ``formulation=None`` takes the scenario's ``planner.formulation`` (else
+    :data:`DEFAULT_FORMULATION`); the scenario's ``planner.settings`` apply only when the
+    formulation in use is the one the scenario names.
+    """
+    table = getattr(scenario, "planner", None)
+    named = getattr(table, "formulation", None)
+    chosen = formulation if formulation is not None else (named or DEFAULT_FORMULATION)
+    cls = resolve_formulation(chosen)
+    if named is not None and getattr(cls, "name", None) == named:
+        return cls, dict(getattr(table, "settings", None) or {})
+    return cls, {}
+
+
+def split_settings(cls: type, settings: Mapping[str, Any]) -> tuple[SCPSettings, dict[str, Any]]:
+    """Route keyword settings: fields of :class:`SCPSettings` to the engine, the rest to
+    the formulation (which reports an unknown key with both lists of valid keys)."""
+    engine_keys = SCPSettings.field_names()
+    engine = {k: v for k, v in settings.items() if k in engine_keys}
+    own = {k: v for k, v in settings.items() if k not in engine_keys}
+    return SCPSettings(**engine), own
+
+
+def _plain(value: Any) -> Any:
+    """A TOML-ready value: tuples become lists, numpy scalars Python numbers."""
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def engine_settings_in_force(settings: SCPSettings, u_max: float) -> dict[str, Any]:
+    """Every engine setting with its value in force (defaults resolved against u_max)."""
+    out = {f.name: _plain(getattr(settings, f.name)) for f in dataclasses.fields(settings)}
+    eta_max = settings.radius_max if settings.radius_max is not None else 2.0 * u_max
+    eta0 = settings.radius_init if settings.radius_init is not None else u_max
+    out.update(radius_max=float(eta_max), radius_init=float(min(eta0, eta_max)))
+    return out
+
+
+def formulation_settings_in_force(settings: Any) -> dict[str, Any]:
+    """A formulation's settings dataclass as plain TOML-ready values (None left out)."""
+    return {
+        f.name: _plain(getattr(settings, f.name))
+        for f in dataclasses.fields(settings)
+        if getattr(settings, f.name) is not None
+    }
+
+
 class Planner:
-    """Plan one control step with a named formulation.
+    """Plan one control step with a formulation, by SCP.
 
     Parameters
     ----------
     scenario : Scenario, str or Path
         The scenario (or what :func:`~scp_dzone.scenario.load_scenario` accepts).
-    formulation : str
-        Registered name (see :func:`scp_dzone.registry.formulation_names`).
+    formulation : str or class, optional
+        Registered name (see :func:`scp_dzone.registry.formulation_names`) or a formulation
+        class; default the scenario's ``planner.formulation``, else ``"paper-baseline"``.
+        A name registered for a peer solver (``"reference-nlp"``) gives that planner, which
+        has the same interface.
     **settings
-        Engine settings (fields of :class:`SCPSettings`) and formulation settings, by name.
+        Engine settings (fields of :class:`SCPSettings`) and formulation settings, by name;
+        they override the scenario's ``planner.settings``.
 
     Examples
     --------
@@ -192,22 +212,34 @@ class Planner:
     (3, 2)
     """
 
+    def __new__(cls, scenario: Any = None, formulation: str | type | None = None, **settings):
+        if cls is Planner:
+            sc = load_scenario(scenario)
+            chosen, _ = planner_defaults(sc, formulation)
+            if issubclass(chosen, Planner):  # a peer solver: same interface
+                return chosen(sc, formulation=chosen, **settings)
+        return super().__new__(cls)
+
     def __init__(
-        self, scenario: Scenario | str, formulation: str = "paper-baseline", **settings: Any
+        self, scenario: Scenario | str, formulation: str | type | None = None, **settings: Any
     ):
         self.scenario = load_scenario(scenario)
-        cls = formulation_class(formulation)
-        engine_keys = SCPSettings.field_names()
-        engine = {k: v for k, v in settings.items() if k in engine_keys}
-        own = {k: v for k, v in settings.items() if k not in engine_keys}
-        try:
-            self.settings = SCPSettings(**engine)
-        except TypeError as exc:  # pragma: no cover - keys are filtered above
-            raise SettingsError("settings", engine, str(exc)) from None
+        cls, defaults = planner_defaults(self.scenario, formulation)
+        self.settings, own = split_settings(cls, {**defaults, **settings})
         self.formulation = cls.from_settings(self.scenario, **own)
-        self.name = formulation
+        self.name = cls.name
+        self._engine = self.formulation.engine()
         self._model = None
         self._previous: PlanStep | None = None
+
+    def settings_in_force(self) -> dict[str, Any]:
+        """``{"formulation": name, "engine": {…}, "settings": {…}}``, every value in force
+        (defaults included), plain TOML-ready values."""
+        return {
+            "formulation": self.name,
+            "engine": engine_settings_in_force(self.settings, self.scenario.robots.u_max),
+            "settings": formulation_settings_in_force(self.formulation.settings),
+        }
 
     @property
     def model(self):
@@ -251,7 +283,7 @@ class Planner:
         iterate0 = form.initial_iterate(state, previous)
         error = None
         try:
-            result = form.solve(self.model, state, iterate0, self.settings)
+            result = self._engine(form, self.model, state, iterate0, self.settings)
         except (np.linalg.LinAlgError, FloatingPointError, ArithmeticError) as exc:
             # Numerical trouble in a formulation's own code: recover, never lose the step.
             result, error = None, f"{type(exc).__name__}: {exc}"
@@ -261,7 +293,6 @@ class Planner:
             if error is not None:
                 step.info["error"] = error
             return self._finish(step, t0)
-        result = form.finalize(state, result)
         status = {"converged": "optimal"}.get(result.status, result.status)
         if result.initial.total_violation > 0 and not status.startswith("fallback"):
             status = "elastic"
@@ -275,7 +306,7 @@ class Planner:
             violation=result.evaluation.total_violation,
             solve_ms=0.0,
             solvers=result.solvers_used,
-            plan=result.iterate,
+            plan=_plan(form, result.iterate),
             scp=result,
         )
         return self._finish(step, t0)
@@ -295,7 +326,7 @@ class Planner:
             violation=ev.total_violation,
             solve_ms=0.0,
             solvers=[] if result is None else result.solvers_used,
-            plan=iterate,
+            plan=_plan(form, iterate),
             scp=result,
         )
 
@@ -303,3 +334,9 @@ class Planner:
         step.solve_ms = 1e3 * (time.perf_counter() - t0)
         self._previous = step
         return step
+
+
+def _plan(form: Any, iterate: np.ndarray) -> np.ndarray:
+    """The decision for warm starts: (H, M, 2) for a horizon, the controls (M, 2) for one step."""
+    stages = form.stages(iterate)
+    return stages if form.horizon > 1 else stages[0]

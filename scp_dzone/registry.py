@@ -5,7 +5,11 @@ The layers import only to their left (``scp_dzone → formulations → …``), y
 ``formulations``. Formulations are therefore published as package entry points in the group
 ``scp_dzone.formulations``: each entry is either one formulation class (with a ``name``
 attribute) or a mapping name → class. The built-in package publishes its registry
-(``formulations.REGISTRY``) this way, and third-party packages can add their own.
+(``scp_dzone.formulations.REGISTRY``) this way, and third-party packages can add their own.
+
+Entry points are loaded once; the mappings they point to are kept as they are, not copied,
+so a class added to such a mapping later in the process (``formulations.register(MyClass)``)
+is found by the next lookup.
 """
 
 from __future__ import annotations
@@ -17,20 +21,24 @@ from typing import Any
 
 from .errors import UnknownNameError
 
-__all__ = ["formulation_class", "formulation_names"]
+__all__ = ["formulation_class", "formulation_names", "resolve_formulation"]
 
 GROUP = "scp_dzone.formulations"
 
 
 @cache
+def _sources() -> tuple[Any, ...]:
+    """The loaded entry-point objects: live mappings, or single classes."""
+    return tuple(ep.load() for ep in entry_points(group=GROUP))
+
+
 def _registry() -> dict[str, Any]:
     found: dict[str, Any] = {}
-    for ep in entry_points(group=GROUP):
-        obj = ep.load()
+    for obj in _sources():
         if isinstance(obj, Mapping):
             found.update(obj)
         else:
-            found[getattr(obj, "name", ep.name)] = obj
+            found[obj.name] = obj
     return found
 
 
@@ -51,3 +59,10 @@ def formulation_class(name: str) -> type:
     if name not in reg:
         raise UnknownNameError("formulation", name, list(reg))
     return reg[name]
+
+
+def resolve_formulation(formulation: str | type) -> type:
+    """The class for a registered name, or the class itself (it need not be registered)."""
+    if isinstance(formulation, type):
+        return formulation
+    return formulation_class(formulation)

@@ -1,6 +1,6 @@
-"""Danger constraints as rows, and their convex restriction at an iterate (DESIGN §1).
+"""Danger constraints as rows, their convex restriction at an iterate, and the model block.
 
-Every danger constraint is written as rows ``aᵀx_i + s·‖x_i − x_j‖ ≤ b``:
+Every danger constraint is written as rows ``aᵀx_i + s·‖x_i − x_j‖ ≤ b`` (DESIGN §1):
 
 * sensing zone l, robot i (eq. type_I_determin): a = a_il, s = 0,
   b = aᵀμ_l − r_l − γ(a), γ(a) = Φ⁻¹(1−ε₁)·√(aᵀΣ_l a);
@@ -16,18 +16,42 @@ cone, contains the iterate when the iterate satisfies it, and every point satisf
 satisfies the chance constraint (for any fixed unit a the half-space bound holds). At the
 iterate the restricted row's margin equals the true margin, so the model's elastic penalty
 at Δu = 0 equals the true penalty (what the SCP ratio test needs).
+
+:class:`DangerRows` is the block every danger-aware formulation adds to its model: the rows
+of every stage, with elastic slacks on the rows the iterate violates. The row values are
+whatever the formulation linearised (:class:`Rows`): the half-space restriction here, or
+e.g. probit rows of the exact probability.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+import cvxpy as cp
 import numpy as np
 
-from . import risk
+from . import kernels
+from .blocks import ModelBuilder
+from .risk import risk_quantile
 from .scenario import Scenario
+from .scp import assign
 
-__all__ = ["RowLayout", "linearize_rows", "row_layout", "row_margins"]
+__all__ = [
+    "FEASIBILITY_TOL",
+    "SLACK_CAP",
+    "DangerRows",
+    "RowLayout",
+    "Rows",
+    "linearize_rows",
+    "row_layout",
+    "row_margins",
+    "violation",
+]
+
+#: Rows violated by less than this at the iterate count as satisfied (solver noise).
+FEASIBILITY_TOL = 1e-9
+#: Upper bound of an active elastic slack (a finite stand-in for +inf that solvers accept).
+SLACK_CAP = 1e6
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -35,14 +59,14 @@ class RowLayout:
     """Index arrays and per-row constants of the danger rows, fixed by the scenario.
 
     Rows are sensing rows (zone-major, then robot) followed by comm rows (zone, robot i,
-    teammate j).
+    teammate j). Every row reads the ε of its own robot.
     """
 
     robot: np.ndarray  # i, per row
     mate: np.ndarray  # j, per row (= i for sensing rows and for M = 1)
     mu: np.ndarray  # (n, 2) zone mean per row
     Sigma: np.ndarray  # (n, 2, 2)
-    quantile: np.ndarray  # Φ⁻¹(1 − ε) per row
+    quantile: np.ndarray  # Φ⁻¹(1 − ε_i) per row
     offset: np.ndarray  # r_l for sensing rows, 0 for comm rows
     delta: np.ndarray  # δ_k for comm rows, 0 for sensing rows
     is_comm: np.ndarray  # bool
@@ -53,6 +77,17 @@ class RowLayout:
     def n(self) -> int:
         return self.robot.shape[0]
 
+    def nominal(self) -> RowLayout:
+        """The same rows with γ = 0: the nominal zones (the source and jammer at their
+        means), ignoring Σ."""
+        return replace(self, quantile=np.zeros_like(self.quantile))
+
+
+def _eps_of(zone, i: int) -> float:
+    """ε of robot i in ``zone`` (a scalar, or one value per robot)."""
+    eps = np.asarray(zone.eps, dtype=float)
+    return float(eps) if eps.ndim == 0 else float(eps[i])
+
 
 def row_layout(scenario: Scenario) -> RowLayout:
     """The row layout of ``scenario`` (build once per planner)."""
@@ -61,14 +96,14 @@ def row_layout(scenario: Scenario) -> RowLayout:
     for z in scenario.sensing_zones:
         for i in range(M):
             robot.append(i), mate.append(i), mu.append(z.mean), Sig.append(z.cov)
-            q.append(risk.risk_quantile(z.eps)), off.append(z.radius), dl.append(0.0)
+            q.append(risk_quantile(_eps_of(z, i))), off.append(z.radius), dl.append(0.0)
             comm.append(False)
     n_s = len(robot)
     pairs = [(i, j) for i in range(M) for j in range(M) if j != i] or [(0, 0)]
     for z in scenario.comm_zones:
         for i, j in pairs:
             robot.append(i), mate.append(j), mu.append(z.mean), Sig.append(z.cov)
-            q.append(risk.risk_quantile(z.eps)), off.append(0.0), dl.append(z.delta)
+            q.append(risk_quantile(_eps_of(z, i))), off.append(0.0), dl.append(z.delta)
             comm.append(True)
     # Comm rows need comm_range (the schema enforces it); without comm zones it is unused.
     c_max = scenario.robots.comm_range if scenario.robots.comm_range is not None else 0.0
@@ -86,19 +121,42 @@ def row_layout(scenario: Scenario) -> RowLayout:
     )
 
 
-def _directions(layout: RowLayout, X: np.ndarray) -> np.ndarray:
-    v = layout.mu - X[layout.robot]
-    d = np.linalg.norm(v, axis=1, keepdims=True)
-    # A robot exactly on the mean: any unit a gives a valid bound; take e1.
-    return np.where(d > 1e-12, v / np.maximum(d, 1e-12), np.array([1.0, 0.0]))
+@dataclass(frozen=True, kw_only=True)
+class Rows:
+    """Rows ``a_r·x_{robot r} + sel_r·‖x_{robot r} − x_{mate r}‖ ≤ b_r`` at an iterate.
+
+    Attributes
+    ----------
+    a : ndarray (n, 2)
+        Row coefficients (for the restriction: the frozen unit directions).
+    b : ndarray (n,)
+        Right-hand sides.
+    sel : ndarray (n,)
+        Norm coefficient s ≥ 0 (δ for uncapped comm pairs, else 0).
+    margin : ndarray (n,)
+        b − aᵀx_i − s‖x_i − x_j‖ at the iterate (negative = violated).
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    sel: np.ndarray
+    margin: np.ndarray
+
+    @staticmethod
+    def stack(parts: list[Rows]) -> Rows:
+        """The rows of several stages, stage-major."""
+        if len(parts) == 1:
+            return parts[0]
+        return Rows(
+            **{k: np.concatenate([getattr(p, k) for p in parts]) for k in "a b sel margin".split()}
+        )
 
 
 def _rows_for(layout: RowLayout, X: np.ndarray, a: np.ndarray, dist: np.ndarray):
-    # γ = Φ⁻¹(1 − ε)·√(aᵀΣa) as risk.gamma, with the quantile precomputed per row: this runs at
-    # every SCP evaluation, where risk.gamma's argument checks would cost more than the rows.
-    gamma = layout.quantile * np.sqrt(np.einsum("ni,nij,nj->n", a, layout.Sigma, a))
+    gamma = kernels.tangent_gamma(a, layout.Sigma, layout.quantile)
     capped = layout.is_comm & (dist >= layout.c_max)
     sel = np.where(layout.is_comm & ~capped, layout.delta, 0.0)
+    # The constant piece carries δ·c*_i with c* = capped_distance(dist, c_max) = c_max here.
     b = (
         np.einsum("ni,ni->n", a, layout.mu)
         - layout.offset
@@ -109,7 +167,7 @@ def _rows_for(layout: RowLayout, X: np.ndarray, a: np.ndarray, dist: np.ndarray)
     return b, sel, margin
 
 
-def linearize_rows(layout: RowLayout, X: np.ndarray, keep: np.ndarray | None = None):
+def linearize_rows(layout: RowLayout, X: np.ndarray, keep: np.ndarray | None = None) -> Rows:
     """Restriction of every row at positions ``X`` (M, 2).
 
     Parameters
@@ -118,26 +176,18 @@ def linearize_rows(layout: RowLayout, X: np.ndarray, keep: np.ndarray | None = N
     X : ndarray (M, 2)
         Robot positions.
     keep : ndarray (n, 2), optional
-        Directions of the previous linearisation. A row whose paper direction
+        Directions of the current linearisation. A row whose paper direction
         a(X) = (μ − x)/‖μ − x‖ does not certify X (margin < 0) but whose kept direction does
-        takes the kept one. Either certifies P ≤ ε (any fixed unit a does), and for an
+        takes the kept one. Either certifies P ≤ ε (any fixed unit a does); for an
         anisotropic Σ the paper's direction at a point the previous restriction accepted can
-        fail where the previous one holds: without this, the SCP ratio test rejects such
-        chance-safe steps and crawls (measured: 30 solves instead of 3 on 5 of 60 benchmark
-        states). For isotropic Σ both directions coincide at the optimum.
+        fail where the previous one holds, and without the kept one the SCP ratio test would
+        reject such chance-safe steps. For isotropic Σ both coincide at the optimum.
 
     Returns
     -------
-    a : ndarray (n, 2)
-        Frozen unit directions.
-    b : ndarray (n,)
-        Right-hand sides.
-    sel : ndarray (n,)
-        Norm coefficient s (δ for uncapped comm pairs, else 0).
-    margin : ndarray (n,)
-        b − aᵀx_i − s‖x_i − x_j‖ at ``X``: the row's margin (negative = violated).
+    Rows
     """
-    a = _directions(layout, X)
+    a = kernels.unit_or_e1(layout.mu - X[layout.robot])
     dist = np.linalg.norm(X[layout.robot] - X[layout.mate], axis=1)
     b, sel, margin = _rows_for(layout, X, a, dist)
     if keep is not None:
@@ -148,9 +198,72 @@ def linearize_rows(layout: RowLayout, X: np.ndarray, keep: np.ndarray | None = N
             b, sel, margin = (
                 np.where(use, k, v) for k, v in ((kb, b), (ksel, sel), (kmargin, margin))
             )
-    return a, b, sel, margin
+    return Rows(a=a, b=b, sel=sel, margin=margin)
 
 
 def row_margins(layout: RowLayout, X: np.ndarray) -> np.ndarray:
     """True margins of every row at ``X`` (with a = a(X)); ≥ 0 means satisfied."""
-    return linearize_rows(layout, X)[3]
+    return linearize_rows(layout, X).margin
+
+
+def violation(margin: np.ndarray) -> np.ndarray:
+    """max(0, −margin) per row, rows within FEASIBILITY_TOL counting as satisfied."""
+    return np.where(margin < -FEASIBILITY_TOL, -margin, 0.0)
+
+
+class DangerRows:
+    """The danger rows of every stage with elastic slacks: the model block (module docstring).
+
+    Row r of stage h constrains the positions of stage h (``x`` rows h·M + i). Rows the
+    iterate violates get a slack 0 ≤ s ≤ SLACK_CAP priced by the exact-penalty weight W;
+    the other rows get s ≤ 0 and are nudged by their margin when it lies within
+    FEASIBILITY_TOL, so the iterate is feasible for the model. Comm pair rows share one
+    second-order cone per unordered pair and stage.
+
+    Reads ``lin.rows`` (:class:`Rows`, stage-major).
+    """
+
+    def __init__(self, mb: ModelBuilder, x: cp.Expression, *, layout: RowLayout, H: int, M: int):
+        n_r = H * layout.n
+        self.layout, self.H = layout, H
+        offset = (M * np.arange(H))[:, None]
+        robot = (offset + layout.robot).ravel()
+        mate = (offset + layout.mate).ravel()
+        self.A = cp.Parameter((n_r, 2), name="A")
+        self.b = cp.Parameter(n_r, name="b")
+        self.slack_ub = cp.Parameter(n_r, nonneg=True, name="slack_ub")
+        # A plain variable with explicit bounds, not nonneg=True: cvxpy would substitute
+        # that one away, and the fast re-solve reads variables by their columns.
+        self.slack = cp.Variable(n_r, name="slack")
+        lhs = cp.sum(cp.multiply(self.A, x[robot, :]), axis=1)
+        self.comm = np.flatnonzero(np.tile(layout.is_comm, H))
+        self.sel = None
+        if self.comm.size and M > 1:
+            self.sel = cp.Parameter(self.comm.size, nonneg=True, name="sel")
+            # One cone per unordered pair: rows (i, j), (j, i) and every comm zone of a
+            # stage share ‖x_i − x_j‖ (half the cones).
+            pairs, row_pair = np.unique(
+                np.sort(np.stack([robot[self.comm], mate[self.comm]], axis=1), axis=1),
+                axis=0,
+                return_inverse=True,
+            )
+            gap = cp.norm(x[pairs[:, 0], :] - x[pairs[:, 1], :], 2, axis=1)
+            spread = np.zeros((self.comm.size, pairs.shape[0]))
+            spread[np.arange(self.comm.size), row_pair.ravel()] = 1.0
+            pick = np.zeros((n_r, self.comm.size))
+            pick[self.comm, np.arange(self.comm.size)] = 1.0
+            lhs = lhs + pick @ cp.multiply(self.sel, spread @ gap)
+        self.qp = self.sel is None
+        mb.constraints += [lhs <= self.b + self.slack, self.slack >= 0, self.slack <= self.slack_ub]
+        mb.terms.append(mb.penalty * cp.sum(self.slack))
+        mb.slack = self.slack
+        mb.add(self)
+
+    def load(self, lin) -> None:
+        rows: Rows = lin.rows
+        violated = rows.margin < -FEASIBILITY_TOL
+        assign(self.A, rows.a)
+        assign(self.b, np.where(violated, rows.b, rows.b + np.maximum(0.0, -rows.margin)))
+        assign(self.slack_ub, np.where(violated, SLACK_CAP, 0.0))
+        if self.sel is not None:
+            assign(self.sel, rows.sel[self.comm])

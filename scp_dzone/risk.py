@@ -12,19 +12,12 @@ bound they rest on (eq. prob_ub_typeI). Monte Carlo is kept as the paper's estim
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import ndtr, ndtri
+from scipy.special import ndtr
 
-from scp_dzone.errors import SettingsError
-
-from .disk import (  # the shared argument checks live with the exact integral
-    _cov,
-    _disk_probability_unchecked,
-    _positive,
-    _show,
-    _unit,
-    _vec2,
-    disk_probability,
-)
+from . import kernels
+from .checks import covariance, nonzero_unit, positive, show, vec2
+from .disk import disk_probability, disk_probability_unchecked
+from .errors import SettingsError
 
 __all__ = [
     "comm_margin",
@@ -42,15 +35,16 @@ __all__ = [
 
 
 def _direction(direction, d):
-    """Unit a: the given direction, else d/‖d‖, else e1 where d = 0 (any unit a is valid)."""
+    """Unit a: the given direction (checked), else the paper's d/‖d‖, e₁ where d = 0."""
     if direction is not None:
-        return _unit("direction", _vec2("direction", direction))
-    n = np.linalg.norm(d, axis=-1, keepdims=True)
-    return np.where(n > 0, d / np.where(n > 0, n, 1.0), np.broadcast_to([1.0, 0.0], d.shape))
+        return nonzero_unit("direction", vec2("direction", direction))
+    return kernels.unit_or_e1(d)
 
 
-def _quad(a, S11, S12, S22):
-    return a[..., 0] ** 2 * S11 + 2 * a[..., 0] * a[..., 1] * S12 + a[..., 1] ** 2 * S22
+def _sigma(name, value):
+    """A checked covariance batch as an array (..., 2, 2)."""
+    S11, S12, S22 = covariance(name, value)
+    return np.stack([np.stack([S11, S12], -1), np.stack([S12, S22], -1)], -2)
 
 
 def _out(v):
@@ -74,9 +68,9 @@ def halfspace_probability(mean, cov, radius, direction=None):
     -------
     float or ndarray, shape (...)
     """
-    m, S, r = _vec2("mean", mean), _cov("cov", cov), _positive("radius", radius)
+    m, S, r = vec2("mean", mean), _sigma("cov", cov), positive("radius", radius)
     a = _direction(direction, m)
-    return _out(ndtr((r - np.sum(a * m, axis=-1)) / np.sqrt(_quad(a, *S))))
+    return _out(ndtr((r - np.sum(a * m, axis=-1)) / np.sqrt(kernels.quadratic_form(a, S))))
 
 
 def risk_quantile(eps):
@@ -93,9 +87,8 @@ def risk_quantile(eps):
     """
     e = np.asarray(eps, dtype=float)
     if not np.all((e > 0) & (e < 1)):  # NaN fails both comparisons
-        raise SettingsError("eps", _show(e), "must lie in the open interval (0, 1)")
-    # −Φ⁻¹(ε) equals Φ⁻¹(1 − ε) but keeps full precision for tiny ε, where 1 − ε rounds.
-    return _out(-ndtri(e))
+        raise SettingsError("eps", show(e), "must lie in the open interval (0, 1)")
+    return _out(kernels.risk_quantile_unchecked(e))
 
 
 def gamma(direction, Sigma, eps):
@@ -111,14 +104,14 @@ def gamma(direction, Sigma, eps):
     -------
     float or ndarray, shape (...)
     """
-    a = _unit("direction", _vec2("direction", direction))
-    return _out(risk_quantile(eps) * np.sqrt(_quad(a, *_cov("Sigma", Sigma))))
+    a = nonzero_unit("direction", vec2("direction", direction))
+    return _out(kernels.tangent_gamma(a, _sigma("Sigma", Sigma), risk_quantile(eps)))
 
 
 def _margin(x, mu, Sigma, offset, eps, direction):
-    d = _vec2("mu", mu) - _vec2("x", x)
-    a, S = _direction(direction, d), _cov("Sigma", Sigma)
-    return _out(np.sum(a * d, axis=-1) - offset - risk_quantile(eps) * np.sqrt(_quad(a, *S)))
+    d = vec2("mu", mu) - vec2("x", x)
+    a, S = _direction(direction, d), _sigma("Sigma", Sigma)
+    return _out(kernels.halfspace_margin(a, d, offset, S, risk_quantile(eps)))
 
 
 def sensing_margin(x, mu, Sigma, radius, eps, direction=None):
@@ -140,7 +133,7 @@ def sensing_margin(x, mu, Sigma, radius, eps, direction=None):
     -------
     float or ndarray, shape (...)
     """
-    return _margin(x, mu, Sigma, _positive("radius", radius), eps, direction)
+    return _margin(x, mu, Sigma, positive("radius", radius), eps, direction)
 
 
 def comm_margin(x, c_star, mu, Sigma, delta, eps, direction=None):
@@ -159,7 +152,7 @@ def comm_margin(x, c_star, mu, Sigma, delta, eps, direction=None):
     -------
     float or ndarray, shape (...)
     """
-    off = _positive("delta", delta) * _positive("c_star", c_star, allow_zero=True)
+    off = positive("delta", delta) * positive("c_star", c_star, allow_zero=True)
     return _margin(x, mu, Sigma, off, eps, direction)
 
 
@@ -169,13 +162,10 @@ def comm_radius(X, c_max):
     X (..., M, 2) robot positions, c_max > 0 the communication range (inf: no cap); returns
     shape (..., M), 0 for a lone robot (M = 1).
     """
-    X = _vec2("X", X)
+    X = vec2("X", X)
     if X.ndim < 2:
-        raise SettingsError("X", _show(X), "must have shape (..., M, 2)")
-    c_max = _positive("c_max", c_max, allow_inf=True)
-    dist = np.linalg.norm(X[..., :, None, :] - X[..., None, :, :], axis=-1)
-    # ‖x_i − x_i‖ = 0 ≤ every other distance, so the max over all j is the max over j ≠ i.
-    return np.minimum(dist.max(axis=-1, initial=0.0), c_max)
+        raise SettingsError("X", show(X), "must have shape (..., M, 2)")
+    return kernels.comm_radius_unchecked(X, positive("c_max", c_max, allow_inf=True))
 
 
 def sensing_probability(x, mu, Sigma, radius):
@@ -183,8 +173,8 @@ def sensing_probability(x, mu, Sigma, radius):
 
     eq. integral_prob_typeI; arguments as in :func:`sensing_margin`, result shape (...).
     """
-    d = _vec2("mu", mu) - _vec2("x", x)
-    return _disk_probability_unchecked(d, _cov("Sigma", Sigma), _positive("radius", radius))
+    d = vec2("mu", mu) - vec2("x", x)
+    return disk_probability_unchecked(d, covariance("Sigma", Sigma), positive("radius", radius))
 
 
 def jamming_probability(X, mu, Sigma, delta, c_max):
@@ -194,13 +184,13 @@ def jamming_probability(X, mu, Sigma, delta, c_max):
     c*_i = 0 (no teammate, nothing to jam). The paper's strict < gives the same probability.
     """
     c_star = comm_radius(X, c_max)
-    d = _vec2("mu", mu) - np.asarray(X, dtype=float)
-    S, rad = _cov("Sigma", Sigma), _positive("delta", delta) * c_star
+    d = vec2("mu", mu) - np.asarray(X, dtype=float)
+    S, rad = covariance("Sigma", Sigma), positive("delta", delta) * c_star
     shape = np.broadcast_shapes(d.shape[:-1], np.shape(S[0]), rad.shape)
     P, pos = np.zeros(shape), np.broadcast_to(rad > 0, shape)
     if np.any(pos):
         sel = [np.broadcast_to(a, shape)[pos] for a in (*S, rad)]
-        P[pos] = _disk_probability_unchecked(
+        P[pos] = disk_probability_unchecked(
             np.broadcast_to(d, (*shape, 2))[pos], (*sel[:3],), sel[3]
         )
     return P
@@ -224,7 +214,7 @@ def monte_carlo_disk_probability(mean, cov, radius, samples, rng):
     float or ndarray, shape (...)
         Fraction inside the disk; standard error in :func:`monte_carlo_standard_error`.
     """
-    m, (S11, S12, S22), r = _vec2("mean", mean), _cov("cov", cov), _positive("radius", radius)
+    m, (S11, S12, S22), r = vec2("mean", mean), covariance("cov", cov), positive("radius", radius)
     if isinstance(samples, bool) or not float(samples).is_integer() or samples < 1:
         raise SettingsError("samples", samples, "must be a positive integer")
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)

@@ -1,8 +1,10 @@
 """Sequential convex programming: the trust-region engine and the protocol it drives.
 
-DESIGN §3. At iterate u^k a formulation builds a convex model (a cvxpy problem built once
-per shape, its :class:`cvxpy.Parameter` values set at u^k); the engine solves it inside a
-trust region ‖u − u^k‖∞ ≤ η and accepts or rejects the candidate by the ratio
+DESIGN §3. A formulation builds a convex model once per shape (a DPP cvxpy problem made of
+blocks, :mod:`scp_dzone.blocks`); at iterate u^k it evaluates its true objective and
+violations and linearises, the model's blocks load their parameters from that
+linearisation, and the engine solves the model inside a trust region ‖u − u^k‖∞ ≤ η and
+accepts or rejects the candidate by the ratio
 
     ρ = (merit(u^k) − merit(u)) / (merit(u^k) − model(u)),   merit = objective + W·violation,
 
@@ -37,6 +39,7 @@ __all__ = [
     "ConvexSolution",
     "Evaluation",
     "FormulationProtocol",
+    "Linearization",
     "SCPResult",
     "SCPSettings",
     "assign",
@@ -137,7 +140,7 @@ class SCPSettings:
 
 @dataclass(kw_only=True)
 class ConvexModel:
-    """A parametrised convex subproblem, built once per problem shape.
+    """A parametrised convex subproblem, built once per problem shape from blocks.
 
     Attributes
     ----------
@@ -147,41 +150,55 @@ class ConvexModel:
     du : cvxpy.Variable
         The step from the iterate (shifted variable, so that products of parameters can
         be folded into one parameter; DESIGN §3). Its shape is the iterate's.
-    radius : cvxpy.Parameter or None
-        Trust-region radius η, set by the engine through the formulation's
-        ``set_radius`` (a formulation may fold η into other parameters instead).
     penalty : cvxpy.Parameter
         Exact-penalty weight W, set by the engine.
     slack : cvxpy.Variable or None
         Elastic slacks, for the record.
     solvers : tuple of str
-        The formulation's solver preference for ``solver="auto"``.
+        Solver preference for ``solver="auto"``.
+    blocks : tuple
+        The building blocks (:mod:`scp_dzone.blocks`); each loads its own parameters.
+    trust : TrustRegion
+        The block that owns the trust region (:meth:`set_radius`).
     data : dict
-        Anything else the formulation keeps with the model (parameters, index arrays).
+        The engine's cache for this model (the fast re-solver).
     """
 
     problem: cp.Problem
     du: cp.Variable
-    radius: cp.Parameter | None
     penalty: cp.Parameter
     slack: cp.Variable | None = None
     solvers: tuple[str, ...] = ("CLARABEL",)
+    blocks: tuple[Any, ...] = ()
+    trust: Any = None
     data: dict[str, Any] = field(default_factory=dict)
+
+    def block(self, kind: type) -> Any:
+        """The first block of type ``kind`` (None if the model has none)."""
+        return next((b for b in self.blocks if isinstance(b, kind)), None)
+
+    def load(self, linearization: Linearization) -> None:
+        """Set every parameter at the linearisation's iterate (each block its own)."""
+        for b in self.blocks:
+            b.load(linearization)
+
+    def set_radius(self, radius: float) -> None:
+        """Set the trust-region radius η (after :meth:`load` at this iterate)."""
+        self.trust.set_radius(radius)
 
 
 @dataclass(kw_only=True)
 class Evaluation:
-    """True (non-convex) values at a candidate: the paper's objective and the violations.
+    """True (non-convex) values at a candidate: the objective and the violations.
 
     ``violation`` holds one non-negative entry per constraint row, in the units the model's
     slacks use, so that ``objective + W·sum(violation)`` at the iterate equals the model's
-    value at Δu = 0. ``aux`` lets a formulation keep what it computed (gradients, positions)
-    for the next :meth:`FormulationProtocol.set_parameters`.
+    value at Δu = 0. A formulation returns a subclass with typed fields for what it
+    computed on the way (positions, rows) and reuses in :meth:`FormulationProtocol.linearize`.
     """
 
     objective: float
     violation: np.ndarray
-    aux: dict[str, Any] = field(default_factory=dict)
 
     @property
     def total_violation(self) -> float:
@@ -191,26 +208,43 @@ class Evaluation:
         return self.objective + penalty * self.total_violation
 
 
+@dataclass(frozen=True, kw_only=True)
+class Linearization:
+    """What the convex model's blocks read at an iterate; a formulation subclasses it with
+    the fields its blocks document (:mod:`scp_dzone.blocks`).
+
+    Attributes
+    ----------
+    iterate : ndarray (H·M, 2)
+        u^k, stage-major.
+    positions : ndarray (H·M, 2)
+        x^k of every stage under the dynamics.
+    """
+
+    iterate: np.ndarray
+    positions: np.ndarray
+
+
 @runtime_checkable
 class FormulationProtocol(Protocol):
-    """What the engine needs of a formulation (``formulations.base.Formulation`` implements it).
+    """What the engine needs of a formulation (:class:`scp_dzone.formulation.Formulation`
+    documents the contract and implements the defaults).
 
-    ``state`` is the planner's :class:`~scp_dzone.planner.StepState`; an iterate is a float
-    array of the shape of :attr:`ConvexModel.du` (for one-step formulations the controls u,
-    shape (M, 2)).
+    ``state`` is the planner's :class:`~scp_dzone.problem.StepState`; an iterate is a float
+    array of the shape of :attr:`ConvexModel.du`.
     """
 
     name: str
 
     def build(self, scenario: Any) -> ConvexModel: ...
 
-    def set_parameters(
-        self, model: ConvexModel, state: Any, iterate: np.ndarray, evaluation: Evaluation
-    ) -> None: ...
+    def evaluate(
+        self, state: Any, iterate: np.ndarray, at: Linearization | None = None
+    ) -> Evaluation: ...
 
-    def set_radius(self, model: ConvexModel, radius: float) -> None: ...
-
-    def evaluate(self, state: Any, iterate: np.ndarray) -> Evaluation: ...
+    def linearize(
+        self, state: Any, iterate: np.ndarray, evaluation: Evaluation
+    ) -> Linearization: ...
 
 
 @dataclass(kw_only=True)
@@ -372,6 +406,7 @@ def solve_scp(
 
     u = np.array(iterate0, dtype=float)
     ev = initial = formulation.evaluate(state, u)
+    lin: Linearization | None = None
     path = [u]
     merit = ev.merit(W)
     records: list[dict[str, Any]] = []
@@ -381,9 +416,10 @@ def solve_scp(
 
     for k in range(settings.max_iterations):
         if not linearised:
-            formulation.set_parameters(model, state, u, ev)
+            lin = formulation.linearize(state, u, ev)
+            model.load(lin)
             linearised = True
-        formulation.set_radius(model, eta)
+        model.set_radius(eta)
         # Try each solver in turn; the first usable answer wins.
         for solver in solvers:
             sol = _solve_once(model, solver, settings.fast_resolve)
@@ -419,7 +455,7 @@ def solve_scp(
             status = "converged"
             break
         cand = u + du
-        ev_c = formulation.evaluate(state, cand)
+        ev_c = formulation.evaluate(state, cand, lin)
         merit_c = ev_c.merit(W)
         actual = merit - merit_c
         rho = actual / predicted

@@ -1,4 +1,4 @@
-"""Tracking uncertainty along a planned path, its derivatives, and its two convex models.
+"""Tracking uncertainty along a planned path: the information recursion and its derivatives.
 
 Over a horizon of H stages the targets are predicted with the estimator's random walk
 (the mean stays, the covariance grows by Q = q·I each stage) and the information
@@ -18,15 +18,12 @@ Derivatives w.r.t. the stage positions, by the chain rule through the recursion:
 * information Jacobian: D[h, s] = ∂Y_h/∂x_s is ∂I_h/∂x_h for s = h and
   T_{h−1} D[h−1, s] T_{h−1}ᵀ, T = S P, for s < h (zero for s > h).
 
-Both convex trace models are affine in the step of the controls through the
-control-to-position map of the dynamics (:func:`control_map`). ``"linear"`` is the
-first-order Taylor expansion of F; ``"information"`` linearises every Y_h in the step and
-keeps Σ c_h·Tr(Y_h⁻¹) exact, convex and DPP (cvxpy ``tr_inv``, an SDP, or an equivalent
-second-order-cone form): the affine map Δu ↦ (Y00, Y01, Y11) of stage h is one parameter
-matrix G_h, and constant selector matrices assemble the 2×2 matrices, so no product of
-parameters appears (DESIGN §3). Its value and gradient at Δu = 0 are the true ones; its
-Hessian there, 2·Tr(P G_a P G_b P) per target (:func:`information_model_hessian`), is a
-Gauss–Newton term: the curvature of Y(x) itself is what it lacks.
+The convex trace models that use these derivatives are blocks of the model
+(:class:`scp_dzone.blocks.LinearTrace`, :class:`scp_dzone.blocks.InformationTrace`), affine
+in the step of the controls through the control-to-position map of the dynamics
+(:func:`control_map`). The information model's value and gradient at Δu = 0 are the true
+ones; its Hessian there, 2·Tr(P G_a P G_b P) per target (:func:`information_model_hessian`),
+is a Gauss–Newton term: the curvature of Y(x) itself is what it lacks.
 
 Arrays: ``X`` is (..., H, M, 2), leading axes a batch of candidate paths; ``z_hat`` (N, 2);
 ``P_prior`` the step's predicted covariance (N, 2, 2); ``q`` the process noise.
@@ -36,10 +33,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cvxpy as cp
 import numpy as np
 
 from scp_dzone import sensing
+from scp_dzone.kernels import inv2
 from scp_dzone.sensing import SensorModel
 
 __all__ = [
@@ -48,28 +45,10 @@ __all__ = [
     "information_jacobian",
     "information_linearization",
     "information_model_hessian",
-    "information_trace_model",
     "path_gradient",
     "propagate",
     "trace_gradient",
 ]
-
-#: Constant selectors: Y = Y00·E00 + Y01·E01 + Y11·E11 for the entries (00, 01, 11).
-_SELECTORS = (
-    np.array([[1.0, 0.0], [0.0, 0.0]]),
-    np.array([[0.0, 1.0], [1.0, 0.0]]),
-    np.array([[0.0, 0.0], [0.0, 1.0]]),
-)
-
-
-def _inv2(A: np.ndarray) -> np.ndarray:
-    """Inverses of symmetric 2×2 matrices (..., 2, 2), closed form (np.linalg.inv is slower)."""
-    a, b, d = A[..., 0, 0], A[..., 0, 1], A[..., 1, 1]
-    inv_det = 1.0 / (a * d - b * b)
-    out = np.empty(A.shape)
-    out[..., 0, 0], out[..., 1, 1] = d * inv_det, a * inv_det
-    out[..., 0, 1] = out[..., 1, 0] = -b * inv_det
-    return out
 
 
 @dataclass(frozen=True)
@@ -111,11 +90,11 @@ def propagate(
     Y[..., 0, :, :, :] = sensing.information_matrices(X[..., 0, :, :], z_hat, P_prior, sensor)
     if X.shape[-3] > 1:
         Y[..., 1:, :, :, :] = sensing.measurement_information(X[..., 1:, :, :], z_hat, sensor)
-    P[..., 0, :, :, :] = _inv2(Y[..., 0, :, :, :])
+    P[..., 0, :, :, :] = inv2(Y[..., 0, :, :, :])
     for h in range(1, X.shape[-3]):  # a loop over stages: each depends on the previous one
         prior[..., h, :, :, :] = sensing.predict_covariance(P[..., h - 1, :, :, :], q)
-        Y[..., h, :, :, :] += _inv2(prior[..., h, :, :, :])
-        P[..., h, :, :, :] = _inv2(Y[..., h, :, :, :])
+        Y[..., h, :, :, :] += inv2(prior[..., h, :, :, :])
+        P[..., h, :, :, :] = inv2(Y[..., h, :, :, :])
     return Horizon(X=X, prior=prior, Y=Y, P=P, trace=(P[..., 0, 0] + P[..., 1, 1]).sum(axis=-1))
 
 
@@ -207,7 +186,7 @@ def information_jacobian(hz: Horizon, z_hat: np.ndarray, sensor: SensorModel) ->
     H = hz.H
     dI = sensing.information_gradient(hz.X, z_hat, sensor)  # (H, M, N, 2, 2, 2)
     D = np.zeros((H, *dI.shape))
-    T = _inv2(hz.prior[1:]) @ hz.P[:-1]  # T_h = S_h P_h, h < H − 1
+    T = inv2(hz.prior[1:]) @ hz.P[:-1]  # T_h = S_h P_h, h < H − 1
     for h in range(H):
         D[h, h] = dI[h]
         if h:
@@ -275,60 +254,3 @@ def control_map(H: int, M: int, Phi: np.ndarray, Lam: np.ndarray) -> np.ndarray:
             B[s + lag, idx, :, s, idx, :] = block
         block = Phi @ block
     return B.reshape(2 * H * M, 2 * H * M)
-
-
-def information_trace_model(
-    du: cp.Expression, H: int, M: int, N: int, c: np.ndarray, cone: str = "psd"
-):
-    """Σ_h c_h Σ_j Tr(Y_hj(Δu)⁻¹) with Y_h affine in Δu: the ``"information"`` trace model.
-
-    Stage h's entries are ``y_h = y_h^k + G_h vec(Δu_{1..h})`` (only the controls up to h move
-    x_h and its prior), held in an auxiliary variable: then each entry enters the cones
-    once, as one column, rather than as a dense row of G_h in every cone that uses it
-    (measured: the Clarabel solve takes about 0.6 times as long). Stages with c_h = 0 are
-    left out.
-
-    ``cone="psd"`` takes cvxpy's ``tr_inv`` (two 3×3 PSD cones per target). ``"soc"`` uses
-    the identity, for a 2×2 [[a, b], [b, c]] ≻ 0,
-
-        Tr(Y⁻¹) = 1/(a − b²/c) + 1/(c − b²/a),
-
-    (the two diagonal entries of Y⁻¹ as inverse Schur complements), which is convex in
-    (a, b, c) by the DCP rules and needs second-order cones only (four of dimension 3 per
-    target): the same model, a cheaper cone program.
-
-    Parameters
-    ----------
-    du : cvxpy expression (H·M, 2)
-        The step of the controls, stage-major.
-
-    Returns
-    -------
-    expr : cvxpy expression
-        The model (convex, DPP).
-    constraints : list
-        y_h = y_h^k + G_h vec(Δu_{1..h}) and, for ``"soc"``, the epigraphs of b²/c, b²/a.
-    params : dict
-        ``"Yk"`` (H, 3N) entries of Y_h^k (target-major); ``"G"`` a list with, per stage kept,
-        (h, parameter (3N, 2(h+1)M)); unused stages have no parameter.
-    """
-    Yk = cp.Parameter((H, 3 * N), name="Yk")
-    kept = [h for h in range(H) if c[h] != 0]
-    y = cp.Variable((len(kept), 3 * N), name="y_info")
-    terms, G, cons = [], [], []
-    for r, h in enumerate(kept):
-        Gh = cp.Parameter((3 * N, 2 * (h + 1) * M), name=f"G{h}")
-        G.append((h, Gh))
-        cons.append(y[r] == Yk[h] + Gh @ cp.vec(du[: (h + 1) * M, :], order="C"))
-        a, b, d = y[r, 0::3], y[r, 1::3], y[r, 2::3]
-        if cone == "psd":
-            for j in range(N):
-                Y = a[j] * _SELECTORS[0] + b[j] * _SELECTORS[1] + d[j] * _SELECTORS[2]
-                terms.append(c[h] * cp.tr_inv(Y))
-        else:
-            w = cp.Variable((2, N), name=f"w_info{h}")  # w ≥ b²/d, b²/a
-            cons += [cp.quad_over_lin(b[j], d[j]) <= w[0, j] for j in range(N)]
-            cons += [cp.quad_over_lin(b[j], a[j]) <= w[1, j] for j in range(N)]
-            terms.append(c[h] * cp.sum(cp.inv_pos(a - w[0]) + cp.inv_pos(d - w[1])))
-    expr = cp.sum(cp.hstack(terms)) if len(terms) > 1 else terms[0]
-    return expr, cons, {"Yk": Yk, "G": G}

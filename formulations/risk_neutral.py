@@ -1,0 +1,61 @@
+"""``risk-neutral``: the paper's objective with no danger constraints.
+
+    min_u  w1·Tr(P_{t+1}(x_{t+1})) + w2·Σ_i ‖u_i‖₂   s.t.  x_{t+1} = Φ x_t + Λ u_t, |u|∞ ≤ u_max
+
+The tracking optimum a risk-aware planner gives up: the gap between its trace and
+``paper-baseline``'s is the price of safety. Not risk-aware (it ignores the zones).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scp_dzone.blocks import ModelBuilder
+from scp_dzone.formulation import Formulation
+from scp_dzone.problem import StepState
+from scp_dzone.scenario import Scenario
+from scp_dzone.scp import ConvexModel
+
+from .horizon import control_map
+from .tracking import (
+    TrackingEvaluation,
+    TrackingLinearization,
+    TrackingSettings,
+    add_tracking_blocks,
+    evaluate_objective,
+    linearize_trace,
+)
+
+__all__ = ["RiskNeutral"]
+
+ONE_STAGE = np.ones(1)  # stage weights of the one-step problem
+
+
+class RiskNeutral(Formulation):
+    """eq. opt_approx without the danger constraints (module docstring)."""
+
+    name = "risk-neutral"
+    Settings = TrackingSettings
+    risk_aware = False
+
+    def __init__(self, scenario: Scenario, settings: TrackingSettings):
+        super().__init__(scenario, settings)
+        self.B = control_map(1, scenario.M, scenario.dynamics.Phi, scenario.dynamics.Lambda)
+
+    def evaluate(self, state: StepState, iterate: np.ndarray, at=None) -> TrackingEvaluation:
+        X, hz, objective = evaluate_objective(self, state, iterate)
+        return TrackingEvaluation(objective=objective, violation=np.zeros(0), X=X, horizon=hz)
+
+    def linearize(
+        self, state: StepState, iterate: np.ndarray, evaluation: TrackingEvaluation
+    ) -> TrackingLinearization:
+        return TrackingLinearization(
+            iterate=iterate,
+            positions=evaluation.X.reshape(-1, 2),
+            trace=linearize_trace(self, state, evaluation.horizon, self.B, ONE_STAGE),
+        )
+
+    def build(self, scenario: Scenario) -> ConvexModel:
+        mb = ModelBuilder(scenario.M)
+        add_tracking_blocks(mb, self, ONE_STAGE, ONE_STAGE)
+        return mb.build()

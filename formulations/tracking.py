@@ -1,0 +1,223 @@
+"""The tracking kit: the paper's objective, its linearisation and its model blocks, shared
+by every SCP formulation of this package.
+
+The objective is eq. opt_approx_objective over H stages, Σ_h c_h·w1·Tr(P_{t+h}) +
+c'_h·w2·effort(u_h), with the information recursion of :mod:`formulations.horizon`. Its
+convex model at iterate u^k (step Δu = u − u^k, DESIGN §3):
+
+* trace, ``surrogate="linear"`` (default): first-order Taylor w1·(F^k + ∇Fᵀ B Δu);
+* trace, ``surrogate="information"``: the information matrices Y_h(x) linearised at the
+  iterate, Tr(Y_h⁻¹) kept exact (:class:`scp_dzone.blocks.InformationTrace`, an SDP, or
+  its exact second-order-cone form); it has curvature of its own, 2·Tr(P G_a P G_b P)
+  (a Gauss–Newton term: what it lacks is the curvature of Y(x) itself);
+* curvature (``curvature="hessian"``, default): the proximal term ½‖LΔu‖² with LᵀL the PSD
+  part of (true Hessian of the trace term − the trace model's own Hessian at Δu = 0): all
+  of the true Hessian's PSD part for the linear model, the missing part for the
+  information model. The true Hessian is a central difference of the analytic gradient.
+  Any PSD term keeps the model convex and the ratio test honest; this one makes SCP take
+  Newton-like steps where the trace is convex and trust-region steps where it is not.
+  ``curvature="none"`` leaves it out;
+* effort kept exact (second-order cone), or squared (``effort="squared"``), which makes the
+  subproblem a QP that OSQP takes when no other block needs a cone.
+
+:func:`evaluate_objective`, :func:`linearize_trace` and :func:`add_tracking_blocks` are
+the three pieces a formulation calls from its :meth:`evaluate`, :meth:`linearize` and
+:meth:`build`; :class:`TrackingEvaluation` and :class:`TrackingLinearization` are the typed
+values they pass.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from scp_dzone.blocks import (
+    Curvature,
+    Dynamics,
+    Effort,
+    InformationTrace,
+    LinearTrace,
+    ModelBuilder,
+    TraceLinearization,
+    TrustRegion,
+)
+from scp_dzone.errors import SettingsError
+from scp_dzone.problem import EFFORTS, StepState, tracking_objective
+from scp_dzone.restriction import RowLayout, Rows, linearize_rows
+from scp_dzone.scp import Evaluation, Linearization
+
+from .curvature import gradient_and_hessian, psd_factor
+from .horizon import (
+    Horizon,
+    information_linearization,
+    information_model_hessian,
+    path_gradient,
+    propagate,
+    trace_gradient,
+)
+
+__all__ = [
+    "TrackingEvaluation",
+    "TrackingLinearization",
+    "TrackingSettings",
+    "add_tracking_blocks",
+    "evaluate_objective",
+    "linearize_trace",
+    "stage_rows",
+]
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrackingSettings:
+    """Settings of the paper's objective model (every SCP formulation here has them).
+
+    Parameters
+    ----------
+    effort : {"norm", "squared"}
+        w2·Σ‖u_i‖₂ as in the paper, or w2·Σ‖u_i‖₂² (a QP when no block needs a cone).
+    surrogate : {"linear", "information"}
+        Trace model: first-order Taylor of Tr(P), or the linearised information matrices
+        inside an exact Tr(Y⁻¹) (SDP).
+    curvature : {"hessian", "none"}
+        Proximal term with the PSD part of the curvature the trace model lacks, or none.
+    information_cone : {"psd", "soc"}
+        How the information model's Tr(Y⁻¹) enters the cone program: cvxpy ``tr_inv``
+        (PSD cones) or the exact second-order-cone form; the same model.
+    fd_step : float
+        Step of the central differences of the analytic gradient for the Hessian.
+    """
+
+    effort: str = "norm"
+    surrogate: str = "linear"
+    curvature: str = "hessian"
+    information_cone: str = "psd"
+    fd_step: float = 1e-5
+
+    def __post_init__(self) -> None:
+        if self.effort not in EFFORTS:
+            raise SettingsError("effort", self.effort, "must be 'norm' or 'squared'")
+        if self.surrogate not in ("linear", "information"):
+            raise SettingsError("surrogate", self.surrogate, "must be 'linear' or 'information'")
+        if self.information_cone not in ("psd", "soc"):
+            raise SettingsError("information_cone", self.information_cone, "must be 'psd' or 'soc'")
+        if self.curvature not in ("hessian", "none"):
+            raise SettingsError("curvature", self.curvature, "must be 'hessian' or 'none'")
+        if not (isinstance(self.fd_step, float) and 0 < self.fd_step < 1e-2):
+            raise SettingsError("fd_step", self.fd_step, "must be a float in (0, 0.01)")
+
+
+@dataclass(kw_only=True)
+class TrackingEvaluation(Evaluation):
+    """True values at an iterate and what they were computed from.
+
+    Attributes
+    ----------
+    X : ndarray (H, M, 2)
+        Positions of every stage.
+    horizon : Horizon
+        The information recursion along X.
+    rows : Rows or None
+        The danger rows at X (stage-major), None without danger rows.
+    """
+
+    X: np.ndarray
+    horizon: Horizon
+    rows: Rows | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrackingLinearization(Linearization):
+    """What the tracking blocks and :class:`~scp_dzone.restriction.DangerRows` read.
+
+    Attributes
+    ----------
+    trace : TraceLinearization
+    rows : Rows or None
+        Rows loaded into the danger block.
+    directions : ndarray (H·n, 2) or None
+        Half-space directions kept for the next evaluation (the kept-direction rule of
+        :func:`~scp_dzone.restriction.linearize_rows`).
+    """
+
+    trace: TraceLinearization
+    rows: Rows | None = None
+    directions: np.ndarray | None = None
+
+
+def stage_rows(layout: RowLayout, X: np.ndarray, keep: np.ndarray | None) -> Rows | None:
+    """The half-space restriction of every stage's rows at X (H, M, 2), stage-major."""
+    n = layout.n
+    if not n:
+        return None
+    return Rows.stack(
+        [
+            linearize_rows(layout, X[h], None if keep is None else keep[h * n : (h + 1) * n])
+            for h in range(X.shape[0])
+        ]
+    )
+
+
+def evaluate_objective(
+    form, state: StepState, iterate: np.ndarray, c_trace=None, c_effort=None
+) -> tuple[np.ndarray, Horizon, float]:
+    """Positions X (H, M, 2), the recursion along them and the true objective at ``iterate``
+    (``form`` gives the scenario, the effort setting and the dynamics)."""
+    sc = form.scenario
+    X = form.path(state, iterate)
+    hz = propagate(X, state.z_hat, state.P_prior, sc.estimator.process_noise, sc.sensor)
+    objective = tracking_objective(
+        sc,
+        hz.trace,
+        form.stages(iterate),
+        c_trace=c_trace,
+        c_effort=c_effort,
+        effort=form.settings.effort,
+    )
+    return X, hz, objective
+
+
+def linearize_trace(
+    form, state: StepState, hz: Horizon, B: np.ndarray, c_trace: np.ndarray
+) -> TraceLinearization:
+    """The trace model's data at the path ``hz.X`` (module docstring), for the settings of
+    ``form``; ``B`` the control map of the dynamics (:func:`~formulations.horizon.control_map`)."""
+    sc, s, w1 = form.scenario, form.settings, form.scenario.weights.trace
+    n_u = B.shape[0] // 2
+    gX = hess = None
+    if s.curvature == "hessian":
+        gX, Hx = gradient_and_hessian(
+            lambda X: path_gradient(
+                X, state.z_hat, state.P_prior, sc.estimator.process_noise, sc.sensor, c_trace
+            ),
+            hz.X,
+            s.fd_step,
+        )
+        hess = w1 * (B.T @ Hx @ B)
+    if s.surrogate == "linear":
+        if gX is None:
+            gX = trace_gradient(hz, state.z_hat, sc.sensor, c_trace)
+        f, g = w1 * float(c_trace @ hz.trace), w1 * (gX.reshape(-1) @ B).reshape(n_u, 2)
+        return TraceLinearization(f=f, g=g, L=None if hess is None else psd_factor(hess))
+    Yk, G = information_linearization(hz, state.z_hat, sc.sensor, B)
+    if hess is not None:  # only the curvature the model lacks
+        hess = hess - w1 * information_model_hessian(hz, G, c_trace)
+    return TraceLinearization(Yk=Yk, G=G, L=None if hess is None else psd_factor(hess))
+
+
+def add_tracking_blocks(mb: ModelBuilder, form, c_trace, c_effort) -> Dynamics:
+    """Dynamics, trust region, trace model, effort and curvature for ``form``'s settings
+    and horizon; returns the dynamics block (its ``x`` are the planned positions)."""
+    sc, s, H, M = form.scenario, form.settings, form.horizon, form.scenario.M
+    dyn = Dynamics(mb, H=H, M=M, Phi=sc.dynamics.Phi, Lam=sc.dynamics.Lambda)
+    TrustRegion(mb, u_max=sc.robots.u_max)
+    if s.surrogate == "linear":
+        LinearTrace(mb)
+    else:
+        InformationTrace(
+            mb, H=H, M=M, N=sc.N, c=c_trace, w1=sc.weights.trace, cone=s.information_cone
+        )
+    Effort(mb, dyn.u, w2=sc.weights.effort, c=c_effort, M=M, kind=s.effort)
+    if s.curvature == "hessian":
+        Curvature(mb)
+    return dyn
