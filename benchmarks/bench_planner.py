@@ -9,19 +9,27 @@ iterations, and the objective gap (baseline − reference) / reference, median a
     python benchmarks/bench_planner.py [--states 10] [--repeat 3] [--sizes 2x2,3x3]
 
 A second table times every registered formulation variant (information surrogate,
-multi-step H = 1, 3, 5, exact-integral, reference-nlp) at ``--table-sizes``, with the median
-relative objective difference to paper-baseline on the same states.
+multi-step H = 1, 3, 5, exact-integral, the baselines risk-neutral and deterministic,
+reference-nlp) at ``--table-sizes``, with the median relative objective difference to
+paper-baseline on the same states. Notes on past measurements: ``benchmarks/NOTES.md``.
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 import scp_dzone as sd
+
+# The instance generators are the tests' (one source); the tests never import this script.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.fixtures import bench_scenario as make_scenario
+from tests.fixtures import feasible_states
 
 SIZES = [(2, 2), (3, 3), (4, 2), (6, 6), (10, 10)]
 #: The formulation table: (label, formulation, settings).
@@ -34,49 +42,10 @@ VARIANTS = [
     ("multi-step H=5", "multi-step", {"horizon": 5}),
     ("multi-step H=3 information", "multi-step", {"horizon": 3, "surrogate": "information"}),
     ("exact-integral", "exact-integral", {}),
+    ("risk-neutral", "risk-neutral", {}),
+    ("deterministic", "deterministic", {}),
     ("reference-nlp", "reference-nlp", {}),
 ]
-
-
-def make_scenario(M: int, N: int, seed: int = 0) -> sd.Scenario:
-    """M robots, N targets in a 6 x 6 field with 2 sensing zones and 1 comm zone."""
-    rng = np.random.default_rng(seed)
-    d = {
-        "name": f"bench-{M}x{N}",
-        "dt": 0.75,
-        "steps": 1,
-        "robots": {"start": rng.uniform(-3, 3, (M, 2)).tolist(), "u_max": 0.3, "comm_range": 1.2},
-        "targets": [
-            {
-                "start": rng.uniform(-2.5, 2.5, 2).tolist(),
-                "motion": "constant-velocity",
-                "velocity": [0.0, 0.0],
-            }
-            for _ in range(N)
-        ],
-        "sensing_zones": [
-            {"mean": [-1.0, 0.5], "cov": [[0.05, 0.01], [0.01, 0.04]], "radius": 0.8, "eps": 0.2},
-            {"mean": [1.2, -0.8], "cov": [[0.03, 0.0], [0.0, 0.06]], "radius": 0.6, "eps": 0.1},
-        ],
-        "comm_zones": [
-            {"mean": [0.3, 1.5], "cov": [[0.01, 0.0], [0.0, 0.01]], "delta": 0.6, "eps": 0.3}
-        ],
-    }
-    return sd.parse_scenario(d)
-
-
-def feasible_states(sc: sd.Scenario, count: int, seed: int = 1):
-    """Random states whose robots satisfy every deterministic constraint."""
-    rng = np.random.default_rng(seed)
-    out = []
-    while len(out) < count:
-        x = rng.uniform(-3, 3, (sc.M, 2))
-        if sd.planner.escape_control(sc, x)[1].any():
-            continue
-        z = np.stack([t.start for t in sc.targets]) + rng.normal(0, 0.3, (sc.N, 2))
-        P = np.repeat(np.eye(2)[None], sc.N, axis=0) * rng.uniform(0.3, 1.5)
-        out.append((x, z, P))
-    return out
 
 
 def time_planner(planner: sd.Planner, states, repeat: int):

@@ -11,7 +11,7 @@ The peer every SCP formulation is compared against (DESIGN §3, §4): the same p
 
 with a(x) = (μ − x)/‖μ − x‖ evaluated at the *candidate* (not frozen), so aᵀ(μ − x) = ‖μ − x‖.
 The rows follow :func:`scp_dzone.restriction.row_layout` (for M = 1 the single comm row has
-j = i, c* = 0), so :meth:`ReferenceNLP.evaluate` reuses :func:`~scp_dzone.restriction.row_margins`.
+j = i, c* = 0), so :meth:`NLPProblem.evaluate` reuses :func:`~scp_dzone.restriction.row_margins`.
 
 Details that keep the NLP the paper's problem:
 
@@ -22,8 +22,8 @@ Details that keep the NLP the paper's problem:
   (t_i ≥ 0, t_i² ≥ ‖u_i‖², minimise w2·Σ t_i): same optimum, no smoothing. With
   ``effort="squared"`` the term is w2·Σ‖u_i‖² and there are no t. Where an optimal u_i is 0
   (a robot held at a zone boundary) the epigraph row has a zero gradient there (no constraint
-  qualification), so IPOPT converges slowly on such steps (u_i ends ~1e-8; measured on
-  paper-mixed closed loop: median 39 iterations against 15 with the squared effort).
+  qualification), so IPOPT converges slowly on such steps (u_i ends ~1e-8; see
+  ``benchmarks/NOTES.md``).
 * The authors' cap min(‖x_i − x_j‖, c_max) (CasADi ``fmin``) is non-smooth where a pair is at
   exactly c_max; IPOPT treats it as piecewise smooth, which is what the cap is. It is the
   non-convexity the SCP restriction removes; here it stays.

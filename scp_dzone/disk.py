@@ -8,10 +8,10 @@ atan2(m₂, m₁); N ≈ 30√(λmax/λmin) + 10‖m‖/√λmin + 32, checked a
 other node of the 2N grid, so the check is free). Gradients w.r.t. m and r come from the same
 nodes (divergence theorem): ∇_m P = −r∮f(ru)u dθ, ∂P/∂r = r∮f(ru) dθ.
 
-Measured: absolute error ≤ 3e-15 against ``scipy.stats.ncx2`` (isotropic) and ≤ 2e-13
-against nested quadrature (condition number up to 1e6); see ``benchmarks/`` for speed.
-Generalised chi-square packages were measured not to reach 1e-10 on this case, hence this
-module. Arguments are checked by :mod:`scp_dzone.checks`.
+The absolute error is ≤ 1e-10 (the tests check it against ``scipy.stats.ncx2`` and nested
+quadrature; accuracy and speed figures are in ``benchmarks/NOTES.md``). Generalised
+chi-square packages do not reach 1e-10 reliably on this case, hence this module.
+Arguments are checked by :mod:`scp_dzone.checks`.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ _GRAD_SIGNS = np.array([1.0, 1.0, -1.0, -1.0, -1.0, -1.0])  # ∂P/∂r = +r∮f
 _TOL = 1e-12  # |P_N − P_2N| accepted; the 2N sum is then far more accurate still
 _FAR_T = -40.0  # Φ(−40) < 1e-348: the tangent bound already proves P == 0.0 in doubles
 _CHUNK = 1 << 13  # rows × nodes per block: temporaries stay in cache and below malloc's mmap
-# threshold (bigger ones page-fault on every allocation, measured 1.6× slower per node)
+# threshold (bigger ones page-fault on every allocation: benchmarks/NOTES.md)
 # Half-grid sizes N are rounded up to a geometric ladder (ratio 2^⅛) so that a batch splits
 # into few groups and the node tables are cached; more nodes than the formula asks only helps.
 _LADDER = [2 * math.ceil(16 * 2 ** (j / 8)) for j in range(121)]  # 32 … ≈ 1.05e6

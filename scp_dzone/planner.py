@@ -71,8 +71,9 @@ class PlanStep:
         Wall time of the whole plan call, milliseconds.
     solvers : list of str
         Solvers that produced accepted answers (a fallback shows here).
-    plan : ndarray
-        The formulation's full decision (e.g. (H, M, 2) for a horizon), for warm starts.
+    plan : ndarray (H, M, 2)
+        The controls of every planned stage (H = 1 for one-step formulations), for warm
+        starts; ``plan[0]`` is ``u``.
     scp : SCPResult
         The engine's record; :attr:`history` is its DataFrame.
     """
@@ -337,6 +338,5 @@ class Planner:
 
 
 def _plan(form: Any, iterate: np.ndarray) -> np.ndarray:
-    """The decision for warm starts: (H, M, 2) for a horizon, the controls (M, 2) for one step."""
-    stages = form.stages(iterate)
-    return stages if form.horizon > 1 else stages[0]
+    """The decision as the controls of every stage, (H, M, 2), for warm starts."""
+    return form.stages(iterate)

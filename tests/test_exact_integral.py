@@ -6,20 +6,18 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from scipy.special import ndtri
-
-import scp_dzone as sd
 from scp_dzone.formulations import exact_integral
 from scp_dzone.formulations.exact_integral import ExactIntegral, certified_risk, exact_rows
-from scp_dzone import risk
-from scp_dzone.restriction import linearize_rows
 
-from .conftest import identity_covariances, make_scenario
-from .test_planner import feasible_instances
+import scp_dzone as sd
+from scp_dzone import risk
+from scp_dzone.restriction import Rows, linearize_rows
+
+from .fixtures import OK, feasible_instances, identity_covariances, make_scenario
 
 TARGET = [{"start": [0.0, 0.0], "motion": "constant-velocity", "velocity": [0.0, 0.0]}]
 ZONE = {"mean": [0.0, 0.0], "cov": [[0.1, 0.0], [0.0, 0.1]], "radius": 0.5, "eps": 0.2}
 JAMMER = {"mean": [0.0, 0.0], "cov": [[0.02, 0.0], [0.0, 0.02]], "delta": 0.6, "eps": 0.2}
-OK = ("optimal", "max_iterations", "radius_min")
 
 
 def _exact_risk(sc, x):
@@ -141,7 +139,8 @@ def test_infeasible_end_falls_back_to_baseline(monkeypatch, start):
     def blind(layout, X, halfspace):  # a model and merit that do not see the zones
         P = real(layout, X, halfspace)[2]
         n = layout.n
-        return (np.zeros((n, 2)), np.ones(n), np.zeros(n), np.ones(n)), np.zeros(n), P
+        rows = Rows(a=np.zeros((n, 2)), b=np.ones(n), sel=np.zeros(n), margin=np.ones(n))
+        return rows, np.zeros(n), P
 
     real = exact_integral.exact_rows
     monkeypatch.setattr(exact_integral, "exact_rows", blind)
@@ -198,7 +197,8 @@ def test_probit_rows_match_finite_differences():
     )
     form = ExactIntegral.from_settings(sc)
     lay, X = form.layout, sc.robots.start.copy()
-    (A, _, sel, _), _, P = exact_rows(lay, X, linearize_rows(lay, X))
+    rows, _, P = exact_rows(lay, X, linearize_rows(lay, X))
+    A, sel = rows.a, rows.sel
     assert np.all(P > 1e-15) and np.any(sel > 0) and np.any(lay.is_comm & (sel == 0))
     q = ndtri(P)
     D = np.random.default_rng(3).normal(size=X.shape)

@@ -9,10 +9,7 @@ import numpy as np
 import pytest
 import scipy.optimize
 from hypothesis import HealthCheck, given, settings
-
-import scp_dzone as sd
-from benchmarks import bench_planner
-from scp_dzone.formulations.surrogate import (
+from scp_dzone.formulations.horizon import (
     control_map,
     information_jacobian,
     information_linearization,
@@ -20,10 +17,18 @@ from scp_dzone.formulations.surrogate import (
     propagate,
     trace_gradient,
 )
-from scp_dzone import risk, sensing
 
-from .conftest import identity_covariances, make_scenario
-from .test_planner import feasible_instances
+import scp_dzone as sd
+from scp_dzone import risk, sensing
+from scp_dzone.blocks import Dynamics, InformationTrace
+
+from .fixtures import (
+    bench_scenario,
+    feasible_instances,
+    feasible_states,
+    identity_covariances,
+    make_scenario,
+)
 
 SENSOR = sensing.SensorModel(min_range=0.3)
 Q = 0.05
@@ -36,12 +41,9 @@ def _random_case(rng, H, M, N):
     return X, z_hat, A @ np.swapaxes(A, -1, -2) + 0.3 * np.eye(2)
 
 
-# The benchmark's field and states (two sensing zones, one comm zone), shared with it.
-def _bench_like(M=3, N=3, seed=0):
-    return bench_planner.make_scenario(M, N, seed)
-
-
-_feasible_states = bench_planner.feasible_states
+# The benchmark's field and states (two sensing zones, one comm zone).
+_bench_like = bench_scenario
+_feasible_states = feasible_states
 
 
 # -- the information recursion --------------------------------------------------------
@@ -200,10 +202,10 @@ def test_model_at_zero_step_equals_the_true_merit(surrogate):
     state = sd.StepState.from_arrays(sc, x, z, P)
     u = np.full((form.horizon * sc.M, 2), 0.05)
     ev = form.evaluate(state, u)
-    form.set_parameters(model, state, u, ev)
-    values = {"du": 0.0, "x_plan": model.data["params"]["x_base"].value, "slack": ev.violation}
+    model.load(form.linearize(state, u, ev))
+    values = {"du": 0.0, "x_plan": model.block(Dynamics).x_base.value, "slack": ev.violation}
     if surrogate == "information":
-        values["y_info"] = model.data["params"]["Yk"].value
+        values["y_info"] = model.block(InformationTrace).Yk.value
     for var in model.problem.variables():
         var.value = np.broadcast_to(values[var.name()], var.shape)
     model.penalty.value = 1e3
@@ -247,13 +249,14 @@ def test_reaches_the_optimum_of_the_horizon_problem(stage_cost, surrogate):
         sc, formulation="multi-step", effort="squared", stage_cost=stage_cost, surrogate=surrogate
     )
     step = planner.plan(sc.robots.start, sc.target_positions(0), P)
-    form, B = planner.formulation, planner.model.data["control_map"]
+    form = planner.formulation
+    B = form.B
     state = sd.StepState.from_arrays(sc, sc.robots.start, sc.target_positions(0), P)
     c = form.stage_weights()[0]
 
     def fun(v):
         ev = form.evaluate(state, v)
-        g = trace_gradient(ev.aux["horizon"], state.z_hat, sc.sensor, c).ravel() @ B
+        g = trace_gradient(ev.horizon, state.z_hat, sc.sensor, c).ravel() @ B
         return ev.objective, sc.weights.trace * g + 2 * sc.weights.effort * v
 
     ref = scipy.optimize.minimize(
@@ -364,7 +367,7 @@ def test_receding_horizon_warm_start_uses_the_shifted_plan_only_when_feasible():
     np.testing.assert_array_equal(form.initial_iterate(here, prev), 0.0)
     np.testing.assert_array_equal(form.initial_iterate(here, None), 0.0)
     # Fallbacks keep the (H, M, 2) plan: the control, then zeros.
-    it = form.iterate_from_control(np.ones((sc.M, 2)))
+    it = form.stages(form.iterate_from_control(np.ones((sc.M, 2))))
     assert it.shape == (3, sc.M, 2) and np.all(it[1:] == 0)
     np.testing.assert_array_equal(form.control(it), 1.0)
 

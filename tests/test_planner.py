@@ -4,14 +4,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, given, settings
 
 import scp_dzone as sd
 from scp_dzone import risk, scp
 from scp_dzone.planner import next_positions, paper_objective
 
-from .conftest import identity_covariances, make_scenario
+from .fixtures import (
+    exact_risk_excess,
+    feasible_instances,
+    identity_covariances,
+    make_scenario,
+    random_instance,
+)
 
 ZONE = {"mean": [0.0, 0.0], "cov": [[0.05, 0.0], [0.0, 0.05]], "radius": 1.0, "eps": 0.2}
 
@@ -88,7 +93,7 @@ def test_accepted_steps_decrease_the_true_objective(name, curvature):
     objectives = [paper_objective(sc, state, u) for u in path]
     assert np.all(np.diff(objectives) <= 1e-12), objectives
     for u in path:
-        assert _exact_risk_excess(sc, next_positions(sc, state.x, u)) <= 1e-9
+        assert exact_risk_excess(sc, next_positions(sc, state.x, u)) <= 1e-9
         assert np.all(np.abs(u) <= sc.robots.u_max + 1e-9)
     h = step.history
     assert h.accepted.astype(bool).sum() == len(path) - 1 and len(h) == step.iterations
@@ -115,69 +120,6 @@ def test_both_trace_models_reach_the_same_interior_optimum():
     assert 2 * a.iterations <= b.iterations
 
 
-def random_instance(rng: np.random.Generator):
-    """A feasible instance built to make the danger constraints bind: targets sit inside or
-    beside the zones and every robot starts just outside a zone's deterministic margin, so
-    the unconstrained step would enter it. Returns (scenario, z_hat, P) or None."""
-    M = int(rng.integers(1, 4))
-    L = int(rng.integers(0, 3))
-    K = int(rng.integers(0, 2)) if M > 1 else 0
-    if L + K == 0:
-        L = 1
-    zones, comm = [], []
-    for _ in range(L):
-        s = 10 ** rng.uniform(-2.5, -0.5)
-        A = rng.normal(size=(2, 2)) * np.sqrt(s)
-        zones.append({"mean": rng.uniform(-2, 2, 2).tolist(),
-                      "cov": (A @ A.T + s * np.eye(2)).tolist(),
-                      "radius": float(rng.uniform(0.3, 1.2)),
-                      "eps": float(rng.uniform(0.02, 0.6))})  # fmt: skip
-    for _ in range(K):
-        s = 10 ** rng.uniform(-3, -1)
-        comm.append({"mean": rng.uniform(-2, 2, 2).tolist(), "cov": (s * np.eye(2)).tolist(),
-                     "delta": float(rng.uniform(0.3, 0.8)),
-                     "eps": float(rng.uniform(0.05, 0.5))})  # fmt: skip
-    centres = [z["mean"] for z in zones + comm]
-    N = int(rng.integers(1, 4))
-    z_hat = np.array([centres[rng.integers(len(centres))] for _ in range(N)])
-    z_hat += rng.normal(0, 0.3, z_hat.shape)
-    targets = [{"start": z.tolist(), "motion": "constant-velocity", "velocity": [0.0, 0.0]}
-               for z in z_hat]  # fmt: skip
-    for _ in range(200):
-        # each robot beside a random zone: its clearance plus a little (up to one step)
-        x = np.empty((M, 2))
-        for i in range(M):
-            k = rng.integers(len(centres))
-            reach = zones[k]["radius"] if k < L else comm[k - L]["delta"] * 1.2
-            angle = rng.uniform(0, 2 * np.pi)
-            dist = reach + rng.uniform(0.05, 0.6)
-            x[i] = np.array(centres[k]) + dist * np.array([np.cos(angle), np.sin(angle)])
-        sc = make_scenario(robots={"start": x.tolist(), "comm_range": 1.2}, targets=targets,
-                           sensing_zones=zones, comm_zones=comm)  # fmt: skip
-        if not sd.planner.escape_control(sc, x)[1].any():
-            return sc, z_hat, identity_covariances(N, rng.uniform(0.2, 2.0))
-    return None
-
-
-@st.composite
-def feasible_instances(draw):
-    """Hypothesis wrapper of :func:`random_instance` (shrinks over the seed)."""
-    inst = random_instance(np.random.default_rng(draw(st.integers(0, 2**32 - 1))))
-    assume(inst is not None)
-    return inst
-
-
-def _exact_risk_excess(sc, x1) -> float:
-    """max over robots and zones of exact P − ε at positions x1."""
-    worst = -np.inf
-    for z in sc.sensing_zones:
-        worst = max(worst, np.max(risk.sensing_probability(x1, z.mean, z.cov, z.radius) - z.eps))
-    for z in sc.comm_zones:
-        p = risk.jamming_probability(x1, z.mean, z.cov, z.delta, sc.robots.comm_range)
-        worst = max(worst, np.max(p - z.eps))
-    return worst
-
-
 def test_instances_exercise_active_constraints():
     """The conservativeness property is only informative where constraints bind: on the
     instance generator, most plans end on a danger-row boundary, all within ε."""
@@ -190,10 +132,10 @@ def test_instances_exercise_active_constraints():
         sc, z_hat, P = inst
         planner = sd.Planner(sc)
         step = planner.plan(sc.robots.start, z_hat, P)
-        margin = step.scp.evaluation.aux["rows"][3]
+        margin = step.scp.evaluation.rows.margin
         active += bool(margin.min() < 1e-6)
         total += 1
-        assert _exact_risk_excess(sc, step.x_next) <= 1e-9
+        assert exact_risk_excess(sc, step.x_next) <= 1e-9
     assert total >= 25
     assert active >= 0.4 * total, (active, total)
 
@@ -222,7 +164,7 @@ def test_conservative_exact_risk_many_examples(inst):
     """The property above on 400 instances (make test-slow)."""
     sc, z_hat, P = inst
     step = sd.Planner(sc).plan(sc.robots.start, z_hat, P)
-    assert _exact_risk_excess(sc, step.x_next) <= 1e-9
+    assert exact_risk_excess(sc, step.x_next) <= 1e-9
 
 
 def test_robot_starting_inside_a_zone_leaves_it_elastically():

@@ -9,14 +9,19 @@ import pytest
 
 casadi = pytest.importorskip("casadi")
 
+from scp_dzone.formulations.reference_nlp import (  # noqa: E402
+    NLPProblem,
+    ReferenceNLP,
+    ReferenceNLPSettings,
+)
+
 import scp_dzone as sd  # noqa: E402
-from scp_dzone.formulations.reference_nlp import ReferenceNLP, ReferenceNLPSettings  # noqa: E402
 from scp_dzone import sensing  # noqa: E402
 from scp_dzone.errors import MissingExtraError, SettingsError  # noqa: E402
 from scp_dzone.planner import StepState, next_positions, paper_objective  # noqa: E402
 from scp_dzone.restriction import row_margins  # noqa: E402
 
-from .conftest import identity_covariances, make_scenario  # noqa: E402
+from .fixtures import identity_covariances, make_scenario  # noqa: E402
 
 ZONE = {"mean": [0.0, 0.0], "cov": [[0.05, 0.0], [0.0, 0.05]], "radius": 1.0, "eps": 0.2}
 
@@ -37,7 +42,7 @@ def _random_step(rng, sc):
 @pytest.mark.parametrize("effort", ["norm", "squared"])
 def test_symbolic_objective_equals_sensing(effort):
     sc = sd.load_scenario("paper-mixed")
-    form = ReferenceNLP(sc, ReferenceNLPSettings(effort=effort))
+    form = NLPProblem(sc, ReferenceNLPSettings(effort=effort))
     model = form.build(sc)
     rng = np.random.default_rng(0)
     w1, w2 = sc.weights.trace, sc.weights.effort
@@ -64,7 +69,7 @@ def test_symbolic_rows_equal_row_margins(name):
         )
     else:
         sc = sd.load_scenario(name)
-    form = ReferenceNLP(sc, ReferenceNLPSettings())
+    form = NLPProblem(sc, ReferenceNLPSettings())
     model = form.build(sc)
     n = form.layout.n
     rng = np.random.default_rng(1)
@@ -138,13 +143,13 @@ def test_active_sensing_constraint_is_satisfied():
 
 def test_solver_is_built_once(monkeypatch):
     builds = []
-    original = ReferenceNLP.build
+    original = NLPProblem.build
 
     def counting(self, scenario):
         builds.append(scenario.name)
         return original(self, scenario)
 
-    monkeypatch.setattr(ReferenceNLP, "build", counting)
+    monkeypatch.setattr(NLPProblem, "build", counting)
     sc = sd.load_scenario("paper-mixed")
     planner = sd.Planner(sc, formulation="reference-nlp")
     P = identity_covariances(sc.N)
@@ -185,13 +190,26 @@ def test_bad_settings_are_one_line_errors(key, value):
 
 def test_missing_casadi_is_a_missing_extra_error(monkeypatch):
     sc = sd.load_scenario("paper-mixed")
-    form = ReferenceNLP(sc, ReferenceNLPSettings())
+    form = NLPProblem(sc, ReferenceNLPSettings())
     monkeypatch.setitem(sys.modules, "casadi", None)  # makes `import casadi` fail
     with pytest.raises(MissingExtraError, match=r"scp_dzone\[reference\]"):
         form.build(sc)
 
 
-def test_set_parameters_is_not_used():
+def test_is_a_peer_planner_selected_by_name():
+    """reference-nlp is a Planner of its own (no convex model, no SCP hooks), selected by
+    name like a formulation, with the same interface and a full record of its settings."""
     sc = sd.load_scenario("paper-mixed")
-    with pytest.raises(NotImplementedError, match="IPOPT"):
-        ReferenceNLP(sc, ReferenceNLPSettings()).set_parameters(None, None, None, None)
+    planner = sd.Planner(sc, formulation="reference-nlp", tol=1e-8)
+    assert isinstance(planner, ReferenceNLP) and isinstance(planner, sd.Planner)
+    assert planner.name == "reference-nlp" and not hasattr(planner.formulation, "linearize")
+    record = planner.settings_in_force()
+    assert record["formulation"] == "reference-nlp"
+    assert record["settings"] == {
+        "effort": "norm",
+        "tol": 1e-8,
+        "max_iter": 500,
+        "linear_solver": "mumps",
+    }
+    assert record["engine"]["infeasible"] == "elastic"
+    planner.reset()

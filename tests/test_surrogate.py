@@ -7,16 +7,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
+from scp_dzone.formulations.curvature import gradient_and_hessian
+from scp_dzone.formulations.horizon import information_model_hessian, path_gradient
 
 import scp_dzone as sd
-from scp_dzone.formulations.curvature import gradient_and_hessian
-from scp_dzone.formulations.surrogate import information_model_hessian, path_gradient
 from scp_dzone import risk
+from scp_dzone.blocks import Curvature, InformationTrace, LinearTrace
 from scp_dzone.scp import _solve_once
 
-from .conftest import identity_covariances, make_scenario
-from .test_multi_step import _bench_like, _feasible_states
-from .test_planner import feasible_instances
+from .fixtures import bench_scenario as _bench_like
+from .fixtures import feasible_instances, identity_covariances, make_scenario
+from .fixtures import feasible_states as _feasible_states
 
 
 def _linearised(formulation="paper-baseline", seed=0, **kw):
@@ -28,14 +29,14 @@ def _linearised(formulation="paper-baseline", seed=0, **kw):
     state = sd.StepState.from_arrays(sc, x, z, P)
     u = np.random.default_rng(seed).uniform(-0.1, 0.1, (form.horizon * sc.M, 2))
     ev = form.evaluate(state, u)
-    form.set_parameters(model, state, u, ev)
+    model.load(form.linearize(state, u, ev))
     return planner, state, u, ev
 
 
 def _trace_model(model, c, w1):
     """The information model's trace term as a function of Δu (numpy, from the parameters)."""
-    p = model.data["params"]
-    Yk, G = p["Yk"].value, dict((h, Gh.value) for h, Gh in p["G"])
+    info = model.block(InformationTrace)
+    Yk, G = info.Yk.value, dict((h, Gh.value) for h, Gh in info.G)
 
     def value(du):
         total = 0.0
@@ -57,23 +58,23 @@ def test_information_model_is_exact_and_first_order_consistent(formulation, hori
     sc, form = info.scenario, info.formulation
     c = form.stage_weights()[0]
     model = _trace_model(info.model, c, sc.weights.trace)
-    p_lin = lin.model.data["params"]
-    assert model(np.zeros_like(u)) == pytest.approx(p_lin["f"].value, rel=1e-13)
+    p_lin = lin.model.block(LinearTrace)
+    assert model(np.zeros_like(u)) == pytest.approx(p_lin.f.value, rel=1e-13)
     h = 1e-6
     E = np.eye(u.size).reshape(-1, *u.shape) * h
     fd = np.array([(model(e) - model(-e)) / (2 * h) for e in E])
-    np.testing.assert_allclose(fd, p_lin["g"].value.ravel(), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(fd, p_lin.g.value.ravel(), rtol=1e-6, atol=1e-9)
 
 
 def test_information_model_hessian_matches_finite_differences():
     planner, _, u, ev = _linearised("multi-step", horizon=2, surrogate="information")
-    form, p = planner.formulation, planner.model.data["params"]
+    form, info = planner.formulation, planner.model.block(InformationTrace)
     c = form.stage_weights()[0]
     model = _trace_model(planner.model, c, 1.0)
-    G = np.zeros((2, p["Yk"].shape[1], u.size))
-    for h, Gh in p["G"]:
+    G = np.zeros((2, info.Yk.shape[1], u.size))
+    for h, Gh in info.G:
         G[h, :, : Gh.shape[1]] = Gh.value
-    H = information_model_hessian(ev.aux["horizon"], G, c)
+    H = information_model_hessian(ev.horizon, G, c)
     e, n = 1e-4, u.size
     steps = np.eye(n).reshape(n, *u.shape) * e
     fd = np.array(
@@ -91,20 +92,21 @@ def test_information_model_hessian_matches_finite_differences():
 def test_curvature_correction_makes_the_model_at_least_as_curved_as_the_trace():
     """curvature="hessian" adds the PSD part of (true − model) Hessian: model + LᵀL ⪰ true."""
     planner, state, u, ev = _linearised("multi-step", horizon=2, surrogate="information")
-    sc, p, model = planner.scenario, planner.model.data["params"], planner.model
+    sc, model = planner.scenario, planner.model
+    info = model.block(InformationTrace)
     c = planner.formulation.stage_weights()[0]
-    G = np.zeros((2, p["Yk"].shape[1], u.size))
-    for h, Gh in p["G"]:
+    G = np.zeros((2, info.Yk.shape[1], u.size))
+    for h, Gh in info.G:
         G[h, :, : Gh.shape[1]] = Gh.value
-    model_h = sc.weights.trace * information_model_hessian(ev.aux["horizon"], G, c)
+    model_h = sc.weights.trace * information_model_hessian(ev.horizon, G, c)
     Hx = gradient_and_hessian(
         lambda X: path_gradient(X, state.z_hat, state.P_prior, 0.05, sc.sensor, c),
-        ev.aux["horizon"].X,
+        ev.horizon.X,
     )[1]
-    B = model.data["control_map"]
+    B = planner.formulation.B
     true_h = sc.weights.trace * B.T @ Hx @ B
     assert np.linalg.eigvalsh(true_h).min() < -1e-3  # the trace is not convex here
-    L = p["L"].value
+    L = model.block(Curvature).L.value
     assert np.linalg.eigvalsh(model_h + L.T @ L - true_h).min() >= -1e-7
     assert np.linalg.eigvalsh(model_h).min() >= -1e-9  # convex by itself (tr_inv)
 
@@ -116,7 +118,7 @@ def test_psd_and_soc_forms_are_the_same_model(horizon):
         planner, *_ = _linearised(
             "multi-step", horizon=horizon, surrogate="information", information_cone=cone
         )
-        planner.formulation.set_radius(planner.model, 0.2)
+        planner.model.set_radius(0.2)
         planner.model.penalty.value = 1e3
         sol = _solve_once(planner.model, "CLARABEL")
         assert sol.usable

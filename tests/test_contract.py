@@ -1,0 +1,105 @@
+"""The planner's side of the formulation contract: the registry at run time, a class in
+place of a name, the settings in force, the scenario's planner defaults, and the one-line
+error for an unknown setting."""
+
+from __future__ import annotations
+
+import copy
+import types
+
+import numpy as np
+import pytest
+import tomli_w
+from scp_dzone.formulations.risk_neutral import RiskNeutral
+
+import scp_dzone as sd
+from scp_dzone import formulations
+from scp_dzone.scp import SCPSettings
+
+from .fixtures import bench_scenario, feasible_states
+
+
+class _Renamed(RiskNeutral):
+    """A formulation defined in a running process (a copy of risk-neutral)."""
+
+    name = "renamed-for-test"
+
+
+def test_register_at_run_time_is_seen_at_once():
+    assert _Renamed.name not in sd.formulation_names()
+    formulations.register(_Renamed)
+    try:
+        assert _Renamed.name in sd.formulation_names()
+        planner = sd.Planner(bench_scenario(), formulation=_Renamed.name)
+        assert isinstance(planner.formulation, _Renamed) and planner.name == _Renamed.name
+        with pytest.raises(ValueError, match="taken"):
+            formulations.register(_Renamed)
+    finally:
+        del formulations.REGISTRY[_Renamed.name]
+    assert _Renamed.name not in sd.formulation_names()
+
+
+def test_a_class_in_place_of_a_name_needs_no_registration():
+    sc = bench_scenario()
+    a = sd.Planner(sc, formulation=_Renamed)
+    b = sd.Planner(sc, formulation="risk-neutral")
+    x, z, P = feasible_states(sc, 1)[0]
+    np.testing.assert_array_equal(a.plan(x, z, P).u, b.plan(x, z, P).u)
+    assert a.name == "renamed-for-test"
+
+
+@pytest.mark.parametrize(
+    ("name", "kw"),
+    [
+        ("paper-baseline", {}),
+        ("multi-step", {"horizon": 2, "max_iterations": 12}),
+        ("exact-integral", {"start": "iterate", "radius_init": 0.1}),
+        ("deterministic", {"effort": "squared", "fallback_solvers": ("SCS",)}),
+        ("reference-nlp", {"tol": 1e-9}),
+    ],
+)
+def test_settings_in_force_are_complete_toml_ready_and_reproduce_the_planner(name, kw):
+    sc = bench_scenario()
+    rec = sd.Planner(sc, formulation=name, **kw).settings_in_force()
+    assert rec["formulation"] == name
+    assert set(rec["engine"]) == SCPSettings.field_names()  # defaults included
+    assert rec["engine"]["radius_max"] == pytest.approx(2 * sc.robots.u_max)
+    for key, value in kw.items():
+        section = "engine" if key in SCPSettings.field_names() else "settings"
+        assert rec[section][key] == (list(value) if isinstance(value, tuple) else value)
+    tomli_w.dumps(rec)  # plain values only
+    again = sd.Planner(sc, formulation=rec["formulation"], **rec["engine"], **rec["settings"])
+    assert again.settings_in_force() == rec
+
+
+def _with_defaults(sc, formulation, settings):
+    """The scenario with a ``planner`` table (PlannerDefaults: formulation, settings)."""
+    sc = copy.copy(sc)
+    object.__setattr__(sc, "planner", types.SimpleNamespace(formulation=formulation,
+                                                            settings=settings))  # fmt: skip
+    return sc
+
+
+def test_the_scenario_names_the_default_formulation_and_its_settings():
+    sc = _with_defaults(bench_scenario(), "multi-step", {"horizon": 2, "max_iterations": 7})
+    p = sd.Planner(sc)
+    assert p.name == "multi-step" and p.formulation.horizon == 2
+    assert p.settings.max_iterations == 7
+    # keyword settings override the table
+    assert sd.Planner(sc, horizon=4).formulation.horizon == 4
+    # another formulation does not take the table's settings
+    other = sd.Planner(sc, formulation="paper-baseline")
+    assert other.name == "paper-baseline" and other.settings.max_iterations == 30
+    # no table, no name: paper-baseline
+    assert sd.Planner(bench_scenario()).name == "paper-baseline"
+
+
+def test_unknown_setting_lists_the_engine_and_formulation_keys():
+    with pytest.raises(sd.SettingsError) as err:
+        sd.Planner(bench_scenario(), formulation="risk-neutral", horizon=3)
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith("horizon = 3: not a setting of 'risk-neutral'")
+    for key in ("effort", "surrogate", "curvature", "max_iterations", "slack_penalty"):
+        assert key in msg
+    with pytest.raises(sd.SettingsError, match=r"engine settings: .*infeasible"):
+        sd.Planner(bench_scenario(), formulation="reference-nlp", curvature="none")
