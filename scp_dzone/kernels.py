@@ -48,8 +48,12 @@ def unit_or_e1(v: np.ndarray) -> np.ndarray:
 
 
 def quadratic_form(a: np.ndarray, Sigma: np.ndarray) -> np.ndarray:
-    """aᵀΣa along the last axes: a (..., 2), Σ (..., 2, 2)."""
-    return np.einsum("...i,...ij,...j->...", a, Sigma, a)
+    """aᵀΣa along the last axes: a (..., 2), Σ (..., 2, 2) symmetric (written out: a
+    broadcasting einsum costs more than the rows it serves in the SCP loop)."""
+    a0, a1 = a[..., 0], a[..., 1]
+    return (
+        a0 * a0 * Sigma[..., 0, 0] + 2.0 * a0 * a1 * Sigma[..., 0, 1] + a1 * a1 * Sigma[..., 1, 1]
+    )
 
 
 def risk_quantile_unchecked(eps):
@@ -67,7 +71,7 @@ def halfspace_margin(a, d, offset, Sigma, quantile) -> np.ndarray:
 
     ≥ 0 means the tangent bound with this a is ≤ ε, hence the chance constraint holds.
     """
-    return np.einsum("...i,...i->...", a, d) - offset - tangent_gamma(a, Sigma, quantile)
+    return np.sum(a * d, axis=-1) - offset - tangent_gamma(a, Sigma, quantile)
 
 
 def capped_distance(dist, c_max):
