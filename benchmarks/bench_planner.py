@@ -28,8 +28,8 @@ import scp_dzone as sd
 
 # The instance generators are the tests' (one source); the tests never import this script.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from tests.fixtures import bench_scenario as make_scenario
-from tests.fixtures import feasible_states
+from tests.instances import bench_scenario as make_scenario
+from tests.instances import feasible_states
 
 SIZES = [(2, 2), (3, 3), (4, 2), (6, 6), (10, 10)]
 #: The formulation table: (label, formulation, settings).

@@ -33,10 +33,10 @@ __all__ = [
     "PlanStep",
     "Planner",
     "StepState",
-    "engine_settings_in_force",
     "escape_control",
     "next_positions",
     "paper_objective",
+    "plain_settings",
     "planner_defaults",
     "split_settings",
 ]
@@ -136,55 +136,36 @@ def _push(
 
 
 def planner_defaults(scenario: Scenario, formulation: str | type | None):
-    """The formulation to use and the scenario's default settings for it.
+    """The formulation class to use and the scenario's default settings for it.
 
-    ``formulation=None`` takes the scenario's ``planner.formulation`` (else
-    :data:`DEFAULT_FORMULATION`); the scenario's ``planner.settings`` apply only when the
-    formulation in use is the one the scenario names.
+    ``formulation=None`` takes the scenario's ``[planner] formulation``, else
+    :data:`DEFAULT_FORMULATION`. The table's settings apply only when the formulation in use
+    is the one the table names (``"paper-baseline"`` when it names none): another
+    formulation starts from its own defaults.
     """
     table = getattr(scenario, "planner", None)
-    named = getattr(table, "formulation", None)
-    chosen = formulation if formulation is not None else (named or DEFAULT_FORMULATION)
-    cls = resolve_formulation(chosen)
-    if named is not None and getattr(cls, "name", None) == named:
-        return cls, dict(getattr(table, "settings", None) or {})
+    named = getattr(table, "formulation", None) or DEFAULT_FORMULATION
+    cls = resolve_formulation(named if formulation is None else formulation)
+    if table is not None and cls.name == named:
+        return cls, dict(table.settings)
     return cls, {}
 
 
 def split_settings(cls: type, settings: Mapping[str, Any]) -> tuple[SCPSettings, dict[str, Any]]:
-    """Route keyword settings: fields of :class:`SCPSettings` to the engine, the rest to
-    the formulation (which reports an unknown key with both lists of valid keys)."""
+    """Route keyword settings: fields of :class:`SCPSettings` to the engine (validated
+    here), the rest to the formulation ``cls`` (which reports an unknown key)."""
     engine_keys = SCPSettings.field_names()
     engine = {k: v for k, v in settings.items() if k in engine_keys}
     own = {k: v for k, v in settings.items() if k not in engine_keys}
     return SCPSettings(**engine), own
 
 
-def _plain(value: Any) -> Any:
-    """A TOML-ready value: tuples become lists, numpy scalars Python numbers."""
-    if isinstance(value, tuple | list):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
-def engine_settings_in_force(settings: SCPSettings, u_max: float) -> dict[str, Any]:
-    """Every engine setting with its value in force (defaults resolved against u_max)."""
-    out = {f.name: _plain(getattr(settings, f.name)) for f in dataclasses.fields(settings)}
-    eta_max = settings.radius_max if settings.radius_max is not None else 2.0 * u_max
-    eta0 = settings.radius_init if settings.radius_init is not None else u_max
-    out.update(radius_max=float(eta_max), radius_init=float(min(eta0, eta_max)))
-    return out
-
-
-def formulation_settings_in_force(settings: Any) -> dict[str, Any]:
-    """A formulation's settings dataclass as plain TOML-ready values (None left out)."""
-    return {
-        f.name: _plain(getattr(settings, f.name))
-        for f in dataclasses.fields(settings)
-        if getattr(settings, f.name) is not None
-    }
+def plain_settings(obj: Any) -> dict[str, Any]:
+    """A settings dataclass as plain TOML values: tuples become lists; a field left at
+    ``None`` (derived from the scenario, e.g. ``radius_init``) is omitted, since TOML has no
+    null and omitting it gives the same default back."""
+    values = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in values.items() if v is not None}
 
 
 class Planner:
@@ -234,12 +215,19 @@ class Planner:
         self._previous: PlanStep | None = None
 
     def settings_in_force(self) -> dict[str, Any]:
-        """``{"formulation": name, "engine": {…}, "settings": {…}}``, every value in force
-        (defaults included), plain TOML-ready values."""
+        """Every setting this planner runs with, defaults included, as plain TOML values.
+
+        Returns
+        -------
+        dict
+            ``{"formulation": name, "engine": {...}, "settings": {...}}``: the fields of
+            :class:`SCPSettings` and of the formulation's settings dataclass
+            (:func:`plain_settings`).
+        """
         return {
             "formulation": self.name,
-            "engine": engine_settings_in_force(self.settings, self.scenario.robots.u_max),
-            "settings": formulation_settings_in_force(self.formulation.settings),
+            "engine": plain_settings(self.settings),
+            "settings": plain_settings(self.formulation.settings),
         }
 
     @property

@@ -1,10 +1,10 @@
-"""pytest fixtures; the instance generators live in :mod:`tests.fixtures`."""
+"""pytest fixtures; the instance generators live in :mod:`tests.instances`."""
 
 from __future__ import annotations
 
 import pytest
 
-from .fixtures import BASE, identity_covariances, make_scenario
+from .instances import BASE, identity_covariances, make_scenario
 
 __all__ = ["BASE", "identity_covariances", "make_scenario"]
 

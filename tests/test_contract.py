@@ -4,9 +4,6 @@ error for an unknown setting."""
 
 from __future__ import annotations
 
-import copy
-import types
-
 import numpy as np
 import pytest
 import tomli_w
@@ -16,7 +13,7 @@ import scp_dzone as sd
 from scp_dzone import formulations
 from scp_dzone.scp import SCPSettings
 
-from .fixtures import bench_scenario, feasible_states
+from .instances import bench_scenario, feasible_states, make_scenario
 
 
 class _Renamed(RiskNeutral):
@@ -62,8 +59,10 @@ def test_settings_in_force_are_complete_toml_ready_and_reproduce_the_planner(nam
     sc = bench_scenario()
     rec = sd.Planner(sc, formulation=name, **kw).settings_in_force()
     assert rec["formulation"] == name
-    assert set(rec["engine"]) == SCPSettings.field_names()  # defaults included
-    assert rec["engine"]["radius_max"] == pytest.approx(2 * sc.robots.u_max)
+    planner = sd.Planner(sc, formulation=name, **kw)
+    derived = {f for f in SCPSettings.field_names() if getattr(planner.settings, f) is None}
+    assert set(rec["engine"]) == SCPSettings.field_names() - derived  # defaults included
+    assert derived <= {"radius_init", "radius_max"}  # from the scenario's u_max
     for key, value in kw.items():
         section = "engine" if key in SCPSettings.field_names() else "settings"
         assert rec[section][key] == (list(value) if isinstance(value, tuple) else value)
@@ -72,16 +71,8 @@ def test_settings_in_force_are_complete_toml_ready_and_reproduce_the_planner(nam
     assert again.settings_in_force() == rec
 
 
-def _with_defaults(sc, formulation, settings):
-    """The scenario with a ``planner`` table (PlannerDefaults: formulation, settings)."""
-    sc = copy.copy(sc)
-    object.__setattr__(sc, "planner", types.SimpleNamespace(formulation=formulation,
-                                                            settings=settings))  # fmt: skip
-    return sc
-
-
 def test_the_scenario_names_the_default_formulation_and_its_settings():
-    sc = _with_defaults(bench_scenario(), "multi-step", {"horizon": 2, "max_iterations": 7})
+    sc = make_scenario(planner={"formulation": "multi-step", "horizon": 2, "max_iterations": 7})
     p = sd.Planner(sc)
     assert p.name == "multi-step" and p.formulation.horizon == 2
     assert p.settings.max_iterations == 7
@@ -92,6 +83,13 @@ def test_the_scenario_names_the_default_formulation_and_its_settings():
     assert other.name == "paper-baseline" and other.settings.max_iterations == 30
     # no table, no name: paper-baseline
     assert sd.Planner(bench_scenario()).name == "paper-baseline"
+    # a table that names no formulation sets paper-baseline's defaults
+    table = make_scenario(planner={"max_iterations": 5})
+    assert sd.Planner(table).settings.max_iterations == 5
+    assert sd.Planner(table, formulation="risk-neutral").settings.max_iterations == 30
+    # a class in place of the name the table gives takes the table's settings too
+    named = make_scenario(planner={"formulation": "risk-neutral", "max_iterations": 4})
+    assert sd.Planner(named, formulation=RiskNeutral).settings.max_iterations == 4
 
 
 def test_unknown_setting_lists_the_engine_and_formulation_keys():

@@ -13,7 +13,7 @@ import scp_dzone as sd
 from scp_dzone import risk
 from scp_dzone.restriction import Rows, linearize_rows
 
-from .fixtures import OK, feasible_instances, identity_covariances, make_scenario
+from .instances import OK, feasible_instances, identity_covariances, make_scenario
 
 TARGET = [{"start": [0.0, 0.0], "motion": "constant-velocity", "velocity": [0.0, 0.0]}]
 ZONE = {"mean": [0.0, 0.0], "cov": [[0.1, 0.0], [0.0, 0.1]], "radius": 0.5, "eps": 0.2}

@@ -15,7 +15,7 @@ import scp_dzone as sd
 from scp_dzone.cli import main
 from scp_dzone.registry import formulation_class
 
-from .fixtures import (
+from .instances import (
     OK,
     bench_scenario,
     exact_risk_excess,

@@ -22,7 +22,7 @@ import scp_dzone as sd
 from scp_dzone import risk, sensing
 from scp_dzone.blocks import Dynamics, InformationTrace
 
-from .fixtures import (
+from .instances import (
     bench_scenario,
     feasible_instances,
     feasible_states,

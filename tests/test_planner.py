@@ -10,7 +10,7 @@ import scp_dzone as sd
 from scp_dzone import risk, scp
 from scp_dzone.planner import next_positions, paper_objective
 
-from .fixtures import (
+from .instances import (
     exact_risk_excess,
     feasible_instances,
     identity_covariances,

@@ -21,7 +21,7 @@ from scp_dzone.errors import MissingExtraError, SettingsError  # noqa: E402
 from scp_dzone.planner import StepState, next_positions, paper_objective  # noqa: E402
 from scp_dzone.restriction import row_margins  # noqa: E402
 
-from .fixtures import identity_covariances, make_scenario  # noqa: E402
+from .instances import identity_covariances, make_scenario  # noqa: E402
 
 ZONE = {"mean": [0.0, 0.0], "cov": [[0.05, 0.0], [0.0, 0.05]], "radius": 1.0, "eps": 0.2}
 

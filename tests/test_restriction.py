@@ -19,7 +19,7 @@ from scp_dzone.restriction import (
     row_margins,
 )
 
-from .fixtures import bench_scenario, feasible_states, make_scenario
+from .instances import bench_scenario, feasible_states, make_scenario
 
 ANISO = {"mean": [0.0, 0.0], "cov": [[0.4, 0.0], [0.0, 0.01]], "radius": 0.5, "eps": 0.1}
 

@@ -15,9 +15,9 @@ from scp_dzone import risk
 from scp_dzone.blocks import Curvature, InformationTrace, LinearTrace
 from scp_dzone.scp import _solve_once
 
-from .fixtures import bench_scenario as _bench_like
-from .fixtures import feasible_instances, identity_covariances, make_scenario
-from .fixtures import feasible_states as _feasible_states
+from .instances import bench_scenario as _bench_like
+from .instances import feasible_instances, identity_covariances, make_scenario
+from .instances import feasible_states as _feasible_states
 
 
 def _linearised(formulation="paper-baseline", seed=0, **kw):
