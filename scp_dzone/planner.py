@@ -196,10 +196,9 @@ class Planner:
 
     def __new__(cls, scenario: Any = None, formulation: str | type | None = None, **settings):
         if cls is Planner:
-            sc = load_scenario(scenario)
-            chosen, _ = planner_defaults(sc, formulation)
-            if issubclass(chosen, Planner):  # a peer solver: same interface
-                return chosen(sc, formulation=chosen, **settings)
+            chosen, _ = planner_defaults(load_scenario(scenario), formulation)
+            if issubclass(chosen, Planner):  # a peer solver with the same interface
+                return super().__new__(chosen)  # Python then runs chosen.__init__
         return super().__new__(cls)
 
     def __init__(

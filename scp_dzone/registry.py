@@ -27,18 +27,18 @@ GROUP = "scp_dzone.formulations"
 
 
 @cache
-def _sources() -> tuple[Any, ...]:
-    """The loaded entry-point objects: live mappings, or single classes."""
-    return tuple(ep.load() for ep in entry_points(group=GROUP))
+def _sources() -> tuple[tuple[str, Any], ...]:
+    """(entry-point name, loaded object) pairs: live mappings, or single classes."""
+    return tuple((ep.name, ep.load()) for ep in entry_points(group=GROUP))
 
 
 def _registry() -> dict[str, Any]:
     found: dict[str, Any] = {}
-    for obj in _sources():
+    for ep_name, obj in _sources():
         if isinstance(obj, Mapping):
             found.update(obj)
         else:
-            found[obj.name] = obj
+            found[getattr(obj, "name", ep_name)] = obj
     return found
 
 

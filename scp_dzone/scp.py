@@ -385,6 +385,10 @@ def solve_scp(
 ) -> SCPResult:
     """Run trust-region SCP from ``iterate0``.
 
+    At each accepted iterate the formulation linearises and the model's blocks load the
+    linearisation (:meth:`ConvexModel.load`); a candidate is evaluated with that
+    linearisation as ``at``, so what the formulation keeps between iterates travels in it.
+
     The record of each convex solve has the columns ``iteration, radius, solver,
     solver_status, solve_ms, merit`` (true merit at the iterate), ``model_value`` (model
     merit at the candidate), ``predicted, actual, rho, objective`` (true objective at the
