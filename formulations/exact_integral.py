@@ -27,15 +27,18 @@ the same second-order cone as the baseline, so the convex model IS :class:`Paper
 the merit's, max(0, q − Φ⁻¹(ε)).
 
 These rows are not restrictions: the ratio test of the engine runs on the true merit (objective
-+ W·Σ max(0, Φ⁻¹(P) − Φ⁻¹(ε))), and :meth:`ExactIntegral.finalize` checks exact P ≤ ε + 1e-9
-at the final iterate; a step that fails falls back to paper-baseline's (status
-``"fallback-baseline"``): the engine wrapper :class:`scp_dzone.certify.CertifyOrFallback`.
++ W·Σ max(0, Φ⁻¹(P) − Φ⁻¹(ε))), and the certificate :meth:`ExactIntegral.exact_feasible`
+checks exact P ≤ ε + 1e-9 at the final iterate; a step that fails falls back to
+paper-baseline's (status ``"fallback-baseline"``). Both phases and the fallback are the
+engine wrapper :class:`scp_dzone.certify.CertifyOrFallback`; this module only supplies the
+rows, the certificate and when the baseline's result is already settled.
 
 Three cases keep the tangent half-space (the baseline's row, in probit units) instead:
 
-* screened rows: where the half-space already proves P ≤ Φ(Φ⁻¹(ε) − SCREEN) the integral is not
-  evaluated (it costs ~0.1 ms a call); the violation there is exactly 0 and the half-space is a
-  restriction, so a row can only be screened far from binding; binding rows are always exact;
+* screened rows: where the half-space already proves P ≤ Φ(Φ⁻¹(ε) − SCREEN) the integral (the
+  costly part of an evaluation) is not evaluated; the violation there is exactly 0 and the
+  half-space is a restriction, so a row can only be screened far from binding; binding rows
+  are always exact;
 * P below P_FLOOR (or a zero comm radius, coincident robots): Φ⁻¹(P) is −inf or meaningless;
 * P above Φ(Q_MAX), deep inside a zone: P's absolute accuracy (1e-10) leaves no gradient, so
   the half-space direction pushes out and the merit's probit is capped at Q_MAX.
