@@ -13,14 +13,13 @@ Why iterate
 The planner moves robots to where the predicted information is largest, a horizontal offset of
 the order of the sensor height from the estimate, which is also of the order of the estimate's
 own error. There the azimuth is far from linear over the prior, and one linearisation at the
-predicted estimate is overconfident: with it, a lone robot tracking one target had mean NEES
-9 instead of 2. Iterating the update (Gauss-Newton on the posterior, Bell & Cathey 1993) puts
-the linearisation at the estimate it returns. The noise of this sensor depends on the target's
-position, so a plain Gauss-Newton iteration (noise re-evaluated at each iterate) minimises no
-fixed function and can wander between the modes of a posterior that is bent around a nearby
-robot; here each step is halved until the exact negative log posterior
-(:func:`neg_log_posterior`) falls, and a target stops when it no longer does. The covariance
-is the inverse information at the returned estimate.
+predicted estimate is overconfident (README, "Filter consistency"). Iterating the update
+(Gauss-Newton on the posterior, Bell & Cathey 1993) puts the linearisation at the estimate it
+returns. The noise of this sensor depends on the target's position, so a plain Gauss-Newton
+iteration (noise re-evaluated at each iterate) minimises no fixed function and can wander
+between the modes of a posterior that is bent around a nearby robot; here each step is halved
+until the exact negative log posterior (:func:`neg_log_posterior`) falls, and a target stops
+when it no longer does. The covariance is the inverse information at the returned estimate.
 """
 
 from __future__ import annotations
