@@ -217,6 +217,7 @@ def iekf_update(
         step = (P @ (b - (Y_prior @ (z - z_prior)[..., None])[..., 0])[..., None])[..., 0]
         step[~active] = 0.0
         alpha = np.ones(len(z))
+        worse = np.zeros(len(z), dtype=bool)
         for _ in range(_HALVINGS):
             trial_cost = _cost(x, z + alpha[:, None] * step, y, sensor, z_prior, Y_prior)
             worse = trial_cost > cost
