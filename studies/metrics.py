@@ -1,0 +1,194 @@
+"""Metrics of a closed-loop run, computed from its tidy frames, for the simulation studies.
+
+:func:`run_metrics` turns a :class:`~scp_dzone.SimulationResult` into one flat row:
+tracking quality (trace, estimate RMSE, NEES), risk (the exact maximum and the paper's
+1000-sample metric), geometry (minimum distance to each kind of zone mean, which pairs of
+robots stay within communication range) and cost (ms per step, SCP iterations,
+fallbacks). Every metric judges the executed steps 1…T; step 0 is the given start.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from scp_dzone import Scenario, SimulationResult, simulate
+
+__all__ = [
+    "NOT_FALLBACK",
+    "PAPER_SAMPLES",
+    "RISK_TOL",
+    "pair_shares",
+    "paper_risk_metric",
+    "run_metrics",
+    "scenario_hash",
+    "simulation_row",
+    "with_zone_uncertainty",
+]
+
+#: Statuses that are not fallbacks: normal solves, elastic recovery and early stops of the
+#: SCP loop (the step is still the engine's own answer).
+NOT_FALLBACK = ("optimal", "initial", "elastic", "max_iterations", "radius_min")
+#: Tolerance on ε when judging risk (the exact probability is accurate to 1e-10).
+RISK_TOL = 1e-9
+#: Samples of the paper's risk metric (Sec. Simulations).
+PAPER_SAMPLES = 1000
+
+
+def scenario_hash(scenario: Scenario) -> str:
+    """16 hex digits of the SHA-256 of the scenario's resolved TOML."""
+    return hashlib.sha256(scenario.to_toml().encode("utf-8")).hexdigest()[:16]
+
+
+def with_zone_uncertainty(
+    scenario: Scenario, *, eps: float | None = None, sigma2: float | None = None
+) -> Scenario:
+    """The scenario with every zone's ε and/or Σ = σ²·I replaced (values checked by caller)."""
+
+    def change(z):
+        kw: dict[str, Any] = {}
+        if eps is not None:
+            kw["eps"] = float(eps)
+        if sigma2 is not None:
+            cov = float(sigma2) * np.eye(2)
+            cov.flags.writeable = False
+            kw["cov"] = cov
+        return replace(z, **kw)
+
+    return scenario.replace(
+        sensing_zones=tuple(change(z) for z in scenario.sensing_zones),
+        comm_zones=tuple(change(z) for z in scenario.comm_zones),
+    )
+
+
+def _positions(run: SimulationResult) -> np.ndarray:
+    """Robot positions (T + 1, M, 2), by step then robot."""
+    r = run.robots.sort_values(["step", "robot"])
+    M = run.scenario.M
+    return r[["x", "y"]].to_numpy(dtype=float).reshape(-1, M, 2)
+
+
+def _neighbour_radius(X: np.ndarray, c_max: float) -> np.ndarray:
+    """The paper's metric's c*_i: farthest teammate within comm range, 0 if none. (T, M)."""
+    dist = np.linalg.norm(X[:, :, None, :] - X[:, None, :, :], axis=-1)
+    within = dist <= c_max
+    return np.where(within, dist, 0.0).max(axis=-1)
+
+
+def paper_risk_metric(run: SimulationResult, seed: int) -> dict[str, np.ndarray]:
+    """The paper's risk estimate per executed step, averaged over robots, per zone.
+
+    For each step the source is sampled :data:`PAPER_SAMPLES` times from N(μ, Σ); a robot
+    is inside a sensing zone when ‖x_S − x_i‖ ≤ r, and jammed when ‖x_C − x_i‖ < δ₂·c*_i
+    with c*_i its farthest teammate *within comm range* (Sec. Simulations), not capped
+    as in the constraint. Each zone gets its own generator spawned from ``seed``.
+
+    Returns
+    -------
+    dict
+        Zone name (``sensing_l`` / ``comm_k``) → array (T,) of robot-averaged estimates.
+    """
+    sc = run.scenario
+    X = _positions(run)[1:]  # executed steps
+    zones = [(f"sensing_{i}", z) for i, z in enumerate(sc.sensing_zones)]
+    zones += [(f"comm_{k}", z) for k, z in enumerate(sc.comm_zones)]
+    seeds = np.random.SeedSequence([seed, PAPER_SAMPLES]).spawn(len(zones))
+    out = {}
+    for (name, zone), ss in zip(zones, seeds, strict=True):
+        rng = np.random.default_rng(ss)
+        L = np.linalg.cholesky(np.asarray(zone.cov, dtype=float))
+        src = zone.mean + rng.standard_normal((len(X), PAPER_SAMPLES, 2)) @ L.T  # (T, S, 2)
+        dist = np.linalg.norm(src[:, :, None, :] - X[:, None, :, :], axis=-1)  # (T, S, M)
+        if name.startswith("sensing"):
+            inside = dist <= zone.radius
+        else:
+            c_star = _neighbour_radius(X, sc.robots.comm_range)
+            inside = dist < zone.delta * c_star[:, None, :]
+        out[name] = inside.mean(axis=(1, 2))
+    return out
+
+
+def run_metrics(run: SimulationResult, *, seed: int) -> dict[str, Any]:
+    """One flat row of metrics of a run (module docstring); ``seed`` seeds the paper metric.
+
+    Keys: ``steps, mean_trace, final_trace, rmse, nees`` (mean over executed steps and
+    targets of eᵀP⁻¹e, 2 for a consistent filter), ``max_risk_ratio`` (max exact P/ε over
+    every zone, step and robot), ``steps_over`` and ``share_safe`` (steps where some robot
+    has exact P > ε in some zone, and the share without), per kind of zone present
+    ``max_p_KIND``, ``eps_KIND`` (smallest ε of that kind), ``paper_risk_KIND_max`` and
+    ``paper_risk_KIND_mean`` (the paper's metric), ``min_dist_KIND``; then ``median_ms``,
+    ``p95_ms``, ``mean_iterations``, ``fallbacks`` and ``statuses`` (``name:count`` list).
+    """
+    sc, T = run.scenario, run.n_steps
+    row: dict[str, Any] = {"steps": T, "mean_trace": run.mean_trace, "final_trace": run.final_trace}
+    tg = run.targets[run.targets["step"] > 0] if T else run.targets
+    ex = (tg["x"] - tg["x_hat"]).to_numpy()
+    ey = (tg["y"] - tg["y_hat"]).to_numpy()
+    Pxx, Pxy, Pyy = (tg[c].to_numpy() for c in ("P_xx", "P_xy", "P_yy"))
+    row["rmse"] = float(np.sqrt(np.mean(ex**2 + ey**2)))
+    row["nees"] = float(np.mean((Pyy * ex**2 - 2 * Pxy * ex * ey + Pxx * ey**2)
+                                / (Pxx * Pyy - Pxy**2)))  # fmt: skip
+
+    rk = run.risk[run.risk["step"] > 0] if T else run.risk
+    if len(rk):
+        over = rk["probability"] > rk["eps"] + RISK_TOL
+        row["max_risk_ratio"] = float((rk["probability"] / rk["eps"]).max())
+        row["steps_over"] = int(rk.loc[over, "step"].nunique())
+    else:
+        row["max_risk_ratio"], row["steps_over"] = 0.0, 0
+    row["share_safe"] = 1.0 - row["steps_over"] / T if T else 1.0
+    X = _positions(run)[1:] if T else _positions(run)
+    paper = paper_risk_metric(run, seed) if T else {}
+    for kind, zones in (("sensing", sc.sensing_zones), ("comm", sc.comm_zones)):
+        if not zones:
+            continue
+        sel = rk[rk["kind"] == kind]
+        row[f"max_p_{kind}"] = float(sel["probability"].max()) if len(sel) else 0.0
+        row[f"eps_{kind}"] = min(z.eps for z in zones)
+        est = [v for k, v in paper.items() if k.startswith(kind)]
+        row[f"paper_risk_{kind}_max"] = float(max(v.max() for v in est)) if est else 0.0
+        row[f"paper_risk_{kind}_mean"] = float(np.mean([v.mean() for v in est])) if est else 0.0
+        row[f"min_dist_{kind}"] = float(min(np.linalg.norm(X - z.mean, axis=-1).min()
+                                            for z in zones))  # fmt: skip
+
+    st = run.steps[run.steps["step"] > 0] if T else run.steps
+    row["median_ms"] = float(st["solve_ms"].median())
+    row["p95_ms"] = float(st["solve_ms"].quantile(0.95))
+    row["mean_iterations"] = float(st["iterations"].mean())
+    status = st["status"].astype(str)
+    row["fallbacks"] = int((~status.isin(NOT_FALLBACK)).sum())
+    row["statuses"] = ",".join(f"{k}:{v}" for k, v in status.value_counts().sort_index().items())
+    return row
+
+
+def pair_shares(run: SimulationResult) -> dict[str, float]:
+    """Share of executed steps each pair of robots is within comm range: ``pair_i_j``."""
+    X = _positions(run)[1:]
+    c_max = run.scenario.robots.comm_range
+    out = {}
+    for i, j in itertools.combinations(range(run.scenario.M), 2):
+        d = np.linalg.norm(X[:, i] - X[:, j], axis=-1)
+        out[f"pair_{i}_{j}"] = float(np.mean(d <= c_max)) if len(d) else float("nan")
+    return out
+
+
+def simulation_row(
+    scenario: Scenario,
+    formulation: str,
+    *,
+    steps: int,
+    seed: int,
+    settings: dict[str, Any] | None = None,
+    pairs: bool = False,
+) -> dict[str, Any]:
+    """Simulate and return the run's metrics with ``formulation`` and ``scenario_hash``."""
+    run = simulate(scenario, formulation, steps=steps, seed=seed, **(settings or {}))
+    row = {"formulation": formulation, "scenario_hash": scenario_hash(run.scenario)}
+    row.update(run_metrics(run, seed=seed))
+    if pairs:
+        row.update(pair_shares(run))
+    return row
