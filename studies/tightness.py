@@ -79,8 +79,9 @@ def clearance(prob, eps: float, scale: float) -> float:
 def _misjudge(p_exact: np.ndarray, eps: float) -> np.ndarray:
     """P(the 1000-sample estimate lands on the other side of ε than p_exact)."""
     k = math.floor(MC_SAMPLES * eps + 1e-9)  # estimate ≤ ε ⇔ hits ≤ k
-    says_safe = binom.cdf(k, MC_SAMPLES, p_exact)
-    return np.where(p_exact <= eps, 1.0 - says_safe, says_safe)
+    # sf, not 1 − cdf: the tail far from ε would cancel to 0.
+    return np.where(p_exact <= eps, binom.sf(k, MC_SAMPLES, p_exact),
+                    binom.cdf(k, MC_SAMPLES, p_exact))  # fmt: skip
 
 
 def _ray_clearance(u: np.ndarray, Sigma: np.ndarray, radius: float, eps: float, *,
