@@ -17,7 +17,9 @@ RISK_AWARE = ("paper-baseline", "exact-integral", "multi-step-H3", "information"
 
 
 def _run(study, tmp_path_factory, **overrides) -> pd.DataFrame:
-    out = tmp_path_factory.mktemp(study.name)
+    # One folder per study for the whole test session: test_studies_baselines.py runs
+    # more variants into the same folder and reuses these cells (the runner resumes).
+    out = tmp_path_factory.getbasetemp() / f"{study.name}-quick"
     run = run_study(study, quick=True, out=out, overrides=overrides, backend=Backend(jobs=1))
     assert run.ok, run.tables.get("failed cells")
     return run.results
