@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from .compare import FORMULATIONS, TRADEOFF
 from .paper import COMM, SENSING
+from .performance import SCALING, SOLVERS
 from .study import Study
 from .tightness import STUDY as TIGHTNESS
 
@@ -31,7 +32,7 @@ def register(study: Study) -> Study:
     return study
 
 
-for _study in (TIGHTNESS, SENSING, COMM, FORMULATIONS, TRADEOFF):
+for _study in (TIGHTNESS, SENSING, COMM, FORMULATIONS, TRADEOFF, SOLVERS, SCALING):
     register(_study)
 
 
