@@ -101,6 +101,11 @@ def test_dask_local_cluster_gives_the_local_pool_results(tmp_path):
                          backend=Backend(scheduler=cluster.scheduler_address))  # fmt: skip
     assert dask.ok and pool.ok and dask.computed == pool.computed == 6
     pd.testing.assert_frame_equal(_comparable(dask.results), _comparable(pool.results))
+    # --dask-workers: a local cluster of the runner's own.
+    own = run_study(TOY, quick=True, out=tmp_path / "own", backend=Backend(dask_workers=2))
+    ref = run_study(TOY, quick=True, out=tmp_path / "ref", backend=Backend(jobs=1))
+    assert own.computed == 8
+    pd.testing.assert_frame_equal(_comparable(own.results), _comparable(ref.results))
 
 
 def test_failing_cell_is_recorded_and_the_others_complete(tmp_path):
