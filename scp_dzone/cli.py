@@ -13,7 +13,6 @@ import argparse
 import ast
 import re
 import sys
-from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +22,6 @@ from .errors import MissingExtraError, ScpDzoneError, SettingsError
 
 DEFAULT_OUT = Path("out")
 DEMO_SCENARIO = "paper-mixed"
-COMMANDS_GROUP = "scp_dzone.commands"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -208,7 +206,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     # Subcommands of the layers to the right (e.g. `study`), found by entry point so that
     # the core never imports them: each entry is a function add_parser(subparsers).
-    for ep in entry_points(group=COMMANDS_GROUP):
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group="scp_dzone.commands"):
         ep.load()(sub)
     return p
 
