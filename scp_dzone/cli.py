@@ -62,18 +62,21 @@ def _nonnegative_int(name: str):
 def _risk_lines(scenario) -> list[str]:
     from . import risk
 
+    def eps_text(eps: np.ndarray) -> str:  # one number when every robot shares it
+        return f"{eps[0]:g}" if np.all(eps == eps[0]) else np.array2string(eps, precision=3)
+
     x = scenario.robots.start
     lines = []
     for i, z in enumerate(scenario.sensing_zones):
         p = risk.sensing_probability(x, z.mean, z.cov, z.radius)
         lines.append(
-            f"  sensing_{i}: r = {z.radius:g}, eps = {z.eps:g}; P(inside) at start "
+            f"  sensing_{i}: r = {z.radius:g}, eps = {eps_text(z.eps)}; P(inside) at start "
             f"per robot = {np.array2string(np.atleast_1d(p), precision=3)}"
         )
     for k, z in enumerate(scenario.comm_zones):
         p = risk.jamming_probability(x, z.mean, z.cov, z.delta, scenario.robots.comm_range)
         lines.append(
-            f"  comm_{k}: delta = {z.delta:g}, eps = {z.eps:g}; P(jammed) at start "
+            f"  comm_{k}: delta = {z.delta:g}, eps = {eps_text(z.eps)}; P(jammed) at start "
             f"per robot = {np.array2string(np.atleast_1d(p), precision=3)}"
         )
     return lines
@@ -109,18 +112,31 @@ def cmd_show(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_import_config(args: argparse.Namespace) -> int:
-    from .scenario import parse_scenario
-    from .scenario_io import dumps_toml, import_authors_config
+def _output_file(path: str, force: bool) -> Path:
+    """Check where ``-o`` will write before any work: an existing folder, no clobbering."""
+    out = Path(path)
+    if out.is_dir():
+        raise SettingsError("--output", path, "is a directory; give a file name")
+    if not out.parent.is_dir():
+        raise SettingsError("--output", path, f"folder {str(out.parent)!r} does not exist")
+    if out.exists() and not force:
+        raise SettingsError("--output", path, "exists; pass --force to overwrite it")
+    return out
 
-    d = import_authors_config(args.config)
-    scen = parse_scenario(d, source=str(args.config))  # validate before writing
-    text = dumps_toml(scen.to_dict())
-    if args.output:
-        Path(args.output).write_text(text, encoding="utf-8")
-        print(f"wrote {args.output}")
-    else:
+
+def cmd_import_config(args: argparse.Namespace) -> int:
+    from .authors_config import import_authors_config
+
+    out = _output_file(args.output, args.force) if args.output else None
+    result = import_authors_config(args.config)
+    for note in result.notes:  # stderr, so that the TOML on stdout stays clean
+        print(f"note: {note}", file=sys.stderr)
+    text = result.to_toml(Path(args.config).name)
+    if out is None:
         print(text, end="")
+        return 0
+    out.write_text(text, encoding="utf-8")
+    print(f"wrote {out}")
     return 0
 
 
@@ -202,6 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("import-config", help="convert the authors' MATLAB config.json to TOML")
     s.add_argument("config", help="path to config.json")
     s.add_argument("-o", "--output", default=None, help="write here instead of stdout")
+    s.add_argument("--force", action="store_true", help="overwrite an existing --output file")
     s.set_defaults(func=cmd_import_config)
 
     # Subcommands of the layers to the right (e.g. `study`), found by entry point so that
