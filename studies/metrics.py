@@ -119,8 +119,9 @@ def run_metrics(run: SimulationResult, *, seed: int) -> dict[str, Any]:
     targets of eᵀP⁻¹e, 2 for a consistent filter), ``max_risk_ratio`` (max exact P/ε over
     every zone, step and robot), ``steps_over`` and ``share_safe`` (steps where some robot
     has exact P > ε in some zone, and the share without), per kind of zone present
-    ``max_p_KIND``, ``eps_KIND`` (smallest ε of that kind), ``paper_risk_KIND_max`` and
-    ``paper_risk_KIND_mean`` (the paper's metric), ``min_dist_KIND``; then ``median_ms``,
+    ``max_p_KIND``, ``eps_KIND`` (smallest ε of that kind, over zones and robots),
+    ``paper_risk_KIND_max`` and ``paper_risk_KIND_mean`` (the paper's metric),
+    ``min_dist_KIND``; then ``median_ms``,
     ``p95_ms``, ``mean_iterations``, ``fallbacks`` and ``statuses`` (``name:count`` list).
     """
     sc, T = run.scenario, run.n_steps
@@ -148,7 +149,7 @@ def run_metrics(run: SimulationResult, *, seed: int) -> dict[str, Any]:
             continue
         sel = rk[rk["kind"] == kind]
         row[f"max_p_{kind}"] = float(sel["probability"].max()) if len(sel) else 0.0
-        row[f"eps_{kind}"] = min(z.eps for z in zones)
+        row[f"eps_{kind}"] = float(min(np.min(z.eps) for z in zones))  # ε may be per robot
         est = [v for k, v in paper.items() if k.startswith(kind)]
         row[f"paper_risk_{kind}_max"] = float(max(v.max() for v in est)) if est else 0.0
         row[f"paper_risk_{kind}_mean"] = float(np.mean([v.mean() for v in est])) if est else 0.0

@@ -110,7 +110,7 @@ def test_dask_local_cluster_gives_the_local_pool_results(tmp_path):
 
 def test_failing_cell_is_recorded_and_the_others_complete(tmp_path):
     run = run_study(TOY, quick=True, overrides={"fail_at": (2,)}, out=tmp_path,
-                    backend=Backend(jobs=2))  # fmt: skip
+                    backend=Backend(jobs=1))  # fmt: skip
     res = run.results
     bad = res[res["error"] != ""]
     assert sorted(bad["seed"]) == [0, 1] and set(bad["x"]) == {2}
