@@ -17,6 +17,9 @@ so an interrupted study (Ctrl-C, SIGKILL) leaves only whole shards; the next run
 them and computes the missing cells. Cells that failed are recorded (a shard with the
 error) and retried by the next run. ``fresh=True`` moves an existing folder aside to
 ``NAME.previous-TIMESTAMP`` and recomputes everything: no earlier result is ever lost.
+A folder holding another study, or the other of the quick and full grids, is refused.
+``results.parquet`` and the tables describe the grid of the latest run (with other
+``--set`` values, the shards of earlier grids stay in ``cells/``).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import multiprocessing
 import os
 import platform
 import time
+import tomllib
 import traceback
 from collections.abc import Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -277,6 +281,22 @@ def _write_study_toml(out: Path, study: Study, quick: bool, axes, cells, status)
     _atomic_write(out / "study.toml", lambda p: p.write_bytes(tomli_w.dumps(doc).encode()))
 
 
+def _check_folder(out: Path, study: Study, quick: bool) -> None:
+    """Refuse a folder that holds another study, or the other (quick / full) grid."""
+    path = out / "study.toml"
+    if not path.is_file():
+        return
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError):
+        doc = {}
+    held = (doc.get("study"), doc.get("quick"))
+    if held != (study.name, quick):
+        what = f"study {held[0]!r}" + (" (quick)" if held[1] else "")
+        rule = f"holds {what}; choose another --out, or --fresh to move it aside"
+        raise SettingsError("--out", str(out), rule)
+
+
 def _move_aside(out: Path) -> Path:
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S")
     target = out.with_name(f"{out.name}.previous-{stamp}")
@@ -380,6 +400,7 @@ def run_study(
     try:
         out = Path(out) if out is not None else default_out(study.name, quick)
         moved = _move_aside(out) if fresh and out.exists() else None
+        _check_folder(out, study, quick)
         cells_dir = out / "cells"
         cells_dir.mkdir(parents=True, exist_ok=True)
         for stale in cells_dir.glob(".tmp-*"):  # left by a killed run, never a result

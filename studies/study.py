@@ -163,22 +163,29 @@ class Study:
         if not values:
             raise SettingsError(f"--set {key}", "", "needs at least one value")
         kinds = {_kind(v) for v in default}
+        numeric = {"int", "number"}
+        out = []
         for v in values:
             if not _scalar_ok(v):
                 raise SettingsError(f"--set {key}", v, "must be a finite number, bool or string")
             k = _kind(v)
-            numeric = {"int", "number"}
-            fits = k in kinds or (k == "int" and "number" in kinds)
-            if not fits and not (k in numeric and kinds <= numeric):
+            if k in numeric and kinds <= numeric:
+                # 1 and 1.0 would hash to different cells: one type per axis.
+                if kinds == {"int"}:
+                    if not float(v).is_integer():
+                        raise SettingsError(f"--set {key}", v, "must be an integer")
+                    v = int(v)
+                else:
+                    v = float(v)
+            elif k not in kinds:
                 rule = f"must be of the axis' type ({'/'.join(sorted(kinds))})"
                 raise SettingsError(f"--set {key}", v, rule)
             allowed = self.choices.get(key)
             if allowed is not None and v not in allowed:
                 rule = f"must be one of {', '.join(map(str, allowed))}"
                 raise SettingsError(f"--set {key}", v, rule)
-        if kinds == {"number"}:  # 1 and 1.0 would hash to different cells
-            values = tuple(float(v) for v in values)
-        return values
+            out.append(v)
+        return tuple(out)
 
 
 def parse_grid_overrides(items: Sequence[str]) -> dict[str, tuple[Any, ...]]:

@@ -58,6 +58,11 @@ def test_grid_overrides_are_checked_before_any_work():
         TOY.grid(overrides={"y": (1,)})
     with pytest.raises(SettingsError, match="type"):
         TOY.grid(overrides={"x": ("a",)})
+    with pytest.raises(SettingsError, match="must be an integer"):
+        TOY.grid(overrides={"x": (1.5,)})
+    # One type per axis, so that equal values give equal cell keys.
+    assert TOY.grid(overrides={"x": (2.0,)})[1] == TOY.grid(overrides={"x": (2,)})[1]
+    assert TOY.grid(overrides={"delay": (0,)})[0]["delay"] == (0.0,)
     with pytest.raises(SettingsError, match="key=v1,v2"):
         parse_grid_overrides(["x"])
     with pytest.raises(SettingsError, match="must be one of"):
@@ -160,6 +165,10 @@ def test_resume_recomputes_only_missing_cells_and_fresh_moves_aside(tmp_path):
     second = run_study(TOY, quick=True, out=tmp_path / "t", backend=Backend(jobs=1))
     assert second.computed == 1 and not list((tmp_path / "t" / "cells").glob(".tmp-*"))
     pd.testing.assert_frame_equal(_comparable(second.results), _comparable(first.results))
+    with pytest.raises(SettingsError, match="holds study 'toy' \\(quick\\)"):
+        run_study(TOY, quick=False, out=tmp_path / "t", backend=Backend(jobs=1))
+    with pytest.raises(SettingsError, match="holds study 'toy'"):
+        run_study(TIGHTNESS, quick=True, out=tmp_path / "t", backend=Backend(jobs=1))
     fresh = run_study(TOY, quick=True, out=tmp_path / "t", backend=Backend(jobs=1), fresh=True)
     assert fresh.computed == 8 and fresh.moved_to is not None
     old = pd.read_parquet(fresh.moved_to / "results.parquet")
