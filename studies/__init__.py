@@ -6,11 +6,12 @@ Run them with ``scp-dzone study run NAME`` or from Python::
     run = run_study(get_study("tightness"), quick=True, backend=Backend(jobs=2))
     run.tables["half-space bound / exact probability"]
 
-Modules: :mod:`~scp_dzone.studies.study` (the model, cell keys), :mod:`.runner` (local
-pool or Dask, resumable shards), :mod:`.tables` (Markdown, LaTeX, CSV), :mod:`.metrics`
-(metrics of a closed-loop run), the studies :mod:`.tightness`, :mod:`.paper`,
-:mod:`.compare`, and :mod:`.registry`. Names are imported lazily so that the ``scp-dzone``
-command line loads this package's CLI without the studies.
+Modules: :mod:`~scp_dzone.studies.study` (the model, cell keys), :mod:`.backends`
+(this process, a local pool or Dask), :mod:`.runner` (resumable shards, the folder),
+:mod:`.tables` (Markdown, LaTeX, CSV), :mod:`.metrics` (metrics of a closed-loop run), the
+studies :mod:`.tightness`, :mod:`.paper`, :mod:`.compare`, :mod:`.performance`, and
+:mod:`.registry`. Names are imported lazily so that the ``scp-dzone`` command line loads
+this package's CLI without the studies.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ __all__ = [
 ]
 
 _WHERE = {
-    "Backend": "runner",
+    "Backend": "backends",
     "StudyRun": "runner",
     "load_results": "runner",
     "run_study": "runner",

@@ -1,9 +1,7 @@
 """Run a study's cells in parallel, resumably, and write its folder.
 
-Backends: a local process pool (``jobs`` workers, one BLAS thread each; ``jobs=1`` runs
-in this process), an existing Dask cluster (``scheduler`` address) or a local Dask
-cluster (``dask_workers``), the latter two with the extra ``dask``. Workers only compute;
-this process writes every shard, so a remote cluster needs no shared file system.
+Cells run on a :class:`~scp_dzone.studies.backends.Backend` (a local process pool by
+default, or Dask); this process writes every shard.
 
 The output folder::
 
@@ -24,16 +22,11 @@ A folder holding another study, or the other of the quick and full grids, is ref
 
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
-import multiprocessing
 import os
 import platform
-import time
 import tomllib
-import traceback
-from collections.abc import Iterator, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -43,26 +36,17 @@ import pandas as pd
 import tomli_w
 from tqdm.auto import tqdm
 
-from scp_dzone.errors import MissingExtraError, SettingsError
+from scp_dzone.errors import SettingsError
 
-from .study import Cell, Study, cell_key
+from .backends import Backend, Executor, execute_cell
+from .study import Study, cell_key
 from .tables import FAILED_TITLE, write_tables
 
 __all__ = ["Backend", "StudyRun", "execute_cell", "load_results", "provenance", "run_study"]
 
 DEFAULT_ROOT = Path("out") / "studies"
-#: How long to wait for a Dask scheduler to answer before calling it unreachable.
-SCHEDULER_TIMEOUT = "5s"
 #: Columns every row of ``results.parquet`` carries besides the cell parameters.
 META_COLUMNS = ("study", "cell", "version", "scenario_hash", "error", "elapsed_s")
-_THREAD_VARS = (
-    "OMP_NUM_THREADS",
-    "OPENBLAS_NUM_THREADS",
-    "MKL_NUM_THREADS",
-    "BLIS_NUM_THREADS",
-    "VECLIB_MAXIMUM_THREADS",
-    "NUMEXPR_NUM_THREADS",
-)
 _PACKAGES = ("scp_dzone", "numpy", "scipy", "cvxpy", "clarabel", "osqp", "pandas", "pyarrow")
 
 
@@ -82,158 +66,6 @@ def provenance() -> dict[str, str]:
 def default_out(name: str, quick: bool) -> Path:
     """``out/studies/NAME``, or ``NAME-quick`` for the quick grid."""
     return DEFAULT_ROOT / (f"{name}-quick" if quick else name)
-
-
-# ----------------------------------------------------------------------------- one cell
-def execute_cell(study: Study, cell: Cell, key: str, pkg_version: str) -> pd.DataFrame:
-    """Run one cell and return its shard; never raises for an error inside the cell.
-
-    A cell that raises gives one row with the cell parameters and ``error`` set to
-    ``"Type: message"`` (and ``traceback``). Every row gets the cell parameters (where the
-    frame lacks them), ``study``, ``cell`` (the key), ``version``, ``scenario_hash`` (empty
-    when the cell has no scenario), ``error`` (empty on success) and ``elapsed_s``.
-    """
-    t0 = time.perf_counter()
-    try:
-        frame = study.run_cell(dict(cell))
-        if not isinstance(frame, pd.DataFrame) or frame.empty:
-            raise TypeError(f"run_cell returned {type(frame).__name__} without rows")
-        frame = frame.reset_index(drop=True)
-        error, trace = "", ""
-    except Exception as exc:  # recorded, the other cells go on
-        frame = pd.DataFrame(index=[0])
-        error = f"{type(exc).__name__}: {exc}".splitlines()[0]
-        trace = traceback.format_exc(limit=-4)
-    frame = frame.copy()
-    for k, v in cell.items():
-        if k not in frame.columns:
-            frame[k] = v
-    frame = frame[[*cell, *(c for c in frame.columns if c not in cell)]]  # parameters first
-    if "scenario_hash" not in frame.columns:
-        frame["scenario_hash"] = ""
-    frame["study"], frame["cell"], frame["version"] = study.name, key, pkg_version
-    frame["error"], frame["traceback"] = error, trace
-    frame["elapsed_s"] = time.perf_counter() - t0
-    return frame
-
-
-# ------------------------------------------------------------------------------ backends
-@dataclass(frozen=True, kw_only=True)
-class Backend:
-    """Where the cells run: exactly one of ``jobs``, ``scheduler``, ``dask_workers``.
-
-    ``jobs`` defaults to the number of cores when nothing is given.
-    """
-
-    jobs: int | None = None
-    scheduler: str | None = None
-    dask_workers: int | None = None
-
-    def checked(self) -> Backend:
-        given = [n for n in ("jobs", "scheduler", "dask_workers") if getattr(self, n) is not None]
-        if len(given) > 1:
-            rule = "give only one of --jobs, --scheduler, --dask-workers"
-            raise SettingsError("backend", ", ".join(given), rule)
-        for name in ("jobs", "dask_workers"):
-            v = getattr(self, name)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
-                raise SettingsError(f"--{name.replace('_', '-')}", v, "must be an integer >= 1")
-        if not given:
-            return Backend(jobs=os.cpu_count() or 1)
-        return self
-
-    @property
-    def uses_dask(self) -> bool:
-        return self.scheduler is not None or self.dask_workers is not None
-
-
-@contextlib.contextmanager
-def _single_thread_env() -> Iterator[None]:
-    """One BLAS/OpenMP thread in every child started meanwhile (they read it at import)."""
-    saved = {k: os.environ.get(k) for k in _THREAD_VARS}
-    os.environ.update(dict.fromkeys(_THREAD_VARS, "1"))
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
-Task = tuple[str, Cell]
-
-
-def _run_local(study: Study, tasks: Sequence[Task], jobs: int, ver: str) -> Iterator[pd.DataFrame]:
-    if jobs == 1 or len(tasks) <= 1:
-        for key, cell in tasks:
-            yield execute_cell(study, cell, key, ver)
-        return
-    # spawn: a clean interpreter per worker (no forked solver or thread state), which
-    # imports numpy after _single_thread_env has set the thread counts.
-    ctx = multiprocessing.get_context("spawn")
-    with _single_thread_env(), ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
-        futures = {pool.submit(execute_cell, study, c, k, ver): (k, c) for k, c in tasks}
-        try:
-            for fut in as_completed(futures):
-                key, cell = futures[fut]
-                try:
-                    yield fut.result()
-                except Exception as exc:  # the worker process died (crash, out of memory)
-                    yield _lost_cell(study, cell, key, ver, exc)
-        except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
-
-
-def _lost_cell(study: Study, cell: Cell, key: str, ver: str, exc: BaseException) -> pd.DataFrame:
-    frame = pd.DataFrame([dict(cell)])
-    frame["scenario_hash"], frame["study"], frame["cell"] = "", study.name, key
-    frame["version"] = ver
-    frame["error"] = f"{type(exc).__name__}: {exc}".splitlines()[0] or type(exc).__name__
-    frame["traceback"], frame["elapsed_s"] = "", float("nan")
-    return frame
-
-
-def _dask_client(backend: Backend):
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError:
-        raise MissingExtraError("running a study on Dask", "dask", "distributed") from None
-    if backend.scheduler is not None:
-        try:
-            return Client(backend.scheduler, timeout=SCHEDULER_TIMEOUT), None
-        except (OSError, TimeoutError, ValueError) as exc:
-            why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise SettingsError("--scheduler", backend.scheduler, f"unreachable ({why})") from None
-    cluster = LocalCluster(
-        n_workers=backend.dask_workers,
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        dashboard_address=None,
-    )
-    return Client(cluster), cluster
-
-
-def _run_dask(study: Study, tasks: Sequence[Task], client, ver: str) -> Iterator[pd.DataFrame]:
-    from distributed import as_completed as dask_completed
-
-    futures = {
-        client.submit(execute_cell, study, c, k, ver, key=f"{study.name}-{k}"): (k, c)
-        for k, c in tasks
-    }
-    try:
-        for fut in dask_completed(list(futures)):
-            key, cell = futures[fut]
-            try:
-                yield fut.result()
-            except Exception as exc:  # the worker died or the cluster lost the task
-                yield _lost_cell(study, cell, key, ver, exc)
-    except BaseException:
-        client.cancel(list(futures))
-        raise
 
 
 # --------------------------------------------------------------------------- the folder
@@ -393,11 +225,7 @@ def run_study(
     from scp_dzone import __version__ as pkg_version
 
     axes, cells = study.grid(quick=quick, overrides=overrides, seeds=seeds)
-    backend = (backend or Backend()).checked()
-    client = cluster = None
-    if backend.uses_dask:
-        client, cluster = _dask_client(backend)  # an unreachable scheduler fails here
-    try:
+    with Executor(backend) as executor:  # an unreachable scheduler fails here
         out = Path(out) if out is not None else default_out(study.name, quick)
         moved = _move_aside(out) if fresh and out.exists() else None
         _check_folder(out, study, quick)
@@ -420,11 +248,7 @@ def run_study(
         bar = tqdm(total=len(keyed), initial=len(keyed) - len(todo), unit="cell",
                    desc=study.name, disable=hide)  # fmt: skip
         try:
-            if client is not None:
-                stream = _run_dask(study, todo, client, pkg_version)
-            else:
-                stream = _run_local(study, todo, backend.jobs, pkg_version)
-            for frame in stream:
+            for frame in executor.map(study, todo, pkg_version):
                 key = str(frame["cell"].iloc[0])
                 _write_shard(cells_dir, key, frame)
                 shards[key] = frame
@@ -433,11 +257,6 @@ def run_study(
         finally:
             bar.close()
             _write_study_toml(out, study, quick, axes, keyed, status)
-    finally:
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
 
     results = pd.concat([shards[k] for k, _ in keyed], ignore_index=True)
     _atomic_write(out / "results.parquet", lambda p: results.to_parquet(p, index=False))

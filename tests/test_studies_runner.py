@@ -25,8 +25,9 @@ from scp_dzone.errors import SettingsError
 from .test_studies_support import TOY
 
 ROOT = Path(__file__).resolve().parents[1]
-#: Columns that measure wall time: they differ between two identical runs.
-WALL_CLOCK = ["elapsed_s", "median_ms", "p95_ms"]
+#: Columns that measure wall time, so differ between two identical runs: the runner's
+#: elapsed_s and each study's own (paper-sensing: median_ms, p95_ms).
+WALL_CLOCK = ["elapsed_s", *SENSING.wall_clock, *TIGHTNESS.wall_clock]
 
 
 def _comparable(df: pd.DataFrame) -> pd.DataFrame:

@@ -1,0 +1,223 @@
+"""Where a study's cells run: in this process, a local process pool, or Dask.
+
+:func:`execute_cell` runs one cell and turns any exception into a recorded error row.
+:class:`Executor` maps cells over the :class:`Backend` chosen — ``jobs`` local worker
+processes (spawned, one BLAS thread each; ``jobs=1`` runs in this process), an existing
+Dask scheduler, or a local Dask cluster of ``dask_workers`` processes (extra ``dask``) —
+and yields each cell's frame as it finishes. Workers only compute; the caller writes the
+results, so a remote cluster needs no shared file system.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import time
+import traceback
+from collections.abc import Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+
+import pandas as pd
+
+from scp_dzone.errors import MissingExtraError, SettingsError
+
+from .study import Cell, Study
+
+__all__ = ["Backend", "Executor", "execute_cell"]
+
+#: How long to wait for a Dask scheduler to answer before calling it unreachable.
+SCHEDULER_TIMEOUT = "5s"
+_THREAD_VARS = (
+    "OMP_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "BLIS_NUM_THREADS",
+    "VECLIB_MAXIMUM_THREADS",
+    "NUMEXPR_NUM_THREADS",
+)
+
+
+def execute_cell(study: Study, cell: Cell, key: str, pkg_version: str) -> pd.DataFrame:
+    """Run one cell and return its shard; never raises for an error inside the cell.
+
+    A cell that raises gives one row with the cell parameters and ``error`` set to
+    ``"Type: message"`` (and ``traceback``). Every row gets the cell parameters (where the
+    frame lacks them), ``study``, ``cell`` (the key), ``version``, ``scenario_hash`` (empty
+    when the cell has no scenario), ``error`` (empty on success) and ``elapsed_s``.
+    """
+    t0 = time.perf_counter()
+    try:
+        frame = study.run_cell(dict(cell))
+        if not isinstance(frame, pd.DataFrame) or frame.empty:
+            raise TypeError(f"run_cell returned {type(frame).__name__} without rows")
+        frame = frame.reset_index(drop=True)
+        error, trace = "", ""
+    except Exception as exc:  # recorded, the other cells go on
+        frame = pd.DataFrame(index=[0])
+        error = f"{type(exc).__name__}: {exc}".splitlines()[0]
+        trace = traceback.format_exc(limit=-4)
+    frame = frame.copy()
+    for k, v in cell.items():
+        if k not in frame.columns:
+            frame[k] = v
+    frame = frame[[*cell, *(c for c in frame.columns if c not in cell)]]  # parameters first
+    if "scenario_hash" not in frame.columns:
+        frame["scenario_hash"] = ""
+    frame["study"], frame["cell"], frame["version"] = study.name, key, pkg_version
+    frame["error"], frame["traceback"] = error, trace
+    frame["elapsed_s"] = time.perf_counter() - t0
+    return frame
+
+
+@dataclass(frozen=True, kw_only=True)
+class Backend:
+    """Where the cells run: exactly one of ``jobs``, ``scheduler``, ``dask_workers``.
+
+    ``jobs`` defaults to the number of cores when nothing is given.
+    """
+
+    jobs: int | None = None
+    scheduler: str | None = None
+    dask_workers: int | None = None
+
+    def checked(self) -> Backend:
+        given = [n for n in ("jobs", "scheduler", "dask_workers") if getattr(self, n) is not None]
+        if len(given) > 1:
+            rule = "give only one of --jobs, --scheduler, --dask-workers"
+            raise SettingsError("backend", ", ".join(given), rule)
+        for name in ("jobs", "dask_workers"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+                raise SettingsError(f"--{name.replace('_', '-')}", v, "must be an integer >= 1")
+        if not given:
+            return Backend(jobs=os.cpu_count() or 1)
+        return self
+
+    @property
+    def uses_dask(self) -> bool:
+        return self.scheduler is not None or self.dask_workers is not None
+
+
+@contextlib.contextmanager
+def _single_thread_env() -> Iterator[None]:
+    """One BLAS/OpenMP thread in every child started meanwhile (they read it at import)."""
+    saved = {k: os.environ.get(k) for k in _THREAD_VARS}
+    os.environ.update(dict.fromkeys(_THREAD_VARS, "1"))
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+Task = tuple[str, Cell]
+
+
+def _run_local(study: Study, tasks: Sequence[Task], jobs: int, ver: str) -> Iterator[pd.DataFrame]:
+    if jobs == 1 or len(tasks) <= 1:
+        for key, cell in tasks:
+            yield execute_cell(study, cell, key, ver)
+        return
+    # spawn: a clean interpreter per worker (no forked solver or thread state), which
+    # imports numpy after _single_thread_env has set the thread counts.
+    ctx = multiprocessing.get_context("spawn")
+    with _single_thread_env(), ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+        futures = {pool.submit(execute_cell, study, c, k, ver): (k, c) for k, c in tasks}
+        try:
+            for fut in as_completed(futures):
+                key, cell = futures[fut]
+                try:
+                    yield fut.result()
+                except Exception as exc:  # the worker process died (crash, out of memory)
+                    yield _lost_cell(study, cell, key, ver, exc)
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+
+
+def _lost_cell(study: Study, cell: Cell, key: str, ver: str, exc: BaseException) -> pd.DataFrame:
+    frame = pd.DataFrame([dict(cell)])
+    frame["scenario_hash"], frame["study"], frame["cell"] = "", study.name, key
+    frame["version"] = ver
+    frame["error"] = f"{type(exc).__name__}: {exc}".splitlines()[0] or type(exc).__name__
+    frame["traceback"], frame["elapsed_s"] = "", float("nan")
+    return frame
+
+
+def _dask_client(backend: Backend):
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise MissingExtraError("running a study on Dask", "dask", "distributed") from None
+    if backend.scheduler is not None:
+        try:
+            return Client(backend.scheduler, timeout=SCHEDULER_TIMEOUT), None
+        except (OSError, TimeoutError, ValueError) as exc:
+            why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise SettingsError("--scheduler", backend.scheduler, f"unreachable ({why})") from None
+    cluster = LocalCluster(
+        n_workers=backend.dask_workers,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address=None,
+    )
+    return Client(cluster), cluster
+
+
+def _run_dask(study: Study, tasks: Sequence[Task], client, ver: str) -> Iterator[pd.DataFrame]:
+    from distributed import as_completed as dask_completed
+
+    futures = {
+        client.submit(execute_cell, study, c, k, ver, key=f"{study.name}-{k}"): (k, c)
+        for k, c in tasks
+    }
+    try:
+        for fut in dask_completed(list(futures)):
+            key, cell = futures[fut]
+            try:
+                yield fut.result()
+            except Exception as exc:  # the worker died or the cluster lost the task
+                yield _lost_cell(study, cell, key, ver, exc)
+    except BaseException:
+        client.cancel(list(futures))
+        raise
+
+
+class Executor:
+    """Runs cells on a :class:`Backend`; a context manager (closes a Dask client/cluster).
+
+    Connecting happens on construction, so an unreachable scheduler is reported before
+    any work: :class:`~scp_dzone.errors.SettingsError` (or
+    :class:`~scp_dzone.errors.MissingExtraError` without the extra ``dask``).
+    """
+
+    def __init__(self, backend: Backend | None = None):
+        self.backend = (backend or Backend()).checked()
+        self._client = self._cluster = None
+        if self.backend.uses_dask:
+            self._client, self._cluster = _dask_client(self.backend)
+
+    def map(self, study: Study, tasks: Sequence[Task], version: str) -> Iterator[pd.DataFrame]:
+        """Each task's (key, cell) shard frame, in order of completion."""
+        if self._client is not None:
+            return _run_dask(study, tasks, self._client, version)
+        return _run_local(study, tasks, self.backend.jobs, version)
+
+    def close(self) -> None:
+        if self._client is not None:
+            self._client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+        self._client = self._cluster = None
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
