@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from scp_dzone import Scenario, SimulationResult, simulate
+from scp_dzone.result import BENIGN_STATUSES, RISK_TOL
 
 __all__ = [
     "NOT_FALLBACK",
@@ -31,10 +32,8 @@ __all__ = [
 ]
 
 #: Statuses that are not fallbacks: normal solves, elastic recovery and early stops of the
-#: SCP loop (the step is still the engine's own answer).
-NOT_FALLBACK = ("optimal", "initial", "elastic", "max_iterations", "radius_min")
-#: Tolerance on ε when judging risk (the exact probability is accurate to 1e-10).
-RISK_TOL = 1e-9
+#: SCP loop (the step is still the engine's own answer), as in ``SimulationResult.fallbacks``.
+NOT_FALLBACK = ("optimal", "initial", *BENIGN_STATUSES)
 #: Samples of the paper's risk metric (Sec. Simulations).
 PAPER_SAMPLES = 1000
 
@@ -115,24 +114,18 @@ def paper_risk_metric(run: SimulationResult, seed: int) -> dict[str, np.ndarray]
 def run_metrics(run: SimulationResult, *, seed: int) -> dict[str, Any]:
     """One flat row of metrics of a run (module docstring); ``seed`` seeds the paper metric.
 
-    Keys: ``steps, mean_trace, final_trace, rmse, nees`` (mean over executed steps and
-    targets of eᵀP⁻¹e, 2 for a consistent filter), ``max_risk_ratio`` (max exact P/ε over
+    Keys: ``steps, mean_trace, final_trace, rmse, nees`` (the run's ``rmse`` and
+    ``mean_nees``: mean eᵀP⁻¹e, 2 for a consistent filter), ``max_risk_ratio`` (max exact P/ε over
     every zone, step and robot), ``steps_over`` and ``share_safe`` (steps where some robot
     has exact P > ε in some zone, and the share without), per kind of zone present
     ``max_p_KIND``, ``eps_KIND`` (smallest ε of that kind, over zones and robots),
     ``paper_risk_KIND_max`` and ``paper_risk_KIND_mean`` (the paper's metric),
-    ``min_dist_KIND``; then ``median_ms``,
-    ``p95_ms``, ``mean_iterations``, ``fallbacks`` and ``statuses`` (``name:count`` list).
+    ``min_dist_KIND``; then ``median_ms``, ``p95_ms``, ``mean_iterations``, ``fallbacks``
+    (steps with a status outside :data:`NOT_FALLBACK`) and ``statuses`` (``name:count``).
     """
     sc, T = run.scenario, run.n_steps
     row: dict[str, Any] = {"steps": T, "mean_trace": run.mean_trace, "final_trace": run.final_trace}
-    tg = run.targets[run.targets["step"] > 0] if T else run.targets
-    ex = (tg["x"] - tg["x_hat"]).to_numpy()
-    ey = (tg["y"] - tg["y_hat"]).to_numpy()
-    Pxx, Pxy, Pyy = (tg[c].to_numpy() for c in ("P_xx", "P_xy", "P_yy"))
-    row["rmse"] = float(np.sqrt(np.mean(ex**2 + ey**2)))
-    row["nees"] = float(np.mean((Pyy * ex**2 - 2 * Pxy * ex * ey + Pxx * ey**2)
-                                / (Pxx * Pyy - Pxy**2)))  # fmt: skip
+    row["rmse"], row["nees"] = run.rmse, run.mean_nees
 
     rk = run.risk[run.risk["step"] > 0] if T else run.risk
     if len(rk):
@@ -161,7 +154,7 @@ def run_metrics(run: SimulationResult, *, seed: int) -> dict[str, Any]:
     row["p95_ms"] = float(st["solve_ms"].quantile(0.95))
     row["mean_iterations"] = float(st["iterations"].mean())
     status = st["status"].astype(str)
-    row["fallbacks"] = int((~status.isin(NOT_FALLBACK)).sum())
+    row["fallbacks"] = int(sum(run.fallbacks.values()))
     row["statuses"] = ",".join(f"{k}:{v}" for k, v in status.value_counts().sort_index().items())
     return row
 
