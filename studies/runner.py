@@ -28,7 +28,6 @@ import platform
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +36,7 @@ import tomli_w
 from tqdm.auto import tqdm
 
 from scp_dzone.errors import SettingsError
+from scp_dzone.runs import library_versions
 
 from .backends import Backend, Executor, execute_cell
 from .study import Study, cell_key
@@ -47,20 +47,11 @@ __all__ = ["Backend", "StudyRun", "execute_cell", "load_results", "provenance", 
 DEFAULT_ROOT = Path("out") / "studies"
 #: Columns every row of ``results.parquet`` carries besides the cell parameters.
 META_COLUMNS = ("study", "cell", "version", "scenario_hash", "error", "elapsed_s")
-_PACKAGES = ("scp_dzone", "numpy", "scipy", "cvxpy", "clarabel", "osqp", "pandas", "pyarrow")
 
 
 def provenance() -> dict[str, str]:
-    """Versions of the package and of the numerical stack, Python and the platform."""
-    out = {}
-    for name in _PACKAGES:
-        try:
-            out[name] = version(name)
-        except PackageNotFoundError:
-            out[name] = "not installed"
-    out["python"] = platform.python_version()
-    out["platform"] = platform.platform()
-    return out
+    """The versions a run records (:func:`scp_dzone.runs.library_versions`), and the platform."""
+    return {**library_versions(), "platform": platform.platform()}
 
 
 def default_out(name: str, quick: bool) -> Path:
