@@ -1,8 +1,4 @@
-"""The paper's qualitative claims as numbers, from quick runs of the simulation studies.
-
-Claims that need the baselines ``risk-neutral`` and ``deterministic`` live in
-``test_studies_baselines.py``.
-"""
+"""The paper's qualitative claims as numbers, from quick runs of the simulation studies."""
 
 from __future__ import annotations
 
@@ -12,14 +8,12 @@ from scp_dzone.studies.compare import FORMULATIONS, TRADEOFF
 from scp_dzone.studies.paper import COMM, SENSING
 from scp_dzone.studies.runner import Backend, run_study
 
-#: Risk-aware variants available today (the others are in test_studies_baselines.py).
 RISK_AWARE = ("paper-baseline", "exact-integral", "multi-step-H3", "information")
+BASELINES = ("risk-neutral", "deterministic")
 
 
 def _run(study, tmp_path_factory, **overrides) -> pd.DataFrame:
-    # One folder per study for the whole test session: test_studies_baselines.py runs
-    # more variants into the same folder and reuses these cells (the runner resumes).
-    out = tmp_path_factory.getbasetemp() / f"{study.name}-quick"
+    out = tmp_path_factory.mktemp(study.name)
     run = run_study(study, quick=True, out=out, overrides=overrides, backend=Backend(jobs=1))
     assert run.ok, run.tables.get("failed cells")
     return run.results
@@ -37,7 +31,7 @@ def comm(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def formulations(tmp_path_factory):
-    return _run(FORMULATIONS, tmp_path_factory, variant=RISK_AWARE)
+    return _run(FORMULATIONS, tmp_path_factory, variant=(*RISK_AWARE, *BASELINES))
 
 
 def test_exact_risk_stays_below_eps_at_every_step(sensing, comm, formulations):
@@ -46,8 +40,9 @@ def test_exact_risk_stays_below_eps_at_every_step(sensing, comm, formulations):
         assert (df["steps_over"] == 0).all(), df[["steps_over", f"max_p_{kind}"]]
         assert (df[f"max_p_{kind}"] <= df[f"eps_{kind}"] + 1e-9).all()
         assert (df["share_safe"] == 1.0).all()
-    assert (formulations["steps_over"] == 0).all()
-    assert (formulations["max_risk_ratio"] <= 1 + 1e-9).all()
+    aware = formulations[formulations["variant"].isin(RISK_AWARE)]
+    assert (aware["steps_over"] == 0).all()
+    assert (aware["max_risk_ratio"] <= 1 + 1e-9).all()
 
 
 def test_the_runs_come_close_enough_to_the_zone_to_make_the_claims_bind(sensing, comm):
@@ -97,3 +92,24 @@ def test_tradeoff_smaller_eps_keeps_robots_farther_from_the_jammer(tmp_path_fact
     assert (res["steps_over"] == 0).all()
     d = res.pivot_table(index="formulation", columns="eps", values="min_dist_comm")
     assert (d[0.05] > d[0.3]).all(), d
+
+
+def test_risk_neutral_tracks_at_least_as_well_as_every_risk_aware_variant(formulations):
+    tr = formulations.pivot_table(index=["scenario", "seed"], columns="variant",
+                                  values="mean_trace")  # fmt: skip
+    # Without danger constraints each step minimises the same objective over a superset;
+    # 1e-6 relative covers the SCP stopping tolerances in force.
+    for v in RISK_AWARE:
+        assert (tr["risk-neutral"] <= tr[v] * (1 + 1e-6)).all(), tr[["risk-neutral", v]]
+
+
+def test_the_baselines_exceed_eps_where_risk_aware_variants_do_not(formulations):
+    for v in BASELINES:
+        sel = formulations[formulations["variant"] == v]
+        assert (sel["steps_over"] > 0).all(), sel[["scenario", "steps_over"]]
+
+
+def test_risk_neutral_exceeds_eps_somewhere_in_the_sensing_settings(tmp_path_factory):
+    res = _run(SENSING, tmp_path_factory, formulation=("risk-neutral",))
+    assert (res["steps_over"] > 0).any()
+    assert (res["max_p_sensing"] > res["eps_sensing"]).any()
