@@ -142,9 +142,16 @@ def _simulate_and_save(
     run.save(out)
     print(run.summary_text())
     if figure:
+        import matplotlib.pyplot as plt
+
+        from . import plotting
+
         path = out / "trajectories.png"
         run.plot(path=path)
-        print(f"figure: {path}")
+        plotting.save_figure(plotting.plot_trace(run), out / "trace.png")
+        plotting.save_figure(plotting.plot_risk(run), out / "risk.png")
+        plt.close("all")
+        print(f"figures: {path}, trace.png, risk.png")
     print(f"results: {out}/")
     return 0
 
@@ -203,6 +210,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("config", help="path to config.json")
     s.add_argument("-o", "--output", default=None, help="write here instead of stdout")
     s.set_defaults(func=cmd_import_config)
+
+    # Subcommands of the layers above the core (figures, studies) register themselves
+    # through this entry-point group: the core never imports them.
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group="scp_dzone.commands"):
+        ep.load()(sub)
     return p
 
 
