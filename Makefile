@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow lint bench check-install clean
+.PHONY: demo test test-slow lint bench figures check-install clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,10 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_disk_probability.py
 	$(BIN)/python benchmarks/bench_planner.py
+
+# Every figure into out/figures (PNG + PDF), compact copies of the README's into docs/figures.
+figures: $(STAMP)
+	$(BIN)/python -m scp_dzone.paper_figures.docs --out out/figures --docs docs/figures
 
 # A normal `pip install .` into a fresh venv (no editable finder, no source tree on the
 # path), then the demo from another folder: what a user who installs the package gets.

@@ -1,0 +1,96 @@
+"""Small study-result frames in the column contracts the study figures read.
+
+The tightness cases are computed with :mod:`scp_dzone.risk` (independently of the figure
+code), so the figures' aggregates can be checked against real probabilities.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pandas as pd
+from scipy.optimize import brentq
+
+from scp_dzone import risk
+
+
+def tightness_frame(
+    sigmas=(0.2, 0.5, 1.0), distances=(2.5, 3.5, 4.5), radii=(1.0, 2.0), eps=(0.05, 0.2)
+) -> pd.DataFrame:
+    """Isotropic sensing cases (robot on the x axis) plus one anisotropic and one comm row."""
+    rows = []
+    for s, d, r, e in itertools.product(sigmas, distances, radii, eps):
+        S = np.eye(2) * s * s
+        m = np.array([-d, 0.0])  # w = x_S − x ~ N(μ − x, Σ), robot at μ + d·e1
+        ce = brentq(
+            lambda c, S=S, r=r, e=e: risk.disk_probability([-c, 0.0], S, r) - e, 0.0, r + 10 * s
+        )
+        rows.append(
+            {
+                "kind": "sensing",
+                "distance": d,
+                "angle": 0.0,
+                "radius": r,
+                "cov_xx": s * s,
+                "cov_xy": 0.0,
+                "cov_yy": s * s,
+                "eps": e,
+                "p_exact": risk.disk_probability(m, S, r),
+                "p_halfspace": risk.halfspace_probability(m, S, r),
+                "p_mc1000": risk.monte_carlo_disk_probability(m, S, r, 1000, 0),
+                "clearance_exact": ce,
+                "clearance_halfspace": r + risk.risk_quantile(e) * s,
+            }
+        )
+    aniso = dict(rows[0], cov_xx=0.3, cov_xy=0.1, cov_yy=0.2)  # left out of the heat maps
+    comm = dict(rows[0], kind="comm")
+    return pd.DataFrame([*rows, aniso, comm])
+
+
+FORMULATIONS = ("paper-baseline", "exact-integral", "deterministic")
+
+
+def tradeoff_frame(seeds=(0, 1)) -> pd.DataFrame:
+    """One row per cell: a larger ε lowers the trace and raises the realised risk."""
+    rows = []
+    for scen, f, sigma, e, seed in itertools.product(
+        ("paper-sensing-1", "paper-comm-1"),
+        FORMULATIONS,
+        (0.2, 0.5),
+        (0.05, 0.1, 0.2, 0.3),
+        seeds,
+    ):
+        price = {"paper-baseline": 1.0, "exact-integral": 0.9, "deterministic": 1.3}[f]
+        rows.append(
+            {
+                "scenario": scen,
+                "formulation": f,
+                "sigma": sigma,
+                "eps": e,
+                "seed": seed,
+                "mean_trace": price * (0.2 + sigma / (1 + 10 * e)) + 0.01 * seed,
+                "max_risk": (0.6 if f == "deterministic" else 0.9) * e * (1 - 0.01 * seed),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def formulations_frame(seeds=(0, 1, 2)) -> pd.DataFrame:
+    """One row per cell (scenario × formulation × seed)."""
+    rows = []
+    names = (*FORMULATIONS, "risk-neutral", "multi-step")
+    for (n, f), scen, seed in itertools.product(
+        enumerate(names), ("paper-mixed", "paper-sensing-1", "paper-comm-1"), seeds
+    ):
+        rows.append(
+            {
+                "scenario": scen,
+                "formulation": f,
+                "seed": seed,
+                "mean_trace": 0.1 + 0.01 * n + 0.002 * seed,
+                "max_risk_ratio": 1.4 if f == "risk-neutral" else 0.8 + 0.02 * seed,
+                "median_ms": 5.0 + 3 * n + seed,
+            }
+        )
+    return pd.DataFrame(rows)
