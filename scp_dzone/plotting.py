@@ -291,14 +291,22 @@ def plot_trajectories(
     for j in range(sc.N):
         full, t = window(tgt, "target", j)
         c = target_color(j)
-        draw_path(ax, t[["x", "y"]], c, linewidth=1.4)
-        draw_path(ax, t[["x_hat", "y_hat"]], c, linewidth=0.8, linestyle="--")
+        # Labels name the artists for code that inspects the plot; the legend uses proxies.
+        draw_path(ax, t[["x", "y"]], c, linewidth=1.4, label=f"target {j + 1}")
+        draw_path(
+            ax,
+            t[["x_hat", "y_hat"]],
+            c,
+            linewidth=0.8,
+            linestyle="--",
+            label=f"target {j + 1} estimate",
+        )
         ax.plot(*full[["x", "y"]].iloc[0], START, color=c, markersize=5, zorder=6)
         ax.plot(*t[["x", "y"]].iloc[-1], "s", color=c, markersize=5, zorder=6)
     for i in range(sc.M):
         full, r = window(rob, "robot", i)
         c = robot_color(i)
-        draw_path(ax, r[["x", "y"]], c, linewidth=2.2)
+        draw_path(ax, r[["x", "y"]], c, linewidth=2.2, label=f"robot {i + 1}")
         ax.plot(*full[["x", "y"]].iloc[0], START, color=c, markersize=6, mec="white", zorder=7)
         ax.plot(*r[["x", "y"]].iloc[-1], END, color=c, markersize=8, mec="black", mew=0.6, zorder=7)
 

@@ -408,15 +408,19 @@ def test_figures_draw_the_run(mixed, tmp_path):
 
     ax = mixed.plot(path=tmp_path / "traj.png")
     sc = mixed.scenario
-    # Per zone: a 2σ and a 1σ ellipse and the dotted radius circle.
-    assert len(ax.patches) == 3 * (len(sc.sensing_zones) + len(sc.comm_zones))
+    # Per zone: the source density (an image) and the dotted radius circle.
+    n_zones = len(sc.sensing_zones) + len(sc.comm_zones)
+    assert len(ax.patches) == len(ax.images) == n_zones
     comm_circle = ax.patches[-1]
     assert comm_circle.get_radius() == pytest.approx(sc.comm_zones[0].delta * sc.robots.comm_range)
-    robot0 = next(line for line in ax.lines if line.get_label() == "robot 0")
-    np.testing.assert_allclose(robot0.get_xdata(), mixed.robots.query("robot == 0")["x"])
+    robot0 = next(c for c in ax.collections if c.get_label() == "robot 1")  # robots count from 1
+    path = np.array([seg[0] for seg in robot0.get_segments()] + [robot0.get_segments()[-1][1]])
+    np.testing.assert_allclose(path, mixed.robots.query("robot == 0")[["x", "y"]])
     assert (tmp_path / "traj.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rax = plotting.plot_risk(mixed)
-    assert len(rax.lines) == 2 * 3  # a probability line and an ε line per zone
+    eps_lines = [ln for ln in rax.lines if ln.get_linestyle() == ":"]
+    per_zone = mixed.risk.groupby("zone")["eps"].first()  # one dotted ε line per zone
+    assert sorted(ln.get_ydata()[0] for ln in eps_lines) == sorted(per_zone)
     path = plotting.save_figure(plotting.plot_trace(mixed), tmp_path / "trace.pdf")
     assert path.read_bytes()[:5] == b"%PDF-"
     with pytest.raises(SettingsError, match="suffix"):

@@ -1,4 +1,5 @@
-"""Small study-result frames in the column contracts the study figures read.
+"""Helpers of the figure tests: the image check, and small study-result frames in the column
+contracts the study figures read.
 
 The tightness cases are computed with :mod:`scp_dzone.risk` (independently of the figure
 code), so the figures' aggregates can be checked against real probabilities.
@@ -10,9 +11,22 @@ import itertools
 
 import numpy as np
 import pandas as pd
+from PIL import Image
 from scipy.optimize import brentq
+from scp_dzone.paper_figures import style
 
 from scp_dzone import risk
+
+
+def assert_image(path, figsize, dpi=style.DPI):
+    """A PNG of the documented pixel size with real content (not one flat colour), and its
+    PDF next to it."""
+    with Image.open(path) as im:
+        assert im.size == (round(figsize[0] * dpi), round(figsize[1] * dpi))
+        grey = np.asarray(im.convert("L"), dtype=float) / 255.0
+    assert grey.std() > 0.05  # a blank or near-blank canvas has a tiny spread
+    assert np.mean(grey < 0.9) > 0.01  # at least 1 % of the pixels carry ink
+    assert path.with_suffix(".pdf").read_bytes()[:5] == b"%PDF-"
 
 
 def tightness_frame(
