@@ -1,7 +1,8 @@
 """Figure ``formulations``: the price and the value of risk-awareness (``formulations`` study).
 
-Expected columns of the study's ``results.parquet`` (one row per cell; names in the
-constants below): ``scenario``, ``formulation``, ``seed``, ``mean_trace`` (mean
+Columns read from the study's ``results.parquet`` (one row per cell; names in the
+constants below): ``scenario``, ``variant`` (a formulation with its settings, e.g.
+``multi-step-H3``; ``formulation`` is used when there is no ``variant``), ``mean_trace`` (mean
 Σ_j Tr P_j over the executed steps), ``max_risk_ratio`` (the realised maximum exact
 probability over steps, robots and zones divided by the zone's ε) and ``median_ms``
 (median planner time per step).
@@ -27,7 +28,7 @@ from . import sources, style
 __all__ = ["COLUMNS", "FIGSIZE", "METRICS", "NAME", "data", "make"]
 
 NAME = "formulations"
-SCENARIO, FORMULATION, SEED = "scenario", "formulation", "seed"
+SCENARIO, FORMULATION, VARIANT = "scenario", "formulation", "variant"
 #: The metrics drawn, one panel each: column -> axis label.
 METRICS = {
     "mean_trace": f"mean {TRACE_LABEL}",
@@ -46,10 +47,13 @@ def data(results: str | Path | pd.DataFrame | None = None, *, quick: bool = Fals
     Returns
     -------
     DataFrame
-        ``scenario, formulation, metric`` (a key of :data:`METRICS`), ``mean, low, high``
+        ``scenario, formulation`` (the variant), ``metric`` (a key of :data:`METRICS`),
+        ``mean, low, high``
         (mean, minimum and maximum over seeds), ``seeds`` (cells aggregated).
     """
     f = sources.load_study(NAME, results, quick=quick)
+    if VARIANT in f.columns:  # the bars are the variants; the column keeps the plain name
+        f = f.drop(columns=[FORMULATION], errors="ignore").rename(columns={VARIANT: FORMULATION})
     missing = [c for c in (SCENARIO, FORMULATION, *METRICS) if c not in f.columns]
     if missing:
         raise SettingsError("results", f"columns {sorted(f.columns)}", f"must include {missing}")
@@ -93,6 +97,15 @@ def make(
             ax.set_xticks(range(len(scenarios)), scenarios, rotation=15, fontsize=7)
             ax.set_ylabel(label)
             ax.grid(True, axis="y", alpha=0.25)
-        axes[0, 0].legend(loc="upper left", fontsize=6.5, ncol=1)
+        # One legend for the three panels, below them: inside it would hide bars.
+        handles, labels = axes[0, 0].get_legend_handles_labels()
+        fig.legend(
+            handles,
+            labels,
+            loc="outside lower center",
+            ncol=min(len(forms), 8),
+            fontsize=7,
+            frameon=False,
+        )
         fig.suptitle("Formulations compared (bars: mean over seeds, whiskers: range)", fontsize=10)
         return style.save(fig, out_dir, NAME)

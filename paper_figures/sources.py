@@ -139,12 +139,20 @@ def study_file(name: str, results: str | Path | None = None, *, quick: bool = Fa
 def load_study(
     name: str, results: str | Path | pd.DataFrame | None = None, *, quick: bool = False
 ) -> pd.DataFrame:
-    """Study ``name``'s ``results.parquet``: ``results`` is a folder as in :func:`study_file`,
-    the ``.parquet`` file itself, or a DataFrame (returned as is)."""
+    """Study ``name``'s ``results.parquet``, without the rows of failed cells.
+
+    ``results`` is a folder as in :func:`study_file`, the ``.parquet`` file itself, or a
+    DataFrame. A failed cell is a row whose ``error`` is not empty (the study runner
+    records it so); it carries no metrics and is left out.
+    """
     if isinstance(results, pd.DataFrame):
-        return results
-    if results is not None and Path(results).suffix == ".parquet":
+        frame = results
+    elif results is not None and Path(results).suffix == ".parquet":
         if not Path(results).is_file():
             raise SettingsError("results", str(results), "no such file")
-        return pd.read_parquet(results)
-    return pd.read_parquet(study_file(name, results, quick=quick))
+        frame = pd.read_parquet(results)
+    else:
+        frame = pd.read_parquet(study_file(name, results, quick=quick))
+    if "error" in frame.columns:
+        frame = frame[frame["error"].fillna("").astype(str) == ""]
+    return frame

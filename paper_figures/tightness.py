@@ -7,8 +7,9 @@ p_mc1000, clearance_exact, clearance_halfspace``; the robot sits at
 ray where the exact probability and the half-space bound equal ε). Uses the isotropic
 sensing cases (``cov_xx == cov_yy``, ``cov_xy == 0``, σ = √cov_xx):
 
-(a) the ratio bound / exact probability, median over radius, ε and angle, by (σ, distance),
-    on a log colour scale (1 = tight);
+(a) the ratio bound / exact probability, median over ε and angle, by (σ, distance / r)
+    (the distance in multiples of the radius, so that radii share columns), on a log colour
+    scale (1 = tight);
 (b) the extra clearance ``clearance_halfspace − clearance_exact`` the half-space demands
     beyond the exact boundary, median over radius, distance and angle, by (σ, ε), in metres
     with the percentage of the exact clearance written in each cell.
@@ -79,7 +80,7 @@ def data(results: str | Path | pd.DataFrame | None = None, *, quick: bool = Fals
     Returns
     -------
     DataFrame
-        ``panel`` ("ratio" or "extra_clearance"), ``sigma``, ``key`` (the distance for
+        ``panel`` ("ratio" or "extra_clearance"), ``sigma``, ``key`` (distance / radius for
         "ratio", ε for "extra_clearance"), ``value`` (median bound / exact ratio, or median
         extra clearance in metres), ``percent`` (extra clearance in % of the exact clearance,
         NaN for "ratio"), ``cases`` (rows aggregated).
@@ -87,11 +88,11 @@ def data(results: str | Path | pd.DataFrame | None = None, *, quick: bool = Fals
     f = _isotropic_sensing(sources.load_study(NAME, results, quick=quick))
     ok = f[f["p_exact"] > P_FLOOR]
     ratio = (
-        ok.assign(value=ok["p_halfspace"] / ok["p_exact"])
-        .groupby(["sigma", "distance"])["value"]
+        ok.assign(value=ok["p_halfspace"] / ok["p_exact"], key=ok["distance"] / ok["radius"])
+        .groupby(["sigma", "key"])["value"]
         .agg(["median", "size"])
         .reset_index()
-        .rename(columns={"distance": "key", "median": "value", "size": "cases"})
+        .rename(columns={"median": "value", "size": "cases"})
         .assign(panel="ratio", percent=np.nan)
     )
     reach = f[f["clearance_exact"] > 0]
@@ -111,8 +112,8 @@ def data(results: str | Path | pd.DataFrame | None = None, *, quick: bool = Fals
 def _heat(ax, cells: pd.DataFrame, norm, cmap: str, xlabel: str, fmt, label: str, fig) -> None:
     grid = cells.pivot(index="sigma", columns="key", values="value")
     im = ax.imshow(grid.to_numpy(), origin="lower", aspect="auto", cmap=cmap, norm=norm)
-    ax.set_xticks(range(grid.shape[1]), [f"{v:g}" for v in grid.columns])
-    ax.set_yticks(range(grid.shape[0]), [f"{v:g}" for v in grid.index])
+    ax.set_xticks(range(grid.shape[1]), [f"{v:.3g}" for v in grid.columns])
+    ax.set_yticks(range(grid.shape[0]), [f"{v:.3g}" for v in grid.index])
     ax.set_xlabel(xlabel)
     ax.set_ylabel(r"source std $\sigma$ ($\Sigma = \sigma^2 I$)")
     text = cells.set_index(["sigma", "key"])
@@ -152,7 +153,7 @@ def make(
             ratio,
             LogNorm(1.0, hi),
             "viridis",
-            r"distance $\|x - \mu\|$",
+            r"distance from the mean $\|x - \mu\| / r$",
             lambda row: f"{row['value']:.3g}",
             "bound / exact probability",
             fig,

@@ -1,15 +1,17 @@
 """Figure ``tradeoff``: the price of safety, from the ``tradeoff`` study.
 
-Expected columns of the study's ``results.parquet`` (one row per cell; names in the
-constants below): ``scenario``, ``formulation``, ``eps`` (the risk level of the swept
-zone), ``sigma`` (source std, Σ = σ² I), ``seed``, ``mean_trace`` (mean Σ_j Tr P_j over
-the executed steps) and ``max_risk`` (the realised maximum exact probability over steps and
-robots). Seeds are aggregated per (scenario, formulation, σ, ε): the mean of
-``mean_trace`` and the maximum of ``max_risk`` (the worst realised risk).
+Columns read from the study's ``results.parquet`` (one row per cell; names in the
+constants below): ``scenario``, ``formulation``, ``eps`` (the swept risk level of every
+zone), ``sigma2`` (the swept source variance, Σ = σ² I), ``mean_trace`` (mean
+Σ_j Tr P_j over the executed steps) and, per kind of zone the scenario has,
+``max_p_sensing`` / ``max_p_comm`` (the realised maximum exact probability over steps and
+robots); the realised risk of a cell is the larger of the two. Seeds are aggregated per
+(scenario, formulation, σ², ε): the mean of ``mean_trace`` and the maximum of the risk
+(the worst realised risk).
 
 One panel per scenario: mean trace against realised max risk, one colour and marker per
-formulation, one line per σ through the ε values (in increasing ε, labelled on the first
-formulation's line). Lower is better tracking, further left is safer.
+formulation, one line style per σ² through the ε values (in increasing ε, labelled on the
+first formulation's line). Lower is better tracking, further left is safer.
 """
 
 from __future__ import annotations
@@ -26,11 +28,13 @@ from . import sources, style
 __all__ = ["COLUMNS", "NAME", "PANEL", "REQUIRED", "data", "make"]
 
 NAME = "tradeoff"
-SCENARIO, FORMULATION, EPS, SIGMA, SEED = "scenario", "formulation", "eps", "sigma", "seed"
+SCENARIO, FORMULATION, EPS, SIGMA2 = "scenario", "formulation", "eps", "sigma2"
 TRACE, RISK = "mean_trace", "max_risk"
-REQUIRED = (SCENARIO, FORMULATION, EPS, SIGMA, TRACE, RISK)
+#: Per-kind realised maximum exact probability; a cell has those of its scenario's zones.
+RISK_BY_KIND = ("max_p_sensing", "max_p_comm")
+REQUIRED = (SCENARIO, FORMULATION, EPS, SIGMA2, TRACE)
 #: Columns of :func:`data`.
-COLUMNS = (SCENARIO, FORMULATION, SIGMA, EPS, TRACE, RISK, "seeds")
+COLUMNS = (SCENARIO, FORMULATION, SIGMA2, EPS, TRACE, RISK, "seeds")
 #: Inches per panel (two scenarios: PNG 1034 × 462 pixels at :data:`style.DPI`).
 PANEL = (4.7, 4.2)
 MARKERS = ("o", "s", "^", "D", "v", "P", "X")
@@ -45,17 +49,24 @@ def _check(results: pd.DataFrame, required) -> None:
 
 
 def data(results: str | Path | pd.DataFrame | None = None, *, quick: bool = False) -> pd.DataFrame:
-    """One row per (scenario, formulation, σ, ε), seeds aggregated.
+    """One row per (scenario, formulation, σ², ε), seeds aggregated.
 
     Returns
     -------
     DataFrame
-        ``scenario, formulation, sigma, eps``, ``mean_trace`` (mean over seeds),
-        ``max_risk`` (max over seeds), ``seeds`` (cells aggregated).
+        ``scenario, formulation, sigma2, eps``, ``mean_trace`` (mean over seeds),
+        ``max_risk`` (realised max exact probability over zone kinds, max over seeds),
+        ``seeds`` (cells aggregated).
     """
     f = sources.load_study(NAME, results, quick=quick)
     _check(f, REQUIRED)
-    g = f.groupby([SCENARIO, FORMULATION, SIGMA, EPS], sort=False)
+    kinds = [c for c in RISK_BY_KIND if c in f.columns]
+    if not kinds:
+        raise SettingsError(
+            "results", f"columns {sorted(f.columns)}", f"must include one of {list(RISK_BY_KIND)}"
+        )
+    f = f.assign(**{RISK: f[kinds].max(axis=1)})
+    g = f.groupby([SCENARIO, FORMULATION, SIGMA2, EPS], sort=False)
     out = g.agg(**{TRACE: (TRACE, "mean"), RISK: (RISK, "max"), "seeds": (TRACE, "size")})
     return out.reset_index()[list(COLUMNS)]
 
@@ -67,7 +78,7 @@ def make(
     frame = data(results, quick=quick)
     scenarios = list(dict.fromkeys(frame[SCENARIO]))
     forms = list(dict.fromkeys(frame[FORMULATION]))
-    sigmas = sorted(frame[SIGMA].unique())
+    sigmas = sorted(frame[SIGMA2].unique())
     with style.figure(PANEL[0] * len(scenarios), PANEL[1], 1, len(scenarios)) as (fig, axes):
         for ax, scen in zip(axes[0], scenarios, strict=True):
             for n, form in enumerate(forms):
@@ -75,7 +86,7 @@ def make(
                     g = frame[
                         (frame[SCENARIO] == scen)
                         & (frame[FORMULATION] == form)
-                        & (frame[SIGMA] == sigma)
+                        & (frame[SIGMA2] == sigma)
                     ].sort_values(EPS)
                     if g.empty:
                         continue
@@ -102,7 +113,7 @@ def make(
                             )
             for m, sigma in enumerate(sigmas):
                 ax.plot(
-                    [], [], color="0.4", ls=style.series_style(m), label=rf"$\sigma = {sigma:g}$"
+                    [], [], color="0.4", ls=style.series_style(m), label=rf"$\Sigma = {sigma:g}\,I$"
                 )
             ax.set_title(scen)
             ax.set_xlabel("realised max exact risk")

@@ -66,41 +66,42 @@ FORMULATIONS = ("paper-baseline", "exact-integral", "deterministic")
 
 
 def tradeoff_frame(seeds=(0, 1)) -> pd.DataFrame:
-    """One row per cell: a larger ε lowers the trace and raises the realised risk."""
+    """One row per cell as the tradeoff study writes it: a larger ε lowers the trace and
+    raises the realised risk; the sensing scenario has ``max_p_sensing`` only, the comm one
+    ``max_p_comm`` only; one failed cell (``error`` set, no metrics)."""
     rows = []
-    for scen, f, sigma, e, seed in itertools.product(
+    cells = itertools.product(
         ("paper-sensing-1", "paper-comm-1"),
         FORMULATIONS,
-        (0.2, 0.5),
+        (0.05, 0.5),
         (0.05, 0.1, 0.2, 0.3),
         seeds,
-    ):
+    )
+    for scen, f, sigma2, e, seed in cells:
         price = {"paper-baseline": 1.0, "exact-integral": 0.9, "deterministic": 1.3}[f]
-        rows.append(
-            {
-                "scenario": scen,
-                "formulation": f,
-                "sigma": sigma,
-                "eps": e,
-                "seed": seed,
-                "mean_trace": price * (0.2 + sigma / (1 + 10 * e)) + 0.01 * seed,
-                "max_risk": (0.6 if f == "deterministic" else 0.9) * e * (1 - 0.01 * seed),
-            }
-        )
-    return pd.DataFrame(rows)
+        kind = "sensing" if "sensing" in scen else "comm"
+        risk_ = (0.6 if f == "deterministic" else 0.9) * e * (1 - 0.01 * seed)
+        rows.append({"scenario": scen, "formulation": f, "sigma2": sigma2, "eps": e,
+                     "seed": seed, "error": "",
+                     "mean_trace": price * (0.2 + sigma2 / (1 + 10 * e)) + 0.01 * seed,
+                     f"max_p_{kind}": risk_})  # fmt: skip
+    failed = {"scenario": "paper-comm-1", "formulation": "deterministic", "sigma2": 0.05,
+              "eps": 0.05, "seed": 9, "error": "SolverError: every solver failed"}  # fmt: skip
+    return pd.DataFrame([*rows, failed])
 
 
 def formulations_frame(seeds=(0, 1, 2)) -> pd.DataFrame:
     """One row per cell (scenario × formulation × seed)."""
     rows = []
-    names = (*FORMULATIONS, "risk-neutral", "multi-step")
+    names = (*FORMULATIONS, "risk-neutral", "multi-step-H3")
     for (n, f), scen, seed in itertools.product(
         enumerate(names), ("paper-mixed", "paper-sensing-1", "paper-comm-1"), seeds
     ):
         rows.append(
             {
                 "scenario": scen,
-                "formulation": f,
+                "variant": f,
+                "formulation": f.removesuffix("-H3"),
                 "seed": seed,
                 "mean_trace": 0.1 + 0.01 * n + 0.002 * seed,
                 "max_risk_ratio": 1.4 if f == "risk-neutral" else 0.8 + 0.02 * seed,

@@ -32,7 +32,7 @@ def test_tightness_cells_are_medians_of_the_isotropic_sensing_cases(tmp_path):
     ok = iso[iso["p_exact"] > tightness.P_FLOOR]
     want = (
         (ok["p_halfspace"] / ok["p_exact"])
-        .groupby([np.sqrt(ok["cov_xx"]), ok["distance"]])
+        .groupby([np.sqrt(ok["cov_xx"]), ok["distance"] / ok["radius"]])
         .median()
     )
     got = ratio.set_index(["sigma", "key"])["value"]
@@ -51,19 +51,23 @@ def test_tightness_rejects_a_frame_without_the_contract_columns():
         tightness.data(tightness_frame().drop(columns=["clearance_exact"]))
 
 
-def test_tradeoff_aggregates_seeds(tmp_path):
+def test_tradeoff_aggregates_seeds_and_drops_failed_cells(tmp_path):
     frame = tradeoff_frame()
     d = tradeoff.data(frame)
     assert tuple(d.columns) == tradeoff.COLUMNS
-    assert len(d) == len(frame) / 2 and np.all(d["seeds"] == 2)
-    keys = [tradeoff.SCENARIO, tradeoff.FORMULATION, tradeoff.SIGMA, tradeoff.EPS]
-    g = frame.groupby(keys)
+    ok = frame[frame["error"] == ""]
+    assert len(d) == len(ok) / 2 and np.all(d["seeds"] == 2)  # the failed cell is left out
+    keys = [tradeoff.SCENARIO, tradeoff.FORMULATION, tradeoff.SIGMA2, tradeoff.EPS]
+    risk_ = ok[list(tradeoff.RISK_BY_KIND)].max(axis=1)  # each cell has one kind
+    g = ok.assign(risk=risk_).groupby(keys)
     got = d.set_index(keys).sort_index()
     np.testing.assert_allclose(got[tradeoff.TRACE], g[tradeoff.TRACE].mean().sort_index())
-    np.testing.assert_allclose(got[tradeoff.RISK], g[tradeoff.RISK].max().sort_index())
+    np.testing.assert_allclose(got[tradeoff.RISK], g["risk"].max().sort_index())
     paths = tradeoff.make(tmp_path, frame)
     with_two_panels = (2 * tradeoff.PANEL[0], tradeoff.PANEL[1])
     assert_image(paths[0], with_two_panels)
+    with pytest.raises(SettingsError, match="max_p_sensing"):
+        tradeoff.data(frame.drop(columns=list(tradeoff.RISK_BY_KIND)))
 
 
 def test_formulations_bars_span_the_seeds(tmp_path):
@@ -73,8 +77,9 @@ def test_formulations_bars_span_the_seeds(tmp_path):
     assert set(d["metric"]) == set(formulations.METRICS)
     assert np.all((d["low"] <= d["mean"] + 1e-12) & (d["mean"] <= d["high"] + 1e-12))
     trace = d[d["metric"] == "mean_trace"].set_index(["scenario", "formulation"])["mean"]
-    want = frame.groupby(["scenario", "formulation"])["mean_trace"].mean()
-    np.testing.assert_allclose(trace.sort_index(), want.sort_index())
+    assert "multi-step-H3" in set(d["formulation"])  # the bars are the variants
+    want = frame.groupby(["scenario", "variant"])["mean_trace"].mean()
+    np.testing.assert_allclose(trace.sort_index(), want.sort_index().to_numpy())
     paths = formulations.make(tmp_path, frame)
     assert_image(paths[0], formulations.FIGSIZE)
 
