@@ -13,6 +13,7 @@ import argparse
 import ast
 import re
 import sys
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ from .errors import MissingExtraError, ScpDzoneError, SettingsError
 
 DEFAULT_OUT = Path("out")
 DEMO_SCENARIO = "paper-mixed"
+COMMANDS_GROUP = "scp_dzone.commands"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -211,11 +213,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--output", default=None, help="write here instead of stdout")
     s.set_defaults(func=cmd_import_config)
 
-    # Subcommands of the layers above the core (figures, studies) register themselves
-    # through this entry-point group: the core never imports them.
-    from importlib.metadata import entry_points
-
-    for ep in entry_points(group="scp_dzone.commands"):
+    # Subcommands of the layers to the right (e.g. `study`), found by entry point so that
+    # the core never imports them: each entry is a function add_parser(subparsers).
+    for ep in entry_points(group=COMMANDS_GROUP):
         ep.load()(sub)
     return p
 
