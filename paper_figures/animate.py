@@ -11,6 +11,7 @@ import shutil
 from pathlib import Path
 
 from scp_dzone.errors import SettingsError
+from scp_dzone.runs import RUN_FILE
 from scp_dzone.simulate import SimulationResult
 
 from . import style
@@ -42,7 +43,7 @@ def check_output(run_dir: str | Path, out: str | Path | None) -> Path:
         When ``run_dir`` is not a run folder, the suffix is not .gif or .mp4, or an MP4
         is asked for without ffmpeg.
     """
-    if not (Path(run_dir) / "summary.json").is_file():
+    if not (Path(run_dir) / RUN_FILE).is_file():  # written last: the folder is complete
         raise SettingsError("RUN_DIR", str(run_dir), "must be a run folder (from `scp-dzone run`)")
     path = default_output(run_dir) if out is None else Path(out)
     if path.suffix.lower() not in SUFFIXES:

@@ -11,6 +11,7 @@ import argparse
 from pathlib import Path
 
 from scp_dzone.errors import SettingsError, UnknownNameError
+from scp_dzone.runs import RUN_FILE
 
 from . import FIGURES, RUN_FIGURES, STUDY_FIGURES, figure_module, make_figure, sources
 
@@ -40,9 +41,7 @@ def _plan(names: list[str], results: Path | None, studies: Path, quick: bool, ex
     for name in names:
         if name in RUN_FIGURES:
             runs = _RUNS[name]
-            have = results is not None and all(
-                (results / n / "summary.json").is_file() for n in runs
-            )
+            have = results is not None and all((results / n / RUN_FILE).is_file() for n in runs)
             note = f"runs from {results}" if have else "simulated" + (" (quick)" * quick)
             todo.append((name, results if have else None, note))
         elif name in STUDY_FIGURES:

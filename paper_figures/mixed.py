@@ -30,7 +30,7 @@ NAME = "mixed"
 #: Inches (PNG: 1100 × 594 pixels at :data:`style.DPI`).
 FIGSIZE = (10.0, 5.4)
 #: Columns of :func:`data`.
-COLUMNS = ("scenario", "step", "trace", "zone", "kind", "eps", "p_exact_max", "p_paper")
+COLUMNS = ("scenario", "step", "trace", "zone", "kind", "eps", "p_exact_max", "excess", "p_paper")
 
 
 def data(runs: sources.Runs = None, *, quick: bool = False) -> pd.DataFrame:
@@ -40,12 +40,17 @@ def data(runs: sources.Runs = None, *, quick: bool = False) -> pd.DataFrame:
     -------
     DataFrame
         ``scenario, step, trace`` (Σ_j Tr P_j), ``zone, kind, eps``, ``p_exact_max``
-        (exact probability, max over robots) and ``p_paper`` (the paper's 1000-sample
-        metric, mean over robots).
+        (exact probability, max over robots), ``excess`` (max over robots of P_i − ε_i:
+        ≤ 0 when every robot keeps its own ε) and ``p_paper`` (the paper's 1000-sample
+        metric, mean over robots); ``eps`` is the smallest over robots.
     """
     res = sources.load_runs([sources.MIXED], runs, quick=quick)[sources.MIXED]
-    exact = res.risk.groupby(["step", "zone", "kind", "eps"], sort=False)["probability"].max()
-    f = exact.rename("p_exact_max").reset_index()
+    r = res.risk.assign(excess=res.risk["probability"] - res.risk["eps"])
+    f = (
+        r.groupby(["step", "zone", "kind"], sort=False)
+        .agg(eps=("eps", "min"), p_exact_max=("probability", "max"), excess=("excess", "max"))
+        .reset_index()
+    )
     f = f.merge(paper_risk_metric(res)[["step", "zone", "p_paper"]], on=["step", "zone"])
     f = f.merge(res.steps[["step", "trace"]], on="step")
     return f.assign(scenario=sources.MIXED)[list(COLUMNS)]

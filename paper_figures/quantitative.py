@@ -36,6 +36,7 @@ COLUMNS = (
     "p_exact_max",
     "p_exact_mean",
     "p_paper",
+    "excess",
 )
 
 
@@ -48,7 +49,9 @@ def data(runs: sources.Runs = None, *, quick: bool = False) -> pd.DataFrame:
         ``family`` ("sensing" or "comm"), ``scenario``, ``label`` (Σ and ε, mathtext),
         ``step``, ``trace`` (Σ_j Tr P_j), ``zone`` (the setting's one zone), ``eps``,
         ``p_exact_max`` / ``p_exact_mean`` (exact probability, max / mean over robots),
-        ``p_paper`` (the paper's 1000-sample metric, mean over robots).
+        ``p_paper`` (the paper's 1000-sample metric, mean over robots), ``excess``
+        (max over robots of P_i − ε_i: ≤ 0 when every robot keeps its own ε). ``eps`` is
+        the zone's ε (the smallest one when robots have their own).
     """
     names = (*sources.SENSING_SETTINGS, *sources.COMM_SETTINGS)
     frames = []
@@ -56,11 +59,19 @@ def data(runs: sources.Runs = None, *, quick: bool = False) -> pd.DataFrame:
         family = "sensing" if res.scenario.sensing_zones else "comm"
         zone = f"{family}_0"
         r = res.risk[res.risk["zone"] == zone]
-        exact = r.groupby("step")["probability"].agg(p_exact_max="max", p_exact_mean="mean")
+        exact = (
+            r.assign(excess=r["probability"] - r["eps"])
+            .groupby("step")
+            .agg(
+                p_exact_max=("probability", "max"),
+                p_exact_mean=("probability", "mean"),
+                excess=("excess", "max"),
+            )
+        )
         paper = paper_risk_metric(res)
         paper = paper[paper["zone"] == zone].set_index("step")["p_paper"]
         f = res.steps[["step", "trace"]].set_index("step").join(exact).join(paper)
-        eps = float(r["eps"].iloc[0])
+        eps = float(r["eps"].min())
         frames.append(
             f.reset_index().assign(
                 family=family, scenario=name, zone=zone, eps=eps, label=setting_label(res)

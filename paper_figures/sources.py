@@ -21,6 +21,7 @@ from pathlib import Path
 import pandas as pd
 
 from scp_dzone.errors import SettingsError
+from scp_dzone.runs import RUN_FILE
 from scp_dzone.scenario import load_scenario
 from scp_dzone.simulate import SimulationResult, simulate
 
@@ -75,7 +76,7 @@ def check_runs(names: Sequence[str], runs: Runs = None) -> None:
         if isinstance(runs, Mapping) and name not in runs:
             raise SettingsError("runs", sorted(runs), f"has no entry for scenario {name!r}")
         folder = _folder(name, runs)
-        if folder is not None and not (folder / "summary.json").is_file():
+        if folder is not None and not (folder / RUN_FILE).is_file():
             rule = f"must be a run folder of {name} (from `scp-dzone run {name} --out ...`)"
             raise SettingsError("results", str(folder), rule)
 

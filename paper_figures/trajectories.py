@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from scp_dzone.plotting import legend_handles, plot_trajectories
+from scp_dzone.plotting import eps_text, legend_handles, plot_trajectories
 
 from . import sources, style
 
@@ -44,7 +44,7 @@ def setting_label(result) -> str:
         for z in zones:
             S = np.asarray(z.cov)
             sig = rf"{S[0, 0]:g}\,I" if S[0, 1] == 0 and S[0, 0] == S[1, 1] else "Σ"
-            parts.append(rf"$\Sigma = {sig}$, $\epsilon_{sub} = {z.eps:g}$")
+            parts.append(rf"$\Sigma = {sig}$, $\epsilon_{sub} = {eps_text(z.eps)}$")
     return "; ".join(parts) or sc.name
 
 

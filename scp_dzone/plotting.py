@@ -7,7 +7,8 @@ zones) and per target (Paul Tol's dark tones, black first as in the paper), sens
 in vermillion, comm zones in blue, mathtext labels, ε and Σ written on every zone, and time
 shown by trails that fade into the past.
 
-Every plotting function takes a :class:`~scp_dzone.simulate.SimulationResult` and an
+Every plotting function takes a run (:class:`RunFrames`: a
+:class:`~scp_dzone.simulate.SimulationResult` or anything with its frames) and an
 optional Axes, and returns the Axes it drew on. ``matplotlib.pyplot`` is imported inside
 the functions and the backend is never forced: an interactive session keeps its backend,
 and a headless one (no display, e.g. the CLI) gets matplotlib's automatic non-interactive
@@ -17,7 +18,7 @@ fallback. Use :func:`save_figure` to write PNG or PDF.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 import pandas as pd
@@ -28,7 +29,7 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-    from .simulate import SimulationResult
+    from .scenario import Scenario
 
 __all__ = [
     "COMM_COLOR",
@@ -37,9 +38,11 @@ __all__ = [
     "SENSING_COLOR",
     "TARGET_COLORS",
     "TRACE_LABEL",
+    "RunFrames",
     "draw_density",
     "draw_path",
     "draw_zones",
+    "eps_text",
     "legend_handles",
     "paper_risk_metric",
     "plot_risk",
@@ -49,6 +52,20 @@ __all__ = [
     "save_figure",
     "target_color",
 ]
+
+
+class RunFrames(Protocol):
+    """What the figures read: a :class:`~scp_dzone.simulate.SimulationResult`, or any object
+    with its scenario and tidy frames (so this module does not import the simulator)."""
+
+    scenario: Scenario
+    formulation: str
+    seed: int
+    robots: pd.DataFrame
+    targets: pd.DataFrame
+    steps: pd.DataFrame
+    risk: pd.DataFrame
+
 
 #: Robots: Okabe–Ito orange, bluish green, reddish purple, sky blue, yellow, grey.
 ROBOT_COLORS = ("#E69F00", "#009E73", "#CC79A7", "#56B4E9", "#F0E442", "#7F7F7F")
@@ -72,6 +89,12 @@ def robot_color(i: int) -> str:
 def target_color(j: int) -> str:
     """Colour of target ``j`` (the palette repeats after six targets)."""
     return TARGET_COLORS[j % len(TARGET_COLORS)]
+
+
+def eps_text(eps) -> str:
+    """A zone's ε as text: one number when every robot shares it, else the per-robot list."""
+    e = np.atleast_1d(np.asarray(eps, dtype=float))
+    return f"{e[0]:g}" if np.all(e == e[0]) else "(" + ", ".join(f"{v:g}" for v in e) + ")"
 
 
 def _axes(ax: Axes | None, figsize: tuple[float, float]) -> Axes:
@@ -161,7 +184,9 @@ def draw_zones(
         ax.plot(*z.mean, "o", color=color, markersize=4, zorder=3)
         if annotate:
             sym, sub = (r"\mathcal{S}", 1) if kind == "sensing" else (r"\mathcal{C}", 2)
-            text = rf"${sym}_{idx + 1}$: $\epsilon_{sub} = {z.eps:g}$, ${_sigma_text(z.cov)}$"
+            text = (
+                rf"${sym}_{idx + 1}$: $\epsilon_{sub} = {eps_text(z.eps)}$, ${_sigma_text(z.cov)}$"
+            )
             box = {"boxstyle": "round,pad=0.15", "facecolor": "white", "alpha": 0.75, "lw": 0}
             ax.annotate(
                 text,
@@ -245,7 +270,7 @@ def legend_handles(scenario) -> list:
 
 
 def plot_trajectories(
-    result: SimulationResult,
+    result: RunFrames,
     ax: Axes | None = None,
     *,
     step: int | None = None,
@@ -262,7 +287,7 @@ def plot_trajectories(
 
     Parameters
     ----------
-    result : SimulationResult
+    result : RunFrames
     ax : matplotlib Axes, optional
         Drawn on if given, else a new figure is made.
     step : int, optional
@@ -331,7 +356,7 @@ def plot_trajectories(
 
 # -------------------------------------------------------------------------------- risk
 def paper_risk_metric(
-    result: SimulationResult, *, samples: int = PAPER_SAMPLES, seed: int = 0
+    result: RunFrames, *, samples: int = PAPER_SAMPLES, seed: int = 0
 ) -> pd.DataFrame:
     """The paper's risk metric per step and zone: 1000 source draws, averaged over robots.
 
@@ -344,7 +369,8 @@ def paper_risk_metric(
     Returns
     -------
     DataFrame
-        ``step, zone, kind, eps, p_paper`` (the fraction of draws, averaged over robots).
+        ``step, zone, kind, eps`` (the zone's ε, the smallest one when robots have their
+        own), ``p_paper`` (the fraction of draws, averaged over robots).
     """
     sc, rob = result.scenario, result.robots.sort_values(["step", "robot"])
     steps = np.unique(rob["step"].to_numpy())
@@ -366,11 +392,11 @@ def paper_risk_metric(
             draws = z.mean + rng.standard_normal((samples, 2)) @ L.T
             d = np.linalg.norm(draws[:, None, :] - X[t][None], axis=-1)
             p = float(np.mean(d < radius[t]))
-            rows.append((int(k), f"{kind}_{idx}", kind, z.eps, p))
+            rows.append((int(k), f"{kind}_{idx}", kind, float(np.min(z.eps)), p))
     return pd.DataFrame(rows, columns=["step", "zone", "kind", "eps", "p_paper"])
 
 
-def plot_risk(result: SimulationResult, ax: Axes | None = None, *, metric: bool = True) -> Axes:
+def plot_risk(result: RunFrames, ax: Axes | None = None, *, metric: bool = True) -> Axes:
     """Exact probability per robot and zone over time, ε dotted, and the paper's metric.
 
     One colour per robot, one line style per zone (solid, dashed, dash-dot, …); each
@@ -379,7 +405,7 @@ def plot_risk(result: SimulationResult, ax: Axes | None = None, *, metric: bool 
 
     Parameters
     ----------
-    result : SimulationResult
+    result : RunFrames
     ax : matplotlib Axes, optional
     metric : bool
         Also draw the paper's 1000-sample metric.
@@ -396,7 +422,7 @@ def plot_risk(result: SimulationResult, ax: Axes | None = None, *, metric: bool 
     for n, zone in enumerate(zones):
         z = r[r["zone"] == zone]
         ls = styles[n % len(styles)]
-        kind, eps = z["kind"].iloc[0], float(z["eps"].iloc[0])
+        kind, eps = z["kind"].iloc[0], np.unique(z["eps"].to_numpy())  # ε per robot
         for i, g in z.groupby("robot"):
             lab = f"robot {i + 1}" if n == 0 else None
             ax.plot(
@@ -408,8 +434,9 @@ def plot_risk(result: SimulationResult, ax: Axes | None = None, *, metric: bool 
                 label=lab,
             )
         zc = SENSING_COLOR if kind == "sensing" else COMM_COLOR
-        ax.axhline(eps, color=zc, linestyle=":", linewidth=1.4)
-        ax.plot([], [], color="0.3", linestyle=ls, label=f"{zone} (ε = {eps:g}, dotted)")
+        for e in eps:
+            ax.axhline(e, color=zc, linestyle=":", linewidth=1.4)
+        ax.plot([], [], color="0.3", linestyle=ls, label=f"{zone} (ε = {eps_text(eps)}, dotted)")
         if paper is not None:
             p = paper[paper["zone"] == zone]
             ax.plot(
@@ -431,12 +458,12 @@ def plot_risk(result: SimulationResult, ax: Axes | None = None, *, metric: bool 
     return ax
 
 
-def plot_trace(result: SimulationResult, ax: Axes | None = None) -> Axes:
+def plot_trace(result: RunFrames, ax: Axes | None = None) -> Axes:
     """Tracking uncertainty Σ_j Tr P_j per step (step 0 is the prior P0), log axis.
 
     Parameters
     ----------
-    result : SimulationResult
+    result : RunFrames
     ax : matplotlib Axes, optional
 
     Returns

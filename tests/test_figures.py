@@ -25,6 +25,7 @@ from scp_dzone.paper_figures import (
 )
 from scp_dzone.paper_figures.animate import FRAME, FRAME_DPI
 
+import scp_dzone as sd
 from scp_dzone import plotting, risk
 from scp_dzone.cli import main
 
@@ -107,8 +108,9 @@ def test_quantitative_curves_are_the_runs_risk_and_trace(runs, tmp_path):
         np.testing.assert_array_equal(f["trace"], res.steps["trace"])
         exact = res.risk.groupby("step")["probability"].max()
         np.testing.assert_array_equal(f["p_exact_max"], exact.to_numpy())
-    # paper-baseline is risk-aware: every robot's exact risk stays ≤ ε at every step.
-    assert np.all(d["p_exact_max"] <= d["eps"] + RISK_TOL)
+    # paper-baseline is risk-aware: every robot's exact risk stays ≤ its ε at every step.
+    assert np.all(d["excess"] <= RISK_TOL)
+    assert np.all(d["p_exact_max"] <= d["eps"] + RISK_TOL)  # the paper settings share ε
     assert d["p_exact_max"].max() > 0  # the runs do approach their zones
     s, c = d[d["family"] == "sensing"], d[d["family"] == "comm"]
     # Sensing: the paper's estimate is unbiased for the robot-mean exact probability.
@@ -126,7 +128,7 @@ def test_mixed_figure_reads_every_zone(runs, tmp_path):
     res = runs[sources.MIXED]
     assert set(d["zone"]) == {"sensing_0", "sensing_1", "comm_0"}
     assert len(d) == (res.n_steps + 1) * 3
-    assert np.all(d["p_exact_max"] <= d["eps"] + RISK_TOL)
+    assert np.all(d["excess"] <= RISK_TOL)
     want = res.risk.groupby(["zone", "step"])["probability"].max()
     got = d.set_index(["zone", "step"])["p_exact_max"].sort_index()
     np.testing.assert_array_equal(got, want.sort_index())
@@ -199,15 +201,8 @@ def test_figures_command_draws_and_skips_missing_studies(tmp_path, capsys, monke
     assert "mixed (simulated (quick))" in capsys.readouterr().out
 
 
-def test_animate_writes_one_frame_per_step(runs, tmp_path, capsys):
-    res = sources.load_runs([sources.MIXED], quick=True)[sources.MIXED]
-    short = type(res)(
-        scenario=res.scenario,
-        formulation=res.formulation,
-        seed=res.seed,
-        **{k: getattr(res, k).query("step <= 3") for k in ("robots", "targets", "steps", "risk")},
-    )
-    short.save(tmp_path / "run")
+def test_animate_writes_one_frame_per_step(tmp_path, capsys):
+    sd.simulate(sources.MIXED, steps=3, seed=0).save(tmp_path / "run")
     assert main(["animate", str(tmp_path / "run"), "--out", str(tmp_path / "x.avi")]) == 2
     assert "must be .gif or .mp4" in capsys.readouterr().err
     gif = tmp_path / "a.gif"
