@@ -1,6 +1,7 @@
 """Figure ``quantitative``: trace and risk over time, the paper's Fig. quant.
 
-Four panels: (a) Σ_j Tr P_j over time for the three sensing settings, (b) their
+Four panels: (a) Σ_j Tr P_j over time for the three sensing settings (scaled to the steps
+after the filter's first updates; the prior is off scale), (b) their
 probability of sensor failure, (c) the trace for the three comm settings, (d) their
 probability of jamming. Each risk panel draws the exact probability, maximum over robots
 (the quantity the chance constraint bounds for every robot), and the paper's metric
@@ -24,6 +25,8 @@ __all__ = ["COLUMNS", "FIGSIZE", "NAME", "data", "make"]
 NAME = "quantitative"
 #: Inches (PNG: 1034 × 704 pixels at :data:`style.DPI`).
 FIGSIZE = (9.4, 6.4)
+#: First step drawn to scale in the trace panels (the filter's first updates come before).
+SETTLED = 3
 #: Columns of :func:`data`.
 COLUMNS = (
     "family",
@@ -103,9 +106,13 @@ def make(out_dir: str | Path, runs: sources.Runs = None, *, quick: bool = False)
                 pax.axhline(g["eps"].iloc[0], color=c, ls=":", lw=1.3)
             letter = "ab" if col == 0 else "cd"
             short = "S" if family == "sensing" else "C"
-            tax.set_title(rf"({letter[0]}) trace ($\mathbf{{{short}}}$)")
+            tax.set_title(rf"({letter[0]}) trace ($\mathbf{{{short}}}$), the prior off scale")
             pax.set_title(rf"({letter[1]}) probability of {what} ($\mathbf{{{short}}}$)")
-            tax.set_yscale("log")
+            # The prior (step 0, Σ_j Tr P0) is an order of magnitude above the tracking
+            # regime; scale to the steps after the first updates so the settings separate.
+            settled = f.loc[f["step"] >= SETTLED, "trace"]
+            if len(settled):
+                tax.set_ylim(0.9 * settled.min(), 1.15 * settled.max())
             tax.set_ylabel(TRACE_LABEL)
             pax.set_ylabel(f"$P$({what})")
             # Head room above the largest ε for the legend of the line styles.
