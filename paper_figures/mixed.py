@@ -23,6 +23,7 @@ from scp_dzone.plotting import (
 )
 
 from . import sources, style
+from .quantitative import SETTLED
 
 __all__ = ["COLUMNS", "FIGSIZE", "NAME", "data", "make"]
 
@@ -82,9 +83,11 @@ def make(out_dir: str | Path, runs: sources.Runs = None, *, quick: bool = False)
         tax, pax = axes[0, 1], axes[1, 1]
         tr = frame.drop_duplicates("step")
         tax.plot(tr["step"], tr["trace"], color="0.15", lw=1.5)
-        tax.set_yscale("log")
+        settled = tr.loc[tr["step"] >= SETTLED, "trace"]
+        if len(settled):  # as in `quantitative`: the prior would flatten the curve
+            tax.set_ylim(0.9 * settled.min(), 1.15 * settled.max())
         tax.set_ylabel(TRACE_LABEL)
-        tax.set_title("(b) tracking uncertainty")
+        tax.set_title("(b) tracking uncertainty, the prior off scale")
         styles = {"sensing_0": "-", "sensing_1": "--", "comm_0": "-"}
         for n, (zone, g) in enumerate(frame.groupby("zone", sort=False)):
             c = SENSING_COLOR if g["kind"].iloc[0] == "sensing" else COMM_COLOR
