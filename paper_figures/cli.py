@@ -73,6 +73,8 @@ def cmd_figures(args: argparse.Namespace) -> int:
     studies = results if results is not None else sources.DEFAULT_STUDIES
     todo, skipped = _plan(names, results, studies, args.quick, explicit=bool(args.only))
     out = Path(args.out) if args.out else DEFAULT_OUT
+    if out.exists() and not out.is_dir():
+        raise SettingsError("--out", str(out), "must be a folder (it is an existing file)")
     for name, _, _ in todo:
         figure_module(name)  # import errors surface before drawing starts
     for name, source, note in todo:

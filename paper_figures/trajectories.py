@@ -103,10 +103,8 @@ def make_grid(
     """Draw the settings × moments grid of ``names``; write ``name.png`` and ``name.pdf``."""
     results = sources.load_runs(names, runs, quick=quick)
     n = len(results)
-    with style.figure(PANEL * count, PANEL * n + 0.9, n, count, layout="compressed") as (
-        fig,
-        axes,
-    ):
+    size = (PANEL * count, PANEL * n + 0.9)  # a band below the panels for the legend
+    with style.figure(*size, n, count, layout="compressed") as (fig, axes):
         for row, res in enumerate(results.values()):
             T = res.n_steps
             xlim, ylim = view_limits(res)

@@ -175,11 +175,13 @@ def test_run_writes_trace_and_risk_figures(tmp_path, capsys):
 # ---------------------------------------------------------------------------- commands
 def test_figures_command_rejects_bad_input_before_drawing(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)  # no out/studies here
+    (tmp_path / "file").write_text("not a folder")
     cases = [
         (["figures", "--only", "nope"], "unknown figure 'nope'"),
         (["figures", "--results", str(tmp_path / "missing")], "must be an existing folder"),
         (["figures", "--only", "tightness"], "tightness/results.parquet"),
         (["animate", str(tmp_path)], "must be a run folder"),
+        (["figures", "--out", str(tmp_path / "file")], "must be a folder"),
     ]
     for argv, message in cases:
         assert main(argv) == 2
