@@ -37,7 +37,7 @@ def compact_png(src: str | Path, dst: str | Path) -> Path:
     dst.parent.mkdir(parents=True, exist_ok=True)
     with Image.open(src) as im:
         q = im.convert("RGB").quantize(
-            256, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE
+            256, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE
         )
         q.save(dst, optimize=True)
     return dst
