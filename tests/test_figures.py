@@ -212,3 +212,19 @@ def test_animate_writes_one_frame_per_step(tmp_path, capsys):
     with Image.open(gif) as im:
         assert im.n_frames == 4  # steps 0..3
         assert im.size == (round(FRAME[0] * FRAME_DPI), round(FRAME[1] * FRAME_DPI))
+
+
+def test_per_robot_eps_is_written_and_drawn_per_robot():
+    import matplotlib.pyplot as plt
+
+    d = sd.load_scenario(sources.SENSING_SETTINGS[0]).to_dict()
+    d["sensing_zones"][0]["eps"] = [0.1, 0.2]  # one ε per robot
+    res = sd.simulate(sd.parse_scenario(d), steps=2, seed=0)
+    assert plotting.eps_text(res.scenario.sensing_zones[0].eps) == "(0.1, 0.2)"
+    assert plotting.eps_text([0.3, 0.3]) == "0.3"
+    ax = plotting.plot_trajectories(res)
+    assert any("(0.1, 0.2)" in t.get_text() for t in ax.texts)
+    rax = plotting.plot_risk(res, metric=False)
+    dotted = sorted(ln.get_ydata()[0] for ln in rax.lines if ln.get_linestyle() == ":")
+    assert dotted == [0.1, 0.2]
+    plt.close("all")
