@@ -75,8 +75,8 @@ SENSING_COLOR, COMM_COLOR = "#D55E00", "#0072B2"  # Okabe–Ito vermillion and b
 #: Matplotlib colormaps of the source densities, one hue per zone kind.
 DENSITY_CMAPS = {"sensing": "Reds", "comm": "Blues"}
 TRACE_LABEL = r"$\sum_j \mathrm{Tr}\,P_j$"
-#: Marker of the start, the end (current position) and the target estimate.
-START, END, ESTIMATE = "o", "^", "x"
+#: Markers of the start and of the end (the current position) of a path.
+START, END = "o", "^"
 #: Samples of the paper's risk metric (Sec. Simulations: 1000 draws of the source).
 PAPER_SAMPLES = 1000
 
@@ -176,30 +176,21 @@ def draw_zones(
         color = SENSING_COLOR if kind == "sensing" else COMM_COLOR
         if density:
             draw_density(ax, z.mean, z.cov, kind, radius)
-        ax.add_patch(
-            Circle(
-                z.mean, radius, fill=False, edgecolor=color, linestyle=":", linewidth=1.5, zorder=2
-            )
-        )
+        ax.add_patch(Circle(z.mean, radius, fill=False, ec=color, ls=":", lw=1.5, zorder=2))
         ax.plot(*z.mean, "o", color=color, markersize=4, zorder=3)
         if annotate:
             sym, sub = (r"\mathcal{S}", 1) if kind == "sensing" else (r"\mathcal{C}", 2)
-            text = (
-                rf"${sym}_{idx + 1}$: $\epsilon_{sub} = {eps_text(z.eps)}$, ${_sigma_text(z.cov)}$"
-            )
+            eps, sigma = eps_text(z.eps), _sigma_text(z.cov)
             box = {"boxstyle": "round,pad=0.15", "facecolor": "white", "alpha": 0.75, "lw": 0}
-            ax.annotate(
-                text,
-                xy=(z.mean[0], z.mean[1] + radius),
-                xytext=(0, 3),
-                textcoords="offset points",
-                ha="center",
-                va="bottom",
-                color=color,
-                fontsize="small",
-                zorder=8,
-                bbox=box,
-            )
+            where = {
+                "xytext": (0, 3),
+                "textcoords": "offset points",
+                "ha": "center",
+                "va": "bottom",
+            }
+            ax.annotate(rf"${sym}_{idx + 1}$: $\epsilon_{sub} = {eps}$, ${sigma}$",
+                        xy=(z.mean[0], z.mean[1] + radius), color=color, fontsize="small",
+                        zorder=8, bbox=box, **where)  # fmt: skip
 
 
 # ------------------------------------------------------------------------------- paths
@@ -216,15 +207,8 @@ def draw_path(ax: Axes, xy, color, *, linewidth: float = 1.8, linestyle="-", fad
     rgba = np.tile(to_rgba(color), (max(len(seg), 1), 1))
     if fade and len(seg) > 1:
         rgba[:, 3] = np.linspace(0.15, 1.0, len(seg))
-    lc = LineCollection(
-        seg,
-        colors=rgba[: len(seg)],
-        linewidths=linewidth,
-        linestyles=linestyle,
-        label=label,
-        zorder=5,
-        capstyle="round",
-    )
+    style = {"linewidths": linewidth, "linestyles": linestyle, "capstyle": "round"}
+    lc = LineCollection(seg, colors=rgba[: len(seg)], label=label, zorder=5, **style)
     ax.add_collection(lc)
     return lc
 
@@ -239,8 +223,7 @@ def legend_handles(scenario) -> list:
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    out = []
-    kinds = []
+    out, kinds = [], []
     if scenario.sensing_zones:
         kinds.append((SENSING_COLOR, "sensing source", "clearance $r$"))
     if scenario.comm_zones:
@@ -318,14 +301,8 @@ def plot_trajectories(
         c = target_color(j)
         # Labels name the artists for code that inspects the plot; the legend uses proxies.
         draw_path(ax, t[["x", "y"]], c, linewidth=1.4, label=f"target {j + 1}")
-        draw_path(
-            ax,
-            t[["x_hat", "y_hat"]],
-            c,
-            linewidth=0.8,
-            linestyle="--",
-            label=f"target {j + 1} estimate",
-        )
+        est = f"target {j + 1} estimate"
+        draw_path(ax, t[["x_hat", "y_hat"]], c, linewidth=0.8, linestyle="--", label=est)
         ax.plot(*full[["x", "y"]].iloc[0], START, color=c, markersize=5, zorder=6)
         ax.plot(*t[["x", "y"]].iloc[-1], "s", color=c, markersize=5, zorder=6)
     for i in range(sc.M):
@@ -426,12 +403,7 @@ def plot_risk(result: RunFrames, ax: Axes | None = None, *, metric: bool = True)
         for i, g in z.groupby("robot"):
             lab = f"robot {i + 1}" if n == 0 else None
             ax.plot(
-                g["step"],
-                g["probability"],
-                linestyle=ls,
-                color=robot_color(int(i)),
-                linewidth=1.5,
-                label=lab,
+                g["step"], g["probability"], ls=ls, color=robot_color(int(i)), lw=1.5, label=lab
             )
         zc = SENSING_COLOR if kind == "sensing" else COMM_COLOR
         for e in eps:
@@ -439,15 +411,8 @@ def plot_risk(result: RunFrames, ax: Axes | None = None, *, metric: bool = True)
         ax.plot([], [], color="0.3", linestyle=ls, label=f"{zone} (ε = {eps_text(eps)}, dotted)")
         if paper is not None:
             p = paper[paper["zone"] == zone]
-            ax.plot(
-                p["step"],
-                p["p_paper"],
-                linestyle="none",
-                marker=".",
-                markersize=4,
-                color="0.35",
-                label="paper metric (1000 samples, robot mean)" if n == 0 else None,
-            )
+            lab = "paper metric (1000 samples, robot mean)" if n == 0 else None
+            ax.plot(p["step"], p["p_paper"], ls="none", marker=".", ms=4, color="0.35", label=lab)
     _step_axis(ax)
     ax.set_ylabel(r"$P(\mathrm{robot\ in\ zone})$")
     ax.set_ylim(bottom=0.0)
