@@ -17,7 +17,6 @@ import ast
 import re
 import sys
 import tomllib
-from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +27,6 @@ from .runs import DEFAULT_RUNS_DIR, check_output_dir, default_run_dir, read_run_
 
 DEFAULT_OUT = Path("out")
 DEMO_SCENARIO = "paper-mixed"
-COMMANDS_GROUP = "scp_dzone.commands"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -292,7 +290,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     # Subcommands of the layers to the right (e.g. `study`), found by entry point so that
     # the core never imports them: each entry is a function add_parser(subparsers).
-    for ep in entry_points(group=COMMANDS_GROUP):
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group="scp_dzone.commands"):
         ep.load()(sub)
     return p
 

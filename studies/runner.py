@@ -1,0 +1,272 @@
+"""Run a study's cells in parallel, resumably, and write its folder.
+
+Cells run on a :class:`~scp_dzone.studies.backends.Backend` (a local process pool by
+default, or Dask); this process writes every shard.
+
+The output folder::
+
+    study.toml        grid, cells with their status, provenance (tomli-w)
+    cells/KEY.parquet one shard per finished cell, KEY = cell_key(study, cell)
+    results.parquet   every shard of the grid, concatenated in grid order
+    table.md/.tex     every summary table; table.csv the main one, table-TITLE.csv the rest
+
+Each shard is written to a temporary file and moved into place with :func:`os.replace`,
+so an interrupted study (Ctrl-C, SIGKILL) leaves only whole shards; the next run reuses
+them and computes the missing cells. Cells that failed are recorded (a shard with the
+error) and retried by the next run. ``fresh=True`` moves an existing folder aside to
+``NAME.previous-TIMESTAMP`` and recomputes everything: no earlier result is ever lost.
+A folder holding another study, or the other of the quick and full grids, is refused.
+``results.parquet`` and the tables describe the grid of the latest run (with other
+``--set`` values, the shards of earlier grids stay in ``cells/``).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import platform
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import tomli_w
+from tqdm.auto import tqdm
+
+from scp_dzone.errors import SettingsError
+from scp_dzone.runs import library_versions
+
+from .backends import Backend, Executor, execute_cell
+from .study import Study, cell_key
+from .tables import FAILED_TITLE, write_tables
+
+__all__ = ["Backend", "StudyRun", "execute_cell", "load_results", "provenance", "run_study"]
+
+DEFAULT_ROOT = Path("out") / "studies"
+#: Columns every row of ``results.parquet`` carries besides the cell parameters.
+META_COLUMNS = ("study", "cell", "version", "scenario_hash", "error", "elapsed_s")
+
+
+def provenance() -> dict[str, str]:
+    """The versions a run records (:func:`scp_dzone.runs.library_versions`), and the platform."""
+    return {**library_versions(), "platform": platform.platform()}
+
+
+def default_out(name: str, quick: bool) -> Path:
+    """``out/studies/NAME``, or ``NAME-quick`` for the quick grid."""
+    return DEFAULT_ROOT / (f"{name}-quick" if quick else name)
+
+
+# --------------------------------------------------------------------------- the folder
+def _atomic_write(path: Path, write) -> None:
+    tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _write_shard(cells_dir: Path, key: str, frame: pd.DataFrame) -> None:
+    _atomic_write(cells_dir / f"{key}.parquet", lambda p: frame.to_parquet(p, index=False))
+
+
+def _read_shard(path: Path) -> pd.DataFrame | None:
+    try:
+        return pd.read_parquet(path)
+    except Exception:  # not a whole parquet file: recompute the cell
+        return None
+
+
+def _toml_value(v: Any) -> Any:
+    return v.item() if hasattr(v, "item") else v
+
+
+def _write_study_toml(out: Path, study: Study, quick: bool, axes, cells, status) -> None:
+    now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+    doc = {
+        "study": study.name,
+        "description": study.description,
+        "quick": quick,
+        "written": now,
+        "cells_total": len(cells),
+        "cells_failed": sum(s == "failed" for s in status.values()),
+        "cells_missing": sum(s == "missing" for s in status.values()),
+        "provenance": provenance(),
+        "axes": {k: [_toml_value(v) for v in vals] for k, vals in axes.items()},
+        "cells": [
+            {"key": k, "status": status[k], **{n: _toml_value(v) for n, v in c.items()}}
+            for k, c in cells
+        ],
+    }
+    _atomic_write(out / "study.toml", lambda p: p.write_bytes(tomli_w.dumps(doc).encode()))
+
+
+def _check_folder(out: Path, study: Study, quick: bool) -> None:
+    """Refuse a folder that holds another study, or the other (quick / full) grid."""
+    path = out / "study.toml"
+    if not path.is_file():
+        return
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError):
+        doc = {}
+    held = (doc.get("study"), doc.get("quick"))
+    if held != (study.name, quick):
+        what = f"study {held[0]!r}" + (" (quick)" if held[1] else "")
+        rule = f"holds {what}; choose another --out, or --fresh to move it aside"
+        raise SettingsError("--out", str(out), rule)
+
+
+def _move_aside(out: Path) -> Path:
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S")
+    target = out.with_name(f"{out.name}.previous-{stamp}")
+    n = 1
+    while target.exists():
+        n += 1
+        target = out.with_name(f"{out.name}.previous-{stamp}-{n}")
+    out.rename(target)
+    return target
+
+
+@dataclass(kw_only=True, eq=False)
+class StudyRun:
+    """What :func:`run_study` produced.
+
+    Attributes
+    ----------
+    out : Path
+        The study folder.
+    results : DataFrame
+        ``results.parquet``: every cell of the grid.
+    tables : dict of DataFrame
+        The summary tables by title (``"failed cells"`` last when any failed).
+    failed : list of str
+        Keys of the cells that raised.
+    computed : int
+        Cells computed by this call (the rest were reused from earlier shards).
+    moved_to : Path or None
+        Where ``fresh=True`` moved an earlier folder.
+    """
+
+    out: Path
+    results: pd.DataFrame
+    tables: dict[str, pd.DataFrame]
+    failed: list[str] = field(default_factory=list)
+    computed: int = 0
+    moved_to: Path | None = None
+
+    @property
+    def ok(self) -> bool:
+        """True when every cell succeeded."""
+        return not self.failed
+
+
+def summary_tables(study: Study, results: pd.DataFrame) -> dict[str, pd.DataFrame]:
+    """The study's tables from ``results`` (successful cells), plus a table of failed ones."""
+    failed = results["error"].astype(str) != ""
+    good = results[~failed]
+    frames = [g.reset_index(drop=True) for _, g in good.groupby("cell", sort=False)]
+    tables = dict(study.reduce(frames)) if frames else {}
+    if failed.any():
+        params = [c for c in results.columns if c not in (*META_COLUMNS, "traceback")]
+        keep = [c for c in params if results.loc[failed, c].notna().any()]
+        tables[FAILED_TITLE] = results.loc[failed, [*keep, "cell", "error"]].reset_index(drop=True)
+    return tables
+
+
+def run_study(
+    study: Study,
+    *,
+    out: str | Path | None = None,
+    quick: bool = False,
+    overrides: Mapping[str, Sequence[Any]] | None = None,
+    seeds: int | None = None,
+    backend: Backend | None = None,
+    fresh: bool = False,
+    progress: bool | None = None,
+) -> StudyRun:
+    """Run the missing cells of a study's grid and write its folder (module docstring).
+
+    Parameters
+    ----------
+    study : Study
+    out : str or Path, optional
+        The folder; default ``out/studies/NAME`` (``NAME-quick`` when ``quick``).
+    quick : bool
+        Use the quick grid.
+    overrides, seeds
+        Grid changes, see :meth:`Study.grid`.
+    backend : Backend, optional
+        Default: a local pool with one worker per core.
+    fresh : bool
+        Move an existing folder aside and recompute every cell.
+    progress : bool, optional
+        Progress bar; default: when stderr is a terminal.
+
+    Raises
+    ------
+    SettingsError
+        Bad grid, bad backend options or an unreachable scheduler, before any work.
+    MissingExtraError
+        A Dask backend without the extra ``dask``.
+    """
+    from scp_dzone import __version__ as pkg_version
+
+    axes, cells = study.grid(quick=quick, overrides=overrides, seeds=seeds)
+    with Executor(backend) as executor:  # an unreachable scheduler fails here
+        out = Path(out) if out is not None else default_out(study.name, quick)
+        moved = _move_aside(out) if fresh and out.exists() else None
+        _check_folder(out, study, quick)
+        cells_dir = out / "cells"
+        cells_dir.mkdir(parents=True, exist_ok=True)
+        for stale in cells_dir.glob(".tmp-*"):  # left by a killed run, never a result
+            stale.unlink(missing_ok=True)
+        keyed = [(cell_key(study.name, c), c) for c in cells]
+        shards: dict[str, pd.DataFrame] = {}
+        for key, _ in keyed:
+            path = cells_dir / f"{key}.parquet"
+            frame = _read_shard(path) if path.exists() else None
+            if frame is not None and not (frame["error"].astype(str) != "").any():
+                shards[key] = frame
+        todo = [(k, c) for k, c in keyed if k not in shards]
+        status = {k: ("ok" if k in shards else "missing") for k, _ in keyed}
+        _write_study_toml(out, study, quick, axes, keyed, status)
+
+        hide = None if progress is None else not progress  # None: only on a terminal
+        bar = tqdm(total=len(keyed), initial=len(keyed) - len(todo), unit="cell",
+                   desc=study.name, disable=hide)  # fmt: skip
+        try:
+            for frame in executor.map(study, todo, pkg_version):
+                key = str(frame["cell"].iloc[0])
+                _write_shard(cells_dir, key, frame)
+                shards[key] = frame
+                status[key] = "failed" if frame["error"].iloc[0] else "ok"
+                bar.update()
+        finally:
+            bar.close()
+            _write_study_toml(out, study, quick, axes, keyed, status)
+
+    results = pd.concat([shards[k] for k, _ in keyed], ignore_index=True)
+    _atomic_write(out / "results.parquet", lambda p: results.to_parquet(p, index=False))
+    tables = summary_tables(study, results)
+    write_tables(out, tables)
+    failed = [k for k, _ in keyed if status[k] == "failed"]
+    return StudyRun(out=out, results=results, tables=tables, failed=failed,
+                    computed=len(todo), moved_to=moved)  # fmt: skip
+
+
+def load_results(out: str | Path) -> pd.DataFrame:
+    """``results.parquet`` of a study folder.
+
+    Raises
+    ------
+    SettingsError
+        If the folder has no results (the study was not run there).
+    """
+    path = Path(out) / "results.parquet"
+    if not path.is_file():
+        raise SettingsError("--out", str(out), "has no results.parquet; run the study first")
+    return pd.read_parquet(path)
