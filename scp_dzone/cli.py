@@ -181,7 +181,7 @@ def _run_and_save(setup, out: Path, *, force: bool, figure: bool) -> Any:
     result.save(out, overwrite=force, figure=figure)
     print(result.summary_text())
     if figure:
-        print(f"figure: {out / 'trajectories.png'}")
+        print(f"figures: {out / 'trajectories.png'}, trace.png, risk.png")
     print(f"results: {out}/")
     return result
 
