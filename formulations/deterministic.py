@@ -8,7 +8,8 @@
 (:meth:`~scp_dzone.restriction.RowLayout.nominal`). The frozen-direction half-space
 aᵀ(μ − x) ≥ r with a = (μ − x^k)/‖μ − x^k‖ is a conservative restriction of the nominal
 constraint (aᵀ(μ − x) ≤ ‖μ − x‖), so SCP keeps every iterate outside the nominal disks;
-the chance constraints are not guaranteed. Not risk-aware.
+the chance constraints are not guaranteed. Not risk-aware. The separation and workspace
+rows (:mod:`scp_dzone.guards`) are kept when the scenario has them.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 
 from scp_dzone.blocks import ModelBuilder
 from scp_dzone.formulation import Formulation
+from scp_dzone.guards import guard_layout, guard_violation
 from scp_dzone.problem import StepState
 from scp_dzone.restriction import DangerRows, row_layout, violation
 from scp_dzone.scenario import Scenario
@@ -49,12 +51,21 @@ class Deterministic(Formulation):
         super().__init__(scenario, settings)
         self.layout = row_layout(scenario).nominal()
         self.B = control_map(1, scenario.M, scenario.dynamics.Phi, scenario.dynamics.Lambda)
+        self.guards = guard_layout(scenario)
 
     def evaluate(self, state: StepState, iterate: np.ndarray, at=None) -> TrackingEvaluation:
         X, hz, objective = evaluate_objective(self, state, iterate)
         rows = stage_rows(self.layout, X, None if at is None else at.directions)
         viol = np.zeros(0) if rows is None else violation(rows.margin)
-        return TrackingEvaluation(objective=objective, violation=viol, X=X, horizon=hz, rows=rows)
+        guards, g_viol = guard_violation(self.guards, X)
+        return TrackingEvaluation(
+            objective=objective,
+            violation=np.concatenate([viol, g_viol]),
+            X=X,
+            horizon=hz,
+            rows=rows,
+            guards=guards,
+        )
 
     def linearize(
         self, state: StepState, iterate: np.ndarray, evaluation: TrackingEvaluation
@@ -66,6 +77,7 @@ class Deterministic(Formulation):
             trace=linearize_trace(self, state, evaluation.horizon, self.B, ONE_STAGE),
             rows=rows,
             directions=None if rows is None else rows.a,
+            guards=evaluation.guards,
         )
 
     def build(self, scenario: Scenario) -> ConvexModel:

@@ -226,12 +226,15 @@ class ExactIntegral(PaperBaseline):
         if not self.layout.n:
             return ExactEvaluation(**vars(ev))
         rows, viol, P = exact_rows(self.layout, ev.X[0], ev.rows)
+        # The guard rows (distance units) follow the danger rows, as in the baseline.
+        g_viol = ev.violation[ev.rows.margin.shape[0] :]
         return ExactEvaluation(
             objective=ev.objective,
-            violation=viol,
+            violation=np.concatenate([viol, g_viol]),
             X=ev.X,
             horizon=ev.horizon,
             rows=rows,
+            guards=ev.guards,
             halfspace=ev.rows,
             P=P,
         )
@@ -246,6 +249,7 @@ class ExactIntegral(PaperBaseline):
             trace=lin.trace,
             rows=evaluation.rows,
             directions=evaluation.halfspace.a,
+            guards=lin.guards,
         )
 
     def engine(self) -> Engine:

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from scp_dzone.errors import SettingsError
+from scp_dzone.guards import guard_violation
 from scp_dzone.problem import StepState
 from scp_dzone.restriction import FEASIBILITY_TOL
 
@@ -104,7 +105,10 @@ class MultiStep(PaperBaseline):
         if not np.all(np.abs(shifted) <= self.scenario.robots.u_max):
             return zeros
         # The paper's directions only: what the engine's first evaluation will use.
-        rows = stage_rows(self.layout, self.path(state, shifted), None)
+        X = self.path(state, shifted)
+        rows = stage_rows(self.layout, X, None)
         if rows is not None and np.any(rows.margin < -FEASIBILITY_TOL):
+            return zeros
+        if guard_violation(self.guards, X)[1].any():
             return zeros
         return shifted

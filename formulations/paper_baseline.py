@@ -3,7 +3,8 @@
     min_u  w1·Tr(P_{t+1}(x_{t+1})) + w2·Σ_i ‖u_i‖₂
     s.t.   x_{t+1} = Φ x_t + Λ u_t,  |u|∞ ≤ u_max,
            g_{S_l}(x_{i,t+1}) ≥ 0 (eq. type_I_determin),
-           h_{C_k}(x_{i,t+1}) ≥ 0 (eq. type_II_determin).
+           h_{C_k}(x_{i,t+1}) ≥ 0 (eq. type_II_determin),
+           ‖x_i − x_j‖ ≥ d, x in the workspace (when the scenario asks: scp_dzone.guards).
 
 The objective model is the tracking kit's (:mod:`formulations.tracking`: trace surrogate,
 curvature, effort); the danger constraints are the frozen-direction restriction of
@@ -20,6 +21,7 @@ import numpy as np
 
 from scp_dzone.blocks import ModelBuilder
 from scp_dzone.formulation import Formulation
+from scp_dzone.guards import guard_layout, guard_violation
 from scp_dzone.problem import StepState
 from scp_dzone.restriction import DangerRows, row_layout, violation
 from scp_dzone.scenario import Scenario
@@ -52,6 +54,7 @@ class PaperBaseline(Formulation):
     def __init__(self, scenario: Scenario, settings: TrackingSettings):
         super().__init__(scenario, settings)
         self.layout = row_layout(scenario)
+        self.guards = guard_layout(scenario)
         dyn = scenario.dynamics
         self.B = control_map(self.horizon, scenario.M, dyn.Phi, dyn.Lambda)
 
@@ -63,7 +66,15 @@ class PaperBaseline(Formulation):
         X, hz, objective = evaluate_objective(self, state, iterate, *self.stage_weights())
         rows = stage_rows(self.layout, X, None if at is None else at.directions)
         viol = np.zeros(0) if rows is None else violation(rows.margin)
-        return TrackingEvaluation(objective=objective, violation=viol, X=X, horizon=hz, rows=rows)
+        guards, g_viol = guard_violation(self.guards, X)
+        return TrackingEvaluation(
+            objective=objective,
+            violation=np.concatenate([viol, g_viol]),
+            X=X,
+            horizon=hz,
+            rows=rows,
+            guards=guards,
+        )
 
     def linearize(
         self, state: StepState, iterate: np.ndarray, evaluation: TrackingEvaluation
@@ -75,6 +86,7 @@ class PaperBaseline(Formulation):
             trace=linearize_trace(self, state, evaluation.horizon, self.B, self.stage_weights()[0]),
             rows=rows,
             directions=None if rows is None else rows.a,
+            guards=evaluation.guards,
         )
 
     def build(self, scenario: Scenario) -> ConvexModel:

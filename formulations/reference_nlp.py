@@ -8,6 +8,7 @@ The peer every SCP formulation is compared against (DESIGN §3, §4): the same p
            ‖μ_l − x_i‖ − r_l − Φ⁻¹(1−ε₁)·√(a(x_i)ᵀΣ_l a(x_i)) ≥ 0    (eq. type_I_determin)
            ‖μ_k − x_i‖ − Φ⁻¹(1−ε₂)·√(aᵀΣ_k a) − δ_k·min(‖x_i − x_j‖, c_max) ≥ 0
                                                    (eqs. max_dist, type_II_determin, j ≠ i)
+           ‖x_i − x_j‖ ≥ d (i < j), x_{t+1} in the workspace        (when the scenario asks)
 
 with a(x) = (μ − x)/‖μ − x‖ evaluated at the *candidate* (not frozen), so aᵀ(μ − x) = ‖μ − x‖.
 The rows follow :func:`scp_dzone.restriction.row_layout` (for M = 1 the single comm row has
@@ -56,6 +57,7 @@ import numpy as np
 from scp_dzone import sensing
 from scp_dzone.errors import MissingExtraError, SettingsError
 from scp_dzone.formulation import Decision, unknown_setting
+from scp_dzone.guards import GuardLayout, guard_layout, guard_violation
 from scp_dzone.planner import Planner, planner_defaults, split_settings
 from scp_dzone.problem import StepState, paper_objective
 from scp_dzone.restriction import RowLayout, row_layout, row_margins, violation
@@ -140,7 +142,8 @@ class NLPModel:
 
     Decision ``w = [u (C order: u_1x, u_1y, u_2x, …), t (M, norm effort only)]``; parameter
     ``p = [x (C order), ẑ (C order), P⁻ entries (00, 01, 11) per target]``; constraints
-    ``g = [danger-row margins (row_layout order), t_i² − ‖u_i‖² (norm effort only)]``, all ≥ 0.
+    ``g = [danger-row margins (row_layout order), separation ‖x_i − x_j‖² − d² and workspace
+    margins (:mod:`scp_dzone.guards` order), t_i² − ‖u_i‖² (norm effort only)]``, all ≥ 0.
 
     Attributes
     ----------
@@ -218,6 +221,22 @@ def _row_exprs(ca, x1: list, lay: RowLayout) -> list:
     return rows
 
 
+def _guard_exprs(x1: list, guards: GuardLayout | None) -> list:
+    """Separation ‖x_i − x_j‖² − d² ≥ 0 (unfrozen, smooth: the same set as ‖x_i − x_j‖ ≥ d)
+    and the workspace margins ≥ 0 at x1 (:mod:`scp_dzone.guards`)."""
+    if guards is None:
+        return []
+    rows = []
+    for i, j in zip(guards.first, guards.second, strict=True):
+        dx, dy = x1[i][0] - x1[j][0], x1[i][1] - x1[j][1]
+        rows.append(dx * dx + dy * dy - guards.d**2)
+    if guards.bounds is not None:
+        xmax, nxmin, ymax, nymin = guards.bounds
+        rows += [xmax - xi for xi, _ in x1] + [xi + nxmin for xi, _ in x1]
+        rows += [ymax - yi for _, yi in x1] + [yi + nymin for _, yi in x1]
+    return rows
+
+
 class NLPProblem(Decision):
     """The original one-step NLP of eq. opt_approx: its IPOPT model and its true values.
 
@@ -228,6 +247,7 @@ class NLPProblem(Decision):
     def __init__(self, scenario: Scenario, settings: ReferenceNLPSettings):
         super().__init__(scenario, settings)
         self.layout = row_layout(scenario)
+        self.guards = guard_layout(scenario)
 
     def build(self, scenario: Scenario) -> NLPModel:
         """Build the IPOPT solver for the scenario's shape (all step data are parameters).
@@ -255,7 +275,7 @@ class NLPProblem(Decision):
             for i in range(M)
         ]
         f = w.trace * _trace_expr(ca, x1, z_hat, P_entries, scenario.sensor)
-        g = _row_exprs(ca, x1, lay)
+        g = _row_exprs(ca, x1, lay) + _guard_exprs(x1, self.guards)
         if s.effort == "norm":
             t = ca.SX.sym("t", M)
             dec = ca.vertcat(u, t)
@@ -324,10 +344,14 @@ class NLPProblem(Decision):
         """True objective (effort per the settings) and row violations at ``iterate`` = u."""
         u = self.control(iterate)
         objective = paper_objective(self.scenario, state, u, effort=self.settings.effort)
+        x1 = self.next_positions(state, u)
+        g_viol = guard_violation(self.guards, x1[None])[1]
         if not self.layout.n:
-            return Evaluation(objective=objective, violation=np.zeros(0))
-        margin = row_margins(self.layout, self.next_positions(state, u))
-        return Evaluation(objective=objective, violation=violation(margin))
+            return Evaluation(objective=objective, violation=g_viol)
+        margin = row_margins(self.layout, x1)
+        return Evaluation(
+            objective=objective, violation=np.concatenate([violation(margin), g_viol])
+        )
 
 
 def ipopt_engine(

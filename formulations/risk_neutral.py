@@ -3,7 +3,8 @@
     min_u  w1·Tr(P_{t+1}(x_{t+1})) + w2·Σ_i ‖u_i‖₂   s.t.  x_{t+1} = Φ x_t + Λ u_t, |u|∞ ≤ u_max
 
 The tracking optimum a risk-aware planner gives up: the gap between its trace and
-``paper-baseline``'s is the price of safety. Not risk-aware (it ignores the zones).
+``paper-baseline``'s is the price of safety. Not risk-aware (it ignores the zones); the
+separation and workspace rows (:mod:`scp_dzone.guards`) are kept when the scenario has them.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import numpy as np
 
 from scp_dzone.blocks import ModelBuilder
 from scp_dzone.formulation import Formulation
+from scp_dzone.guards import guard_layout, guard_violation
 from scp_dzone.problem import StepState
 from scp_dzone.scenario import Scenario
 from scp_dzone.scp import ConvexModel
@@ -41,10 +43,14 @@ class RiskNeutral(Formulation):
     def __init__(self, scenario: Scenario, settings: TrackingSettings):
         super().__init__(scenario, settings)
         self.B = control_map(1, scenario.M, scenario.dynamics.Phi, scenario.dynamics.Lambda)
+        self.guards = guard_layout(scenario)
 
     def evaluate(self, state: StepState, iterate: np.ndarray, at=None) -> TrackingEvaluation:
         X, hz, objective = evaluate_objective(self, state, iterate)
-        return TrackingEvaluation(objective=objective, violation=np.zeros(0), X=X, horizon=hz)
+        guards, viol = guard_violation(self.guards, X)
+        return TrackingEvaluation(
+            objective=objective, violation=viol, X=X, horizon=hz, guards=guards
+        )
 
     def linearize(
         self, state: StepState, iterate: np.ndarray, evaluation: TrackingEvaluation
@@ -53,6 +59,7 @@ class RiskNeutral(Formulation):
             iterate=iterate,
             positions=evaluation.X.reshape(-1, 2),
             trace=linearize_trace(self, state, evaluation.horizon, self.B, ONE_STAGE),
+            guards=evaluation.guards,
         )
 
     def build(self, scenario: Scenario) -> ConvexModel:

@@ -43,6 +43,7 @@ from scp_dzone.blocks import (
     TrustRegion,
 )
 from scp_dzone.errors import SettingsError
+from scp_dzone.guards import GuardRows, GuardValues
 from scp_dzone.problem import EFFORTS, StepState, tracking_objective
 from scp_dzone.restriction import RowLayout, Rows, linearize_rows
 from scp_dzone.scp import Evaluation, Linearization
@@ -119,11 +120,14 @@ class TrackingEvaluation(Evaluation):
         The information recursion along X.
     rows : Rows or None
         The danger rows at X (stage-major), None without danger rows.
+    guards : GuardValues or None
+        The separation and workspace rows at X (:mod:`scp_dzone.guards`), None without.
     """
 
     X: np.ndarray
     horizon: Horizon
     rows: Rows | None = None
+    guards: GuardValues | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -138,11 +142,14 @@ class TrackingLinearization(Linearization):
     directions : ndarray (H·n, 2) or None
         Half-space directions kept for the next evaluation (the kept-direction rule of
         :func:`~scp_dzone.restriction.linearize_rows`).
+    guards : GuardValues or None
+        Rows loaded into the separation and workspace block.
     """
 
     trace: TraceLinearization
     rows: Rows | None = None
     directions: np.ndarray | None = None
+    guards: GuardValues | None = None
 
 
 def stage_rows(layout: RowLayout, X: np.ndarray, keep: np.ndarray | None) -> Rows | None:
@@ -206,8 +213,9 @@ def linearize_trace(
 
 
 def add_tracking_blocks(mb: ModelBuilder, form, c_trace, c_effort) -> Dynamics:
-    """Dynamics, trust region, trace model, effort and curvature for ``form``'s settings
-    and horizon; returns the dynamics block (its ``x`` are the planned positions)."""
+    """Dynamics, trust region, trace model, effort, curvature and the separation and
+    workspace rows (``form.guards``, :mod:`scp_dzone.guards`) for ``form``'s settings and
+    horizon; returns the dynamics block (its ``x`` are the planned positions)."""
     sc, s, H, M = form.scenario, form.settings, form.horizon, form.scenario.M
     dyn = Dynamics(mb, H=H, M=M, Phi=sc.dynamics.Phi, Lam=sc.dynamics.Lambda)
     TrustRegion(mb, u_max=sc.robots.u_max)
@@ -220,4 +228,6 @@ def add_tracking_blocks(mb: ModelBuilder, form, c_trace, c_effort) -> Dynamics:
     Effort(mb, dyn.u, w2=sc.weights.effort, c=c_effort, M=M, kind=s.effort)
     if s.curvature == "hessian":
         Curvature(mb)
+    if form.guards is not None:
+        GuardRows(mb, dyn.x, layout=form.guards, H=H)
     return dyn

@@ -40,6 +40,7 @@ __all__ = [
     "FEASIBILITY_TOL",
     "SLACK_CAP",
     "DangerRows",
+    "ElasticRows",
     "RowLayout",
     "Rows",
     "linearize_rows",
@@ -205,13 +206,49 @@ def violation(margin: np.ndarray) -> np.ndarray:
     return np.where(margin < -FEASIBILITY_TOL, -margin, 0.0)
 
 
+class ElasticRows:
+    """Rows ``lhs ≤ b + s`` with the slacks of elastic mode (DESIGN §3), for any block.
+
+    A row the iterate violates gets a slack 0 ≤ s ≤ SLACK_CAP priced by the exact-penalty
+    weight W of ``mb``; the other rows get s ≤ 0 and are nudged by their margin when it lies
+    within FEASIBILITY_TOL, so the iterate is feasible for the model and the model's
+    penalty at Δu = 0 equals W times the true violation. The first elastic block of a model
+    is the one ``mb.slack`` records.
+
+    Parameters
+    ----------
+    mb : ModelBuilder
+    lhs : cvxpy.Expression (n,)
+        Left-hand sides, affine or convex in the model's variables.
+    n : int
+        Number of rows.
+    prefix : str
+        Prefix of the parameter and variable names (distinct per block).
+    """
+
+    def __init__(self, mb: ModelBuilder, lhs: cp.Expression, n: int, prefix: str = ""):
+        self.b = cp.Parameter(n, name=f"{prefix}b")
+        self.slack_ub = cp.Parameter(n, nonneg=True, name=f"{prefix}slack_ub")
+        # A plain variable with explicit bounds, not nonneg=True: cvxpy would substitute
+        # that one away, and the fast re-solve reads variables by their columns.
+        self.slack = cp.Variable(n, name=f"{prefix}slack")
+        mb.constraints += [lhs <= self.b + self.slack, self.slack >= 0, self.slack <= self.slack_ub]
+        mb.terms.append(mb.penalty * cp.sum(self.slack))
+        if mb.slack is None:
+            mb.slack = self.slack
+
+    def load(self, b: np.ndarray, margin: np.ndarray) -> None:
+        """Right-hand sides ``b`` and the rows' margins b − lhs at the iterate."""
+        violated = margin < -FEASIBILITY_TOL
+        assign(self.b, np.where(violated, b, b + np.maximum(0.0, -margin)))
+        assign(self.slack_ub, np.where(violated, SLACK_CAP, 0.0))
+
+
 class DangerRows:
     """The danger rows of every stage with elastic slacks: the model block (module docstring).
 
-    Row r of stage h constrains the positions of stage h (``x`` rows h·M + i). Rows the
-    iterate violates get a slack 0 ≤ s ≤ SLACK_CAP priced by the exact-penalty weight W;
-    the other rows get s ≤ 0 and are nudged by their margin when it lies within
-    FEASIBILITY_TOL, so the iterate is feasible for the model. Comm pair rows share one
+    Row r of stage h constrains the positions of stage h (``x`` rows h·M + i). The slacks
+    are :class:`ElasticRows`' (on the rows the iterate violates). Comm pair rows share one
     second-order cone per unordered pair and stage.
 
     Reads ``lin.rows`` (:class:`Rows`, stage-major).
@@ -224,11 +261,6 @@ class DangerRows:
         robot = (offset + layout.robot).ravel()
         mate = (offset + layout.mate).ravel()
         self.A = cp.Parameter((n_r, 2), name="A")
-        self.b = cp.Parameter(n_r, name="b")
-        self.slack_ub = cp.Parameter(n_r, nonneg=True, name="slack_ub")
-        # A plain variable with explicit bounds, not nonneg=True: cvxpy would substitute
-        # that one away, and the fast re-solve reads variables by their columns.
-        self.slack = cp.Variable(n_r, name="slack")
         lhs = cp.sum(cp.multiply(self.A, x[robot, :]), axis=1)
         self.comm = np.flatnonzero(np.tile(layout.is_comm, H))
         self.sel = None
@@ -248,16 +280,17 @@ class DangerRows:
             pick[self.comm, np.arange(self.comm.size)] = 1.0
             lhs = lhs + pick @ cp.multiply(self.sel, spread @ gap)
         self.qp = self.sel is None
-        mb.constraints += [lhs <= self.b + self.slack, self.slack >= 0, self.slack <= self.slack_ub]
-        mb.terms.append(mb.penalty * cp.sum(self.slack))
-        mb.slack = self.slack
+        self.elastic = ElasticRows(mb, lhs, n_r)
+        self.b, self.slack_ub, self.slack = (
+            self.elastic.b,
+            self.elastic.slack_ub,
+            self.elastic.slack,
+        )
         mb.add(self)
 
     def load(self, lin) -> None:
         rows: Rows = lin.rows
-        violated = rows.margin < -FEASIBILITY_TOL
         assign(self.A, rows.a)
-        assign(self.b, np.where(violated, rows.b, rows.b + np.maximum(0.0, -rows.margin)))
-        assign(self.slack_ub, np.where(violated, SLACK_CAP, 0.0))
+        self.elastic.load(rows.b, rows.margin)
         if self.sel is not None:
             assign(self.sel, rows.sel[self.comm])

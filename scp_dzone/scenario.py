@@ -150,6 +150,12 @@ def parse_scenario(
     start = rt.matrix("start", cols=2)
     u_max = rt.number("u_max", default=0.3, rule="positive")
     comm_range = rt.number("comm_range", required=False, rule="positive")
+    min_separation = rt.number("min_separation", required=False, rule="positive")
+    workspace = rt.matrix("workspace", rows=2, cols=2, required=False)
+    if workspace is not None and not np.all(workspace[:, 0] < workspace[:, 1]):
+        rt.fail(
+            "workspace", workspace.tolist(), "must be [[xmin, xmax], [ymin, ymax]] with min < max"
+        )
     rt.done()
 
     et = top.table("estimator", required=False)
@@ -217,7 +223,13 @@ def parse_scenario(
         name=scen_name,
         dt=dt,
         steps=steps,
-        robots=Robots(start=start, u_max=u_max, comm_range=comm_range),
+        robots=Robots(
+            start=start,
+            u_max=u_max,
+            comm_range=comm_range,
+            min_separation=min_separation,
+            workspace=workspace,
+        ),
         estimator=estimator,
         sensor=sensor,
         weights=weights,

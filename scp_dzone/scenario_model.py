@@ -80,11 +80,17 @@ class _ValueEquality:
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Robots(_ValueEquality):
     """The team: start positions ``start`` (M, 2), per-axis bound ``u_max`` on |u|_inf, and
-    the communication range ``comm_range`` (c_max of eq. max_dist, the authors' cap)."""
+    the communication range ``comm_range`` (c_max of eq. max_dist, the authors' cap).
+
+    ``min_separation`` d asks ‖x_i − x_j‖ ≥ d for every pair of robots and ``workspace``
+    [[xmin, xmax], [ymin, ymax]] bounds every planned position (:mod:`scp_dzone.guards`);
+    None: no such constraint."""
 
     start: np.ndarray
     u_max: float = 0.3
     comm_range: float | None = None
+    min_separation: float | None = None
+    workspace: np.ndarray | None = None
 
     @property
     def M(self) -> int:

@@ -76,6 +76,12 @@ def _cov(draw) -> list[list[float]]:
     return [[a, b], [b, c]]
 
 
+@st.composite
+def _workspace(draw) -> list[list[float]]:
+    lo = [draw(_num(-10.0, 5.0)) for _ in range(2)]
+    return [[v, v + draw(_num(0.01, 20.0))] for v in lo]
+
+
 _matrix = st.lists(st.lists(_num(-2.0, 2.0), min_size=2, max_size=2), min_size=2, max_size=2)
 _eps = _num(0.001, 0.999)
 _key = st.from_regex(r"[a-z][a-z0-9_]{0,10}", fullmatch=True).filter(lambda k: k != "formulation")
@@ -118,6 +124,8 @@ GENERATORS: dict[type, dict[str, typing.Any]] = {
         "start": lambda M: st.lists(_point(), min_size=M, max_size=M),
         "u_max": _num(0.01, 3.0, avoid=0.3),
         "comm_range": _num(0.1, 5.0),
+        "min_separation": _num(0.01, 3.0),
+        "workspace": _workspace(),
     },
     Estimator: {
         "process_noise": _num(1e-4, 2.0, avoid=0.05),
