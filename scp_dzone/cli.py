@@ -3,7 +3,8 @@
 Subcommands: ``scenarios`` (list built-ins), ``show`` (a scenario's resolved TOML and risk
 summary), ``run`` (closed-loop simulation to a run folder, or ``--from`` a run folder to
 rerun it), ``demo`` (the mixed built-in scenario, summary and figure), ``formulations``
-(registered names), ``import-config`` (convert the authors' MATLAB ``config.json``).
+(registered names), ``import-config`` (convert the authors' MATLAB ``config.json``, or the
+follow-up's ``exp*.yaml`` by file type).
 
 A user error — bad scenario file, unknown name, bad setting, an output folder that would
 lose or clobber a result — prints one line ``scp-dzone: error: …`` and exits with code 2,
@@ -131,9 +132,12 @@ def _output_file(path: str, force: bool) -> Path:
 
 def cmd_import_config(args: argparse.Namespace) -> int:
     from .authors_config import import_authors_config
+    from .followup_config import import_followup_config
 
     out = _output_file(args.output, args.force) if args.output else None
-    result = import_authors_config(args.config)
+    # By file type: the follow-up's YAML configs, else the first paper's config.json.
+    yaml_file = Path(args.config).suffix.lower() in (".yaml", ".yml")
+    result = (import_followup_config if yaml_file else import_authors_config)(args.config)
     for note in result.notes:  # stderr, so that the TOML on stdout stays clean
         print(f"note: {note}", file=sys.stderr)
     text = result.to_toml(Path(args.config).name)
@@ -282,8 +286,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--force", action="store_true", help="replace the run files of a used folder")
     s.set_defaults(func=cmd_demo)
 
-    s = sub.add_parser("import-config", help="convert the authors' MATLAB config.json to TOML")
-    s.add_argument("config", help="path to config.json")
+    s = sub.add_parser(
+        "import-config", help="convert the authors' config.json or follow-up exp*.yaml to TOML"
+    )
+    s.add_argument("config", help="path to config.json, or to a follow-up .yaml config")
     s.add_argument("-o", "--output", default=None, help="write here instead of stdout")
     s.add_argument("--force", action="store_true", help="overwrite an existing --output file")
     s.set_defaults(func=cmd_import_config)
