@@ -121,14 +121,20 @@ class SCPSettings:
             raise SettingsError("slack_penalty", self.slack_penalty, "must be > 0")
         if self.infeasible not in ("elastic", "escape"):
             raise SettingsError("infeasible", self.infeasible, "must be 'elastic' or 'escape'")
-        known = installed_solvers() | {"AUTO"}
-        for s in (self.solver, *self.fallback_solvers):
-            if s.upper() not in known:
-                raise SettingsError(
-                    "solver",
-                    s,
-                    f"not installed; installed: {', '.join(sorted(installed_solvers()))}",
-                )
+        installed = f"not installed; installed: {', '.join(sorted(installed_solvers()))}"
+        if not (
+            isinstance(self.solver, str) and self.solver.upper() in installed_solvers() | {"AUTO"}
+        ):
+            raise SettingsError("solver", self.solver, f"must be 'auto' or a solver {installed}")
+        if isinstance(self.fallback_solvers, str) or not all(
+            isinstance(s, str) for s in self.fallback_solvers
+        ):
+            raise SettingsError(
+                "fallback_solvers", self.fallback_solvers, "must be a list of solver names"
+            )
+        for s in self.fallback_solvers:
+            if s.upper() not in installed_solvers():
+                raise SettingsError("fallback_solvers", self.fallback_solvers, f"{s!r} {installed}")
 
     @classmethod
     def field_names(cls) -> set[str]:
@@ -239,6 +245,7 @@ _HISTORY_COLUMNS = [
     "radius",
     "solver",
     "solver_status",
+    "fast_failure",
     "solve_ms",
     "merit",
     "model_value",
@@ -259,7 +266,15 @@ def assign(param: cp.Parameter, value: Any) -> None:
     cvxpy validates every assignment (shape, sign, symmetry: a few ``allclose`` calls),
     about 0.1 ms per parameter — more than a fast re-solve costs in total. The first
     assignment of each parameter goes through that validation; later ones, made by the same
-    formulation code with arrays of the same shape, are stored directly.
+    formulation code with arrays of the same shape, keep only the checks that cost one pass
+    over the array: the shape, and the sign of a ``nonneg``/``nonpos`` parameter (a negative
+    value in a ``nonneg`` one, e.g. a comm row's selector, would make the model's rows
+    non-conservative, or the problem no longer DPP-convex, without any error).
+
+    Raises
+    ------
+    ValueError
+        The shape differs from the parameter's, or the sign breaks its attribute.
     """
     if param.value is None:
         param.value = value
@@ -267,7 +282,23 @@ def assign(param: cp.Parameter, value: Any) -> None:
     arr = np.asarray(value, dtype=float)
     if arr.shape != param.shape:
         raise ValueError(f"parameter {param.name()} expects shape {param.shape}, got {arr.shape}")
+    sign = _sign_of(param)
+    # ``not (min >= 0)`` also rejects NaN, which cvxpy's own sign check lets through.
+    if sign > 0 and arr.size and not arr.min() >= 0:
+        raise ValueError(f"parameter {param.name()} is nonneg; got min {float(arr.min())!r}")
+    if sign < 0 and arr.size and not arr.max() <= 0:
+        raise ValueError(f"parameter {param.name()} is nonpos; got max {float(arr.max())!r}")
     param._value = arr
+
+
+def _sign_of(param: cp.Parameter) -> int:
+    """+1 for a ``nonneg``/``pos`` parameter, -1 for ``nonpos``/``neg``, 0 otherwise."""
+    attrs = param.attributes
+    if attrs.get("nonneg") or attrs.get("pos"):
+        return 1
+    if attrs.get("nonpos") or attrs.get("neg"):
+        return -1
+    return 0
 
 
 @functools.cache
@@ -296,6 +327,9 @@ class ConvexSolution:
     du: np.ndarray | None = None
     value: float = float("nan")
     slack: float = 0.0
+    #: Status of a failed fast Clarabel re-solve that this answer (from ``Problem.solve``)
+    #: replaced; empty when the fast path was not tried or succeeded.
+    fast_failure: str = ""
 
     @property
     def usable(self) -> bool:
@@ -303,27 +337,56 @@ class ConvexSolution:
 
 
 def _resolver(model: ConvexModel):
-    """The model's fast Clarabel re-solver, made on first use (None if unavailable)."""
+    """The model's fast Clarabel re-solver, made on first use (None if unavailable).
+
+    Building it compiles the problem; if that raises (cvxpy internals the resolver does
+    not know), the model is marked as having none and every solve goes through
+    ``Problem.solve``.
+    """
     if "resolver" not in model.data:
         from .fastsolve import make_resolver
 
         wanted = [model.du] + ([model.slack] if model.slack is not None else [])
-        model.data["resolver"] = make_resolver(model.problem, wanted)
+        try:
+            model.data["resolver"] = make_resolver(model.problem, wanted)
+        except Exception:  # Problem.solve reports its own errors
+            model.data["resolver"] = None
     return model.data["resolver"]
 
 
+#: Exceptions a convex solve may raise that mean "this solve failed", not "the code is wrong".
+_SOLVE_ERRORS = (cp.error.SolverError, ArithmeticError, ValueError, np.linalg.LinAlgError)
+
+
 def _solve_once(model: ConvexModel, solver: str, fast: bool = True) -> ConvexSolution:
-    """Solve the model once; exceptions become a status string, never an exception."""
+    """Solve the model once; exceptions become a status string, never an exception.
+
+    With ``fast`` and Clarabel, the fast re-solve (:mod:`scp_dzone.fastsolve`) goes first;
+    if it fails at solve time (a non-usable status or an exception), plain Clarabel is
+    retried through ``Problem.solve`` before the caller moves to the next solver: the two
+    paths hand Clarabel the same data, but ``Problem.solve`` is the supported one.
+    ``ConvexSolution.fast_failure`` then records the fast path's status, and ``ms`` covers
+    both attempts.
+    """
     t0 = time.perf_counter()
+    fast_failure = ""
+    if fast and solver == "CLARABEL":
+        try:
+            res = _resolver(model)
+            if res is not None:
+                out = res.solve()
+                if out.status in _USABLE:
+                    slack = (
+                        float(np.sum(out.values[model.slack.id]))
+                        if model.slack is not None
+                        else 0.0
+                    )
+                    ms = 1e3 * (time.perf_counter() - t0)
+                    return ConvexSolution(out.status, ms, out.values[model.du.id], out.value, slack)
+                fast_failure = out.status
+        except Exception as exc:  # any fast-path failure falls back to cvxpy
+            fast_failure = f"error: {type(exc).__name__}"
     try:
-        res = _resolver(model) if fast and solver == "CLARABEL" else None
-        if res is not None:
-            out = res.solve()
-            ms = 1e3 * (time.perf_counter() - t0)
-            if out.status not in _USABLE:
-                return ConvexSolution(out.status, ms)
-            slack = float(np.sum(out.values[model.slack.id])) if model.slack is not None else 0.0
-            return ConvexSolution(out.status, ms, out.values[model.du.id], out.value, slack)
         with warnings.catch_warnings():
             # "Solution may be inaccurate" is reported through the status we record.
             warnings.simplefilter("ignore", UserWarning)
@@ -331,13 +394,22 @@ def _solve_once(model: ConvexModel, solver: str, fast: bool = True) -> ConvexSol
         ms = 1e3 * (time.perf_counter() - t0)
         status = model.problem.status
         if status not in _USABLE or model.du.value is None:
-            return ConvexSolution(status, ms)
+            return ConvexSolution(status, ms, fast_failure=fast_failure)
         slack = float(np.sum(model.slack.value)) if model.slack is not None else 0.0
         return ConvexSolution(
-            status, ms, np.array(model.du.value), float(model.problem.value), slack
+            status,
+            ms,
+            np.array(model.du.value),
+            float(model.problem.value),
+            slack,
+            fast_failure=fast_failure,
         )
-    except (cp.error.SolverError, ArithmeticError, ValueError) as exc:
-        return ConvexSolution(f"error: {type(exc).__name__}", 1e3 * (time.perf_counter() - t0))
+    except _SOLVE_ERRORS as exc:
+        return ConvexSolution(
+            f"error: {type(exc).__name__}",
+            1e3 * (time.perf_counter() - t0),
+            fast_failure=fast_failure,
+        )
 
 
 def solve_scp(
@@ -352,7 +424,8 @@ def solve_scp(
     """Run trust-region SCP from ``iterate0``.
 
     The record of each convex solve has the columns ``iteration, radius, solver,
-    solver_status, solve_ms, merit`` (true merit at the iterate), ``model_value`` (model
+    solver_status, fast_failure`` (see :class:`ConvexSolution`), ``solve_ms, merit`` (true
+    merit at the iterate), ``model_value`` (model
     merit at the candidate), ``predicted, actual, rho, objective`` (true objective at the
     candidate), ``slack`` (sum of model slacks), ``violation`` (true, at the candidate),
     ``accepted, step`` (‖Δu‖∞).
@@ -395,6 +468,7 @@ def solve_scp(
             "radius": eta,
             "solver": solver,
             "solver_status": sol.status,
+            "fast_failure": sol.fast_failure,
             "solve_ms": sol.ms,
             "merit": merit,
         }
