@@ -24,6 +24,7 @@ from scp_dzone import risk, sensing
 
 from .conftest import identity_covariances, make_scenario
 from .test_planner import feasible_instances
+from .tolerances import scp_value_tol
 
 SENSOR = sensing.SensorModel(min_range=0.3)
 Q = 0.05
@@ -186,6 +187,8 @@ def test_horizon_one_reproduces_paper_baseline(surrogate, curvature):
     multi = sd.Planner(sc, formulation="multi-step", horizon=1, **kw)
     for x, z, P in _feasible_states(sc, 4):
         a, b = base.plan(x, z, P), multi.plan(x, z, P)
+        # H = 1 builds the baseline's problem with the same data: the same computation, so
+        # equal to rounding (no solver tolerance enters).
         np.testing.assert_allclose(b.u, a.u, atol=1e-6)
         assert b.objective == pytest.approx(a.objective, rel=1e-9)
         assert b.plan.shape == (1, sc.M, 2) and b.status == a.status
@@ -376,7 +379,8 @@ def test_fast_resolve_matches_problem_solve(surrogate):
     slow = sd.Planner(sc, formulation="multi-step", surrogate=surrogate, fast_resolve=False)
     for x, z, P in _feasible_states(sc, 2):
         a, b = fast.plan(x, z, P), slow.plan(x, z, P)
-        assert a.objective == pytest.approx(b.objective, rel=1e-6)
+        rtol, atol = scp_value_tol()  # one SCP on two solve paths (tests/tolerances.py)
+        assert a.objective == pytest.approx(b.objective, rel=rtol, abs=atol)
     assert fast.model.data["resolver"] is not None  # the fast path ran, not a fallback
 
 

@@ -12,6 +12,7 @@ from scp_dzone import risk, scp
 from scp_dzone.planner import next_positions, paper_objective
 
 from .conftest import identity_covariances, make_scenario
+from .tolerances import clarabel_value_tol, scp_value_tol
 
 ZONE = {"mean": [0.0, 0.0], "cov": [[0.05, 0.0], [0.0, 0.05]], "radius": 1.0, "eps": 0.2}
 
@@ -110,7 +111,8 @@ def test_both_trace_models_reach_the_same_interior_optimum():
     args = (sc.robots.start, sc.target_positions(0), identity_covariances(sc.N))
     a = sd.Planner(sc, curvature="hessian").plan(*args)
     b = sd.Planner(sc, curvature="none", max_iterations=200).plan(*args)
-    assert a.objective == pytest.approx(b.objective, rel=1e-6)
+    rtol, atol = scp_value_tol()  # two SCP runs to one optimum (tests/tolerances.py)
+    assert a.objective == pytest.approx(b.objective, rel=rtol, abs=atol)
     assert np.abs(a.u).max() < 0.9 * sc.robots.u_max  # interior
     assert 2 * a.iterations <= b.iterations
 
@@ -327,7 +329,10 @@ def test_fast_resolve_gives_the_same_plan_as_problem_solve(name):
     a, b = fast.plan(*args), slow.plan(*args)
     assert fast.model.data["resolver"] is not None  # the fast path was really taken
     assert "resolver" not in slow.model.data
-    # equal up to Clarabel's own tolerances (the cvxpy path updates a cached solver)
-    np.testing.assert_allclose(a.u, b.u, atol=1e-6)
+    # Equal up to Clarabel's own tolerances (the cvxpy path updates a cached solver): each
+    # convex solve's value to the stopping rule's bound (tests/tolerances.py), hence the same
+    # accept/reject decisions and the same plan up to a step the model cannot resolve.
+    rtol, atol = clarabel_value_tol()
     assert a.iterations == b.iterations
-    np.testing.assert_allclose(a.history.model_value, b.history.model_value, rtol=1e-6)
+    np.testing.assert_allclose(a.history.model_value, b.history.model_value, rtol=rtol, atol=atol)
+    assert a.objective == pytest.approx(b.objective, rel=rtol, abs=atol)

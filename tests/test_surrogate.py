@@ -12,11 +12,18 @@ import scp_dzone as sd
 from scp_dzone.formulations.curvature import gradient_and_hessian
 from scp_dzone.formulations.surrogate import information_model_hessian, path_gradient
 from scp_dzone import risk
-from scp_dzone.scp import _solve_once
 
 from .conftest import identity_covariances, make_scenario
 from .test_multi_step import _bench_like, _feasible_states
 from .test_planner import feasible_instances
+from .tolerances import (
+    clarabel_value_tol,
+    scp_value_tol,
+    step_bound,
+    tightened_clarabel,
+    value_bound,
+    with_options,
+)
 
 
 def _linearised(formulation="paper-baseline", seed=0, **kw):
@@ -111,6 +118,10 @@ def test_curvature_correction_makes_the_model_at_least_as_curved_as_the_trace():
 
 @pytest.mark.parametrize("horizon", [1, 3])
 def test_psd_and_soc_forms_are_the_same_model(horizon):
+    # Two conic forms of one model: their optimal values agree to what Clarabel's stopping
+    # rule guarantees (tests/tolerances.py). At the default 1e-8 that bound is barely above
+    # the differences seen across machines, so both are solved 100x tighter.
+    options = tightened_clarabel()
     steps = []
     for cone in ("psd", "soc"):
         planner, *_ = _linearised(
@@ -118,11 +129,31 @@ def test_psd_and_soc_forms_are_the_same_model(horizon):
         )
         planner.formulation.set_radius(planner.model, 0.2)
         planner.model.penalty.value = 1e3
-        sol = _solve_once(planner.model, "CLARABEL")
-        assert sol.usable
-        steps.append(sol)
-    np.testing.assert_allclose(steps[0].du, steps[1].du, atol=2e-5)
-    assert steps[0].value == pytest.approx(steps[1].value, rel=1e-7)
+        problem = planner.model.problem
+        problem.solve(solver="CLARABEL", **options)
+        assert problem.status == "optimal"  # full accuracy, not the reduced "AlmostSolved"
+        steps.append((float(problem.value), np.array(planner.model.du.value)))
+    (v_psd, du_psd), (v_soc, du_soc) = steps
+    tight = with_options(options)
+    assert abs(v_psd - v_soc) <= value_bound(v_psd, tight)
+    # The step is fixed only through the model's curvature μ (quadratic growth): the trace
+    # model's Hessian plus the curvature term LᵀL, by finite differences of the numpy model
+    # (the effort and the constraints only add convexity).
+    c = planner.formulation.stage_weights()[0]
+    trace = _trace_model(planner.model, c, planner.scenario.weights.trace)
+    n, e = du_psd.size, 1e-4
+    E = np.eye(n).reshape(n, *du_psd.shape) * e
+    H = np.array(
+        [
+            [(trace(du_psd + a + b) - trace(du_psd + a - b) - trace(du_psd - a + b)
+              + trace(du_psd - a - b)) / (4 * e * e) for b in E]
+            for a in E
+        ]
+    )  # fmt: skip
+    L = planner.model.data["params"]["L"].value
+    mu = np.linalg.eigvalsh(H + L.T @ L).min()
+    assert mu > 0
+    np.testing.assert_allclose(du_psd, du_soc, atol=step_bound(v_psd, mu, tight))
 
 
 @pytest.mark.parametrize("cone", ["psd", "soc"])
@@ -132,10 +163,13 @@ def test_fast_resolve_matches_problem_solve_for_the_cone_program(cone):
     fast, slow = sd.Planner(sc, **kw), sd.Planner(sc, fast_resolve=False, **kw)
     for x, z, P in _feasible_states(sc, 3):
         a, b = fast.plan(x, z, P), slow.plan(x, z, P)
-        # The first convex solve is the same problem on both paths; the SCP ends agree to
-        # its tolerance (a flat direction lets u differ by more).
-        assert a.history.model_value[0] == pytest.approx(b.history.model_value[0], rel=1e-7)
-        assert a.objective == pytest.approx(b.objective, rel=1e-6)
+        # The first convex solve is the same problem on both paths (Clarabel's bound); the
+        # SCP ends agree to the SCP's tolerance (a flat direction lets u differ by more).
+        rtol, atol = clarabel_value_tol()
+        first = a.history.model_value[0]
+        assert first == pytest.approx(b.history.model_value[0], rel=rtol, abs=atol)
+        rtol, atol = scp_value_tol()
+        assert a.objective == pytest.approx(b.objective, rel=rtol, abs=atol)
     assert fast.model.data["resolver"] is not None  # Clarabel's PSD cones on the fast path
     if cone == "psd":
         assert fast.model.data["resolver"].cones[-1].__class__.__name__ == "PSDTriangleConeT"
@@ -180,7 +214,8 @@ def test_both_surrogates_reach_the_same_interior_optimum(curvature):
     a = sd.Planner(sc).plan(*args)
     b = sd.Planner(sc, surrogate="information", curvature=curvature, max_iterations=100).plan(*args)
     assert b.status == "optimal"
-    assert b.objective == pytest.approx(a.objective, rel=1e-6)
+    rtol, atol = scp_value_tol()  # two SCP runs to one interior optimum
+    assert b.objective == pytest.approx(a.objective, rel=rtol, abs=atol)
     np.testing.assert_allclose(b.u, a.u, atol=1e-3)
 
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import clarabel
 
+import scp_dzone as sd
+
 #: Clarabel's settings as cvxpy and :mod:`scp_dzone.fastsolve` use them (no overrides).
 CLARABEL = clarabel.DefaultSettings()
 
@@ -35,3 +37,53 @@ def clarabel_value_tol(settings=CLARABEL) -> tuple[float, float]:
     rtol = 2.0 * (settings.tol_gap_rel + MULTIPLIER_BOUND * settings.tol_feas)
     atol = 2.0 * (settings.tol_gap_abs + MULTIPLIER_BOUND * settings.tol_feas)
     return rtol, atol
+
+
+def tightened_clarabel(factor: float = 100.0) -> dict[str, float]:
+    """Clarabel options ``factor`` times tighter than the defaults, as ``Problem.solve``
+    keywords, for a test whose comparison needs more than the default accuracy."""
+    return {
+        "tol_gap_abs": CLARABEL.tol_gap_abs / factor,
+        "tol_gap_rel": CLARABEL.tol_gap_rel / factor,
+        "tol_feas": CLARABEL.tol_feas / factor,
+    }
+
+
+def with_options(options: dict[str, float]):
+    """Clarabel settings with ``options`` applied (to feed :func:`clarabel_value_tol`)."""
+    s = clarabel.DefaultSettings()
+    for k, v in options.items():
+        setattr(s, k, v)
+    return s
+
+
+def value_bound(value: float, settings=CLARABEL) -> float:
+    """Absolute bound on the difference of two Clarabel optimal values near ``value``."""
+    rtol, atol = clarabel_value_tol(settings)
+    return atol + rtol * abs(value)
+
+
+def step_bound(value: float, curvature: float, settings=CLARABEL) -> float:
+    """Bound on the distance between two minimisers whose values differ by at most
+    :func:`value_bound`, for a model with curvature (strong convexity) at least
+    ``curvature``: quadratic growth f(u) − f* ≥ (μ/2)‖u − u*‖² gives ‖Δu‖ ≤ √(2Δf/μ)."""
+    return (2.0 * value_bound(value, settings) / curvature) ** 0.5
+
+
+#: The SCP engine's settings in force when a test does not override them.
+SCP = sd.SCPSettings()
+
+#: An SCP run stops when one step's predicted decrease of the merit is below
+#: ``tol_decrease · max(1, |merit|)``. Near a local optimum the accepted steps shrink the
+#: remaining gap at least linearly (ρ ≥ ρ₁ steps; rate ≤ 0.8 assumed), so the gap left is at
+#: most 4 times the last decrease, and the end value is within 5·tol_decrease of the
+#: optimum's; two runs that reach the same optimum differ by at most twice that, plus the
+#: convex solves' own bound.
+SCP_GAP_FACTOR = 5.0
+
+
+def scp_value_tol(settings=SCP, solver=CLARABEL) -> tuple[float, float]:
+    """(rtol, atol) for the final objectives of two SCP runs that reach the same optimum."""
+    rtol, atol = clarabel_value_tol(solver)
+    scp = 2.0 * SCP_GAP_FACTOR * settings.tol_decrease
+    return scp + rtol, scp + atol
