@@ -11,10 +11,12 @@ import scp_dzone as sd
 from scp_dzone.formulations import exact_integral
 from scp_dzone.formulations.exact_integral import ExactIntegral, certified_risk, exact_rows
 from scp_dzone import risk
+from scp_dzone.planner import paper_objective
 from scp_dzone.restriction import linearize_rows
 
 from .conftest import identity_covariances, make_scenario
 from .test_planner import feasible_instances
+from .tolerances import CLARABEL_ROW_VIOLATION, active_margin_bound, scp_vs_ipopt_tol, tightened_scp
 
 TARGET = [{"start": [0.0, 0.0], "motion": "constant-velocity", "velocity": [0.0, 0.0]}]
 ZONE = {"mean": [0.0, 0.0], "cov": [[0.1, 0.0], [0.0, 0.1]], "radius": 0.5, "eps": 0.2}
@@ -80,8 +82,12 @@ def _halfspace_margins(sc, x):
 @pytest.mark.parametrize("case", list(BINDING))
 def test_no_worse_than_baseline_where_the_halfspace_binds(case):
     sc = make_scenario(targets=TARGET, **BINDING[case])
-    base = sd.Planner(sc, formulation="paper-baseline").plan(*_args(sc))
-    exact = sd.Planner(sc, formulation="exact-integral").plan(*_args(sc))
+    # An SCP stops up to ~tol_decrease/|∂f/∂margin| inside an active row (tests/tolerances.py):
+    # with the default tolerances that is close to the 1e-6 "binds" threshold below, so both
+    # planners stop 1000x tighter.
+    tight = tightened_scp()
+    base = sd.Planner(sc, formulation="paper-baseline", **tight).plan(*_args(sc))
+    exact = sd.Planner(sc, formulation="exact-integral", **tight).plan(*_args(sc))
     # the constructed state makes the baseline's half-space bind ...
     assert base.status == "optimal"
     assert np.min(np.abs(_halfspace_margins(sc, base.x_next))) < 1e-6
@@ -129,10 +135,14 @@ def test_agrees_with_reference_nlp_without_active_constraints():
             for t in ([0.0, 0.0], [0.3, -0.2])
         ],
     )
-    exact = sd.Planner(sc, formulation="exact-integral").plan(*_args(sc))
+    # One interior optimum, two methods: SCP stopped 1000x tighter than its default against
+    # IPOPT at its tol (tests/tolerances.py).
+    tight = tightened_scp()
+    exact = sd.Planner(sc, formulation="exact-integral", **tight).plan(*_args(sc))
     ref = sd.Planner(sc, formulation="reference-nlp").plan(*_args(sc))
     assert np.all(_halfspace_margins(sc, ref.x_next) > 0.1)  # nothing active
-    assert exact.objective == pytest.approx(ref.objective, rel=1e-3)
+    rtol, atol = scp_vs_ipopt_tol(sd.SCPSettings(**tight))
+    assert exact.objective == pytest.approx(ref.objective, rel=rtol, abs=atol)
 
 
 # -- (4) the fallback: an SCP that ends infeasible is replaced by the baseline's step --------
@@ -221,10 +231,20 @@ def test_void_comm_row_for_a_lone_robot():
     sc = make_scenario(
         robots={"start": [[-0.7, 0.02]], "comm_range": 1.2}, comm_zones=[jammer], targets=TARGET
     )
-    base = sd.Planner(sc).plan(*_args(sc))
+    tight = tightened_scp()  # the baseline's row is active: resolve where it stops
+    base = sd.Planner(sc, **tight).plan(*_args(sc))
     step = sd.Planner(sc, formulation="exact-integral").plan(*_args(sc))
     gamma = ndtri(0.8) * np.sqrt(0.02)
-    assert np.linalg.norm(base.x_next[0] - jammer["mean"]) == pytest.approx(gamma, abs=1e-4)
+    # On the row's boundary up to what the stopping rule leaves unused (tests/tolerances.py):
+    # the objective's slope along the jammer's direction prices the margin.
+    state = sd.StepState.from_arrays(sc, *_args(sc))
+    v = base.x_next[0] - np.asarray(jammer["mean"])
+    n, e = v / np.linalg.norm(v), 1e-6
+    df = paper_objective(sc, state, base.u + e * n) - paper_objective(sc, state, base.u - e * n)
+    bound = active_margin_bound(
+        base.objective, df / (2 * e * sc.dt), np.sqrt(2) * sc.dt, sd.SCPSettings(**tight)
+    )
+    assert -CLARABEL_ROW_VIOLATION <= np.linalg.norm(v) - gamma <= bound
     assert step.status == "optimal"
     assert np.linalg.norm(step.x_next[0] - jammer["mean"]) < 0.5 * gamma
     assert step.objective < base.objective - 1e-5

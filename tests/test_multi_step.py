@@ -24,7 +24,7 @@ from scp_dzone import risk, sensing
 
 from .conftest import identity_covariances, make_scenario
 from .test_planner import feasible_instances
-from .tolerances import scp_value_tol
+from .tolerances import scp_value_tol, scp_vs_ipopt_tol, tightened_scp
 
 SENSOR = sensing.SensorModel(min_range=0.3)
 Q = 0.05
@@ -278,9 +278,15 @@ def test_agrees_with_reference_nlp_when_no_constraint_is_active(surrogate):
     sc = sd.load_scenario("paper-sensing-1")
     args = (sc.robots.start, sc.target_positions(0), identity_covariances(sc.N))
     ref = sd.Planner(sc, formulation="reference-nlp").plan(*args)
-    step = sd.Planner(sc, formulation="multi-step", horizon=1, surrogate=surrogate).plan(*args)
+    # One interior optimum, two methods: SCP stopped 1000x tighter than its default against
+    # IPOPT at its tol (tests/tolerances.py).
+    tight = tightened_scp()
+    step = sd.Planner(sc, formulation="multi-step", horizon=1, surrogate=surrogate, **tight).plan(
+        *args
+    )
     assert ref.status == step.status == "optimal" and step.violation == 0
-    assert step.objective == pytest.approx(ref.objective, rel=1e-3)
+    rtol, atol = scp_vs_ipopt_tol(sd.SCPSettings(**tight))
+    assert step.objective == pytest.approx(ref.objective, rel=rtol, abs=atol)
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -12,7 +12,13 @@ from scp_dzone import risk, scp
 from scp_dzone.planner import next_positions, paper_objective
 
 from .conftest import identity_covariances, make_scenario
-from .tolerances import clarabel_value_tol, scp_value_tol
+from .tolerances import (
+    CLARABEL_ROW_VIOLATION,
+    active_margin_bound,
+    clarabel_value_tol,
+    scp_value_tol,
+    tightened_scp,
+)
 
 ZONE = {"mean": [0.0, 0.0], "cov": [[0.05, 0.0], [0.0, 0.05]], "radius": 1.0, "eps": 0.2}
 
@@ -45,20 +51,32 @@ def test_scp_matches_dense_grid_search(with_zone):
         targets=[{"start": [-0.6, -0.9], "motion": "constant-velocity", "velocity": [0.0, 0.0]}],
     )
     P = identity_covariances(1)
-    step = sd.Planner(sc).plan(sc.robots.start, sc.target_positions(0), P)
+    tight = tightened_scp()  # so that the active row below is resolved well inside 1e-6
+    step = sd.Planner(sc, **tight).plan(sc.robots.start, sc.target_positions(0), P)
     state = sd.StepState.from_arrays(sc, sc.robots.start, sc.target_positions(0), P)
     best, _, h = _grid_optimum(sc, state)
-    # SCP is no worse than the grid, and the grid's best is within one cell of it.
-    assert step.objective <= best + 1e-6  # interior-point tolerance on the box
+    # SCP is no worse than the grid (up to its stopping rule and Clarabel's box residual),
+    # and the grid's best is within one cell of it.
+    rtol, atol = scp_value_tol(sd.SCPSettings(**tight))
+    assert step.objective <= best + atol + rtol * abs(best)
     lipschitz = 4.0  # |∇objective| on this box, bounded generously
     assert step.objective >= best - lipschitz * h * np.sqrt(2)
     assert step.status == "optimal"
     if with_zone:  # the zone binds: the unconstrained optimum would enter it
         x1 = step.x_next
-        margin = risk.sensing_margin(
-            x1, sc.sensing_zones[0].mean, sc.sensing_zones[0].cov, 1.0, 0.2
+        mean = np.asarray(sc.sensing_zones[0].mean)
+        margin = risk.sensing_margin(x1, mean, sc.sensing_zones[0].cov, 1.0, 0.2)
+        # On the boundary up to what the stopping rule leaves unused: the objective's slope
+        # across the row (central difference along the zone normal a) prices the margin.
+        a = (mean - x1[0]) / np.linalg.norm(mean - x1[0])
+        e = 1e-6
+        df = paper_objective(sc, state, step.u + e * a) - paper_objective(sc, state, step.u - e * a)
+        slope = df / (2 * e * sc.dt)  # per unit of margin: x moves by dt·Δu
+        bound = active_margin_bound(
+            step.objective, slope, np.sqrt(2) * sc.dt, sd.SCPSettings(**tight)
         )
-        assert margin[0] == pytest.approx(0.0, abs=1e-6)
+        assert -CLARABEL_ROW_VIOLATION <= margin[0] <= bound
+        assert bound < 1e-6  # the check is as tight as the one it replaces
 
 
 def test_problem_is_dpp_and_built_once():

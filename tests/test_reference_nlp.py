@@ -17,6 +17,7 @@ from scp_dzone.planner import StepState, next_positions, paper_objective  # noqa
 from scp_dzone.restriction import row_margins  # noqa: E402
 
 from .conftest import identity_covariances, make_scenario  # noqa: E402
+from .tolerances import scp_vs_ipopt_tol, tightened_scp  # noqa: E402
 
 ZONE = {"mean": [0.0, 0.0], "cov": [[0.05, 0.0], [0.0, 0.05]], "radius": 1.0, "eps": 0.2}
 
@@ -88,10 +89,14 @@ def test_agrees_with_paper_baseline_when_no_constraint_is_active():
     sc = sd.load_scenario("paper-sensing-1")
     args = (sc.robots.start, sc.target_positions(0), identity_covariances(sc.N))
     ref = sd.Planner(sc, formulation="reference-nlp").plan(*args)
-    base = sd.Planner(sc, formulation="paper-baseline").plan(*args)
+    # One interior optimum, two methods: SCP stopped 1000x tighter than its default against
+    # IPOPT at its tol (tests/tolerances.py).
+    tight = tightened_scp()
+    base = sd.Planner(sc, formulation="paper-baseline", **tight).plan(*args)
     assert ref.status == "optimal" and ref.solvers == ["IPOPT"]
     assert ref.violation == 0.0
-    assert ref.objective == pytest.approx(base.objective, rel=1e-3)
+    rtol, atol = scp_vs_ipopt_tol(sd.SCPSettings(**tight))
+    assert ref.objective == pytest.approx(base.objective, rel=rtol, abs=atol)
 
 
 def test_at_least_as_good_as_a_dense_grid():

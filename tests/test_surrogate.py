@@ -19,8 +19,10 @@ from .test_planner import feasible_instances
 from .tolerances import (
     clarabel_value_tol,
     scp_value_tol,
+    scp_vs_ipopt_tol,
     step_bound,
     tightened_clarabel,
+    tightened_scp,
     value_bound,
     with_options,
 )
@@ -195,9 +197,13 @@ def test_information_surrogate_agrees_with_reference_nlp_when_no_constraint_is_a
     sc = sd.load_scenario("paper-sensing-1")
     args = (sc.robots.start, sc.target_positions(0), identity_covariances(sc.N))
     ref = sd.Planner(sc, formulation="reference-nlp").plan(*args)
-    step = sd.Planner(sc, surrogate="information").plan(*args)
+    # One interior optimum, two methods: SCP stopped 1000x tighter than its default against
+    # IPOPT at its tol (tests/tolerances.py).
+    tight = tightened_scp()
+    step = sd.Planner(sc, surrogate="information", **tight).plan(*args)
     assert ref.status == step.status == "optimal" and step.violation == 0
-    assert step.objective == pytest.approx(ref.objective, rel=1e-3)
+    rtol, atol = scp_vs_ipopt_tol(sd.SCPSettings(**tight))
+    assert step.objective == pytest.approx(ref.objective, rel=rtol, abs=atol)
 
 
 @pytest.mark.parametrize("curvature", ["hessian", "none"])

@@ -87,3 +87,49 @@ def scp_value_tol(settings=SCP, solver=CLARABEL) -> tuple[float, float]:
     rtol, atol = clarabel_value_tol(solver)
     scp = 2.0 * SCP_GAP_FACTOR * settings.tol_decrease
     return scp + rtol, scp + atol
+
+
+def tightened_scp(factor: float = 1e3) -> dict[str, float]:
+    """SCP stopping tolerances ``factor`` times tighter than the defaults (planner keywords)."""
+    return {"tol_decrease": SCP.tol_decrease / factor, "tol_step": SCP.tol_step / factor}
+
+
+def active_margin_bound(objective: float, slope: float, reach: float, settings=SCP) -> float:
+    """How far inside an active constraint row an SCP run may stop (distance units).
+
+    The run stops when the predicted decrease is below ``tol_decrease · max(1, |f|)`` or an
+    accepted step is below ``tol_step``; with the remaining gap at most
+    ``SCP_GAP_FACTOR − 1`` times the last decrease or step (see :data:`SCP_GAP_FACTOR`),
+    the margin left unused is at most (gap in f) / |∂f/∂margin| plus (steps left) × reach.
+
+    Parameters
+    ----------
+    objective : float
+        The objective at the end.
+    slope : float
+        |∂f/∂margin|: how fast the objective improves per unit of margin given up.
+    reach : float
+        Margin change per unit of ‖Δu‖∞ (≤ √2·dt for Λ = dt·I).
+    """
+    gap = SCP_GAP_FACTOR * settings.tol_decrease * max(1.0, abs(objective))
+    steps = (SCP_GAP_FACTOR - 1.0) * settings.tol_step * reach
+    return gap / abs(slope) + steps
+
+
+#: How far a Clarabel "Solved" point may violate one constraint row: ``tol_feas`` times the
+#: residual's scale ``max(1, ‖b‖ + ‖x‖ + ‖s‖)``, below 10 for these unit-scale models.
+CLARABEL_ROW_VIOLATION = 10.0 * CLARABEL.tol_feas
+
+
+def scp_vs_ipopt_tol(settings=SCP) -> tuple[float, float]:
+    """(rtol, atol) for an SCP run against ``reference-nlp`` at one interior optimum.
+
+    IPOPT stops at a scaled KKT error below its ``tol`` (``reference-nlp``'s default), so its
+    value is that accurate; the SCP end is within :func:`scp_value_tol` (which already
+    allows for two inexact runs).
+    """
+    from scp_dzone.formulations.reference_nlp import ReferenceNLPSettings
+
+    ipopt = ReferenceNLPSettings().tol
+    rtol, atol = scp_value_tol(settings)
+    return rtol + ipopt, atol + ipopt
