@@ -17,6 +17,7 @@ from .tolerances import (
     active_margin_bound,
     clarabel_value_tol,
     scp_value_tol,
+    scs_value_tol,
     tightened_scp,
 )
 
@@ -311,7 +312,8 @@ def test_first_solver_failing_falls_back_to_the_next(monkeypatch):
     assert step.solvers == ["SCS"]
     monkeypatch.setattr(scp, "_solve_once", real)
     ref = sd.Planner(sc).plan(*args)
-    assert step.objective == pytest.approx(ref.objective, rel=1e-3)
+    rtol, atol = scs_value_tol()  # SCS at cvxpy's default eps (tests/tolerances.py)
+    assert step.objective == pytest.approx(ref.objective, rel=rtol, abs=atol)
 
 
 def test_squared_effort_is_a_qp_for_osqp():

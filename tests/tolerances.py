@@ -133,3 +133,16 @@ def scp_vs_ipopt_tol(settings=SCP) -> tuple[float, float]:
     ipopt = ReferenceNLPSettings().tol
     rtol, atol = scp_value_tol(settings)
     return rtol + ipopt, atol + ipopt
+
+
+#: cvxpy's default SCS accuracy (``eps_abs = eps_rel = 1e-4``, set in its SCS interface).
+SCS_EPS = 1e-4
+
+
+def scs_value_tol(settings=SCP) -> tuple[float, float]:
+    """(rtol, atol) for an SCP run on SCS against one on Clarabel at the same optimum: SCS
+    stops when its gap and residuals are below ``eps_abs + eps_rel·scale``, the same form as
+    Clarabel's rule (:func:`clarabel_value_tol`) at ``SCS_EPS``."""
+    value = 2.0 * (SCS_EPS + MULTIPLIER_BOUND * SCS_EPS)
+    rtol, atol = scp_value_tol(settings)
+    return rtol + value, atol + value
