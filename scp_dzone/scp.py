@@ -121,20 +121,21 @@ class SCPSettings:
             raise SettingsError("slack_penalty", self.slack_penalty, "must be > 0")
         if self.infeasible not in ("elastic", "escape"):
             raise SettingsError("infeasible", self.infeasible, "must be 'elastic' or 'escape'")
-        installed = f"not installed; installed: {', '.join(sorted(installed_solvers()))}"
+        installed = ", ".join(sorted(installed_solvers()))
         if not (
             isinstance(self.solver, str) and self.solver.upper() in installed_solvers() | {"AUTO"}
         ):
-            raise SettingsError("solver", self.solver, f"must be 'auto' or a solver {installed}")
-        if isinstance(self.fallback_solvers, str) or not all(
-            isinstance(s, str) for s in self.fallback_solvers
-        ):
             raise SettingsError(
-                "fallback_solvers", self.fallback_solvers, "must be a list of solver names"
+                "solver", self.solver, f"must be 'auto' or an installed solver ({installed})"
             )
-        for s in self.fallback_solvers:
+        names = self.fallback_solvers
+        if not isinstance(names, list | tuple) or not all(isinstance(s, str) for s in names):
+            raise SettingsError("fallback_solvers", names, "must be a list of solver names")
+        for s in names:
             if s.upper() not in installed_solvers():
-                raise SettingsError("fallback_solvers", self.fallback_solvers, f"{s!r} {installed}")
+                raise SettingsError(
+                    "fallback_solvers", names, f"{s!r} is not installed (installed: {installed})"
+                )
 
     @classmethod
     def field_names(cls) -> set[str]:

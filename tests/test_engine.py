@@ -148,14 +148,22 @@ def test_negative_selector_in_a_planner_model_is_refused():
 
 
 def test_unknown_solvers_name_their_setting():
-    with pytest.raises(sd.SettingsError, match=r"^fallback_solvers = \['NOPE'\]: 'NOPE' not"):
+    with pytest.raises(
+        sd.SettingsError,
+        match=r"^fallback_solvers = \['NOPE'\]: 'NOPE' is not installed \(installed: .*CLARABEL",
+    ):
         scp.SCPSettings(fallback_solvers=["NOPE"])
     with pytest.raises(sd.SettingsError, match=r"^fallback_solvers = \('SCS', 'nope'\)"):
         scp.SCPSettings(fallback_solvers=("SCS", "nope"))
-    with pytest.raises(sd.SettingsError, match=r"^solver = 'NOPE': must be 'auto' or a solver"):
+    with pytest.raises(
+        sd.SettingsError, match=r"^solver = 'NOPE': must be 'auto' or an installed solver \(.*SCS"
+    ):
         scp.SCPSettings(solver="NOPE")
-    with pytest.raises(sd.SettingsError, match=r"^fallback_solvers = 'SCS': must be a list"):
-        scp.SCPSettings(fallback_solvers="SCS")
+    for bad in ("SCS", 3, ("SCS", None)):
+        with pytest.raises(sd.SettingsError, match=r"^fallback_solvers = .*: must be a list"):
+            scp.SCPSettings(fallback_solvers=bad)
+    with pytest.raises(sd.SettingsError, match=r"^solver = None: must be 'auto'"):
+        scp.SCPSettings(solver=None)
     sc = sd.load_scenario("paper-sensing-1")
     with pytest.raises(sd.SettingsError, match=r"^fallback_solvers = \['NOPE'\]"):
         sd.Planner(sc, fallback_solvers=["NOPE"])
