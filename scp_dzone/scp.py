@@ -359,6 +359,12 @@ def _resolver(model: ConvexModel):
 _SOLVE_ERRORS = (cp.error.SolverError, ArithmeticError, ValueError, np.linalg.LinAlgError)
 
 
+def _is_solver_panic(exc: BaseException) -> bool:
+    """A Rust panic inside Clarabel reaches Python as pyo3's ``PanicException``, which
+    derives from ``BaseException`` (not importable by name): a failed solve, not an exit."""
+    return type(exc).__name__ == "PanicException"
+
+
 def _solve_once(model: ConvexModel, solver: str, fast: bool = True) -> ConvexSolution:
     """Solve the model once; exceptions become a status string, never an exception.
 
@@ -385,7 +391,9 @@ def _solve_once(model: ConvexModel, solver: str, fast: bool = True) -> ConvexSol
                     ms = 1e3 * (time.perf_counter() - t0)
                     return ConvexSolution(out.status, ms, out.values[model.du.id], out.value, slack)
                 fast_failure = out.status
-        except Exception as exc:  # any fast-path failure falls back to cvxpy
+        except BaseException as exc:  # any fast-path failure falls back to cvxpy
+            if not (isinstance(exc, Exception) or _is_solver_panic(exc)):
+                raise
             fast_failure = f"error: {type(exc).__name__}"
     try:
         with warnings.catch_warnings():
@@ -405,7 +413,9 @@ def _solve_once(model: ConvexModel, solver: str, fast: bool = True) -> ConvexSol
             slack,
             fast_failure=fast_failure,
         )
-    except _SOLVE_ERRORS as exc:
+    except BaseException as exc:
+        if not (isinstance(exc, _SOLVE_ERRORS) or _is_solver_panic(exc)):
+            raise
         return ConvexSolution(
             f"error: {type(exc).__name__}",
             1e3 * (time.perf_counter() - t0),

@@ -19,6 +19,10 @@ def _args(sc):
     return sc.robots.start, sc.target_positions(0), identity_covariances(sc.N)
 
 
+class PanicException(BaseException):
+    """Stands in for pyo3's ``PanicException`` (a Rust panic inside Clarabel)."""
+
+
 def _failing(status=None, exc=None):
     def solve():
         if exc is not None:
@@ -34,6 +38,7 @@ def _failing(status=None, exc=None):
         ("clarabel: NumericalError", None, "clarabel: NumericalError"),
         (None, FloatingPointError("injected"), "error: FloatingPointError"),
         (None, RuntimeError("injected"), "error: RuntimeError"),
+        (None, PanicException("injected"), "error: PanicException"),
     ],
 )
 def test_failed_fast_resolve_is_retried_with_plain_clarabel(status, exc, recorded):
@@ -82,6 +87,14 @@ def test_fast_and_plain_clarabel_both_failing_moves_to_the_next_solver(monkeypat
     # The record of each solve is the one that answered (SCS), the Clarabel tries are counted
     # in its time; the fast failure is not reported as SCS's.
     assert step.history.fast_failure.eq("").all()
+
+
+def test_an_interrupt_is_not_taken_for_a_solver_failure():
+    sc = sd.load_scenario("paper-sensing-1")
+    planner = sd.Planner(sc)
+    scp._resolver(planner.model).solve = _failing(exc=KeyboardInterrupt())
+    with pytest.raises(KeyboardInterrupt):
+        planner.plan(*_args(sc))
 
 
 def test_resolver_that_cannot_be_built_falls_back_to_problem_solve(monkeypatch):
