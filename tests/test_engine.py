@@ -10,8 +10,9 @@ import pytest
 import scp_dzone as sd
 from scp_dzone import scp
 from scp_dzone.fastsolve import Resolved
+from scp_dzone.restriction import DangerRows
 
-from .conftest import identity_covariances
+from .instances import identity_covariances
 from .tolerances import clarabel_value_tol
 
 
@@ -155,7 +156,7 @@ def test_negative_selector_in_a_planner_model_is_refused():
     sc = sd.load_scenario("paper-comm-1")
     planner = sd.Planner(sc)
     planner.plan(*_args(sc))  # assigns every parameter once
-    sel = planner.model.data["params"]["sel"]
+    sel = planner.model.block(DangerRows).sel
     with pytest.raises(ValueError, match="sel is nonneg"):
         scp.assign(sel, -np.ones(sel.shape))
 
