@@ -474,10 +474,9 @@ def solve_scp(
 
     The record of each convex solve has the columns ``iteration, radius, solver,
     solver_status, fast_failure`` (see :class:`ConvexSolution`), ``solve_ms, merit`` (true
-    merit at the iterate), ``model_value`` (model
-    merit at the candidate), ``predicted, actual, rho, objective`` (true objective at the
-    candidate), ``slack`` (sum of model slacks), ``violation`` (true, at the candidate),
-    ``accepted, step`` (‖Δu‖∞).
+    merit at the iterate), ``model_value`` (model merit at the candidate), ``predicted,
+    actual, rho, objective`` (true objective at the candidate), ``slack`` (sum of model
+    slacks), ``violation`` (true, at the candidate), ``accepted, step`` (‖Δu‖∞).
 
     Returns
     -------
