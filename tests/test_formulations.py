@@ -13,6 +13,7 @@ from hypothesis import HealthCheck, given, settings
 
 import scp_dzone as sd
 from scp_dzone.cli import main
+from scp_dzone.planner import paper_objective
 from scp_dzone.registry import formulation_class
 
 from .instances import (
@@ -24,6 +25,7 @@ from .instances import (
     identity_covariances,
     make_scenario,
 )
+from .tolerances import CLARABEL_ROW_VIOLATION, active_margin_bound, tightened_scp
 
 NAMES = sd.formulation_names()
 SCP_NAMES = [n for n in NAMES if not issubclass(formulation_class(n), sd.Planner)]
@@ -183,13 +185,23 @@ def test_deterministic_keeps_the_nominal_radius_and_ignores_sigma():
     where = {"robots": {"start": [[-0.7, 0.05]]}, "targets": TARGET}
     sc = make_scenario(sensing_zones=[zone], **where)
     args = (sc.robots.start, sc.target_positions(0), identity_covariances(1))
-    step = sd.Planner(sc, formulation="deterministic").plan(*args)
+    tight = tightened_scp()  # the nominal row binds: resolve where the SCP stops on it
+    step = sd.Planner(sc, formulation="deterministic", **tight).plan(*args)
     assert step.status == "optimal"
-    assert np.linalg.norm(step.x_next[0] - zone["mean"]) == pytest.approx(0.6, abs=1e-6)
+    # On the boundary up to what the stopping rule leaves unused (tests/tolerances.py): the
+    # objective's slope along the zone's normal prices the margin.
+    state = sd.StepState.from_arrays(sc, *args)
+    v = step.x_next[0] - np.asarray(zone["mean"])
+    n, e = v / np.linalg.norm(v), 1e-6
+    df = paper_objective(sc, state, step.u + e * n) - paper_objective(sc, state, step.u - e * n)
+    bound = active_margin_bound(
+        step.objective, df / (2 * e * sc.dt), np.sqrt(2) * sc.dt, sd.SCPSettings(**tight)
+    )
+    assert -CLARABEL_ROW_VIOLATION <= np.linalg.norm(v) - 0.6 <= bound
     assert exact_risk_excess(sc, step.x_next) > 0.05
     wider = make_scenario(sensing_zones=[dict(zone, cov=[[0.5, 0.0], [0.0, 0.5]])], **where)
-    np.testing.assert_allclose(
-        sd.Planner(wider, formulation="deterministic").plan(*args).u, step.u, atol=1e-9
+    np.testing.assert_allclose(  # Σ enters nowhere: the same computation
+        sd.Planner(wider, formulation="deterministic", **tight).plan(*args).u, step.u, atol=1e-9
     )
     pytest.importorskip("casadi")
     nominal = make_scenario(sensing_zones=[dict(zone, eps=0.5)], **where)

@@ -94,13 +94,18 @@ def tightened_scp(factor: float = 1e3) -> dict[str, float]:
     return {"tol_decrease": SCP.tol_decrease / factor, "tol_step": SCP.tol_step / factor}
 
 
-def active_margin_bound(objective: float, slope: float, reach: float, settings=SCP) -> float:
+def active_margin_bound(
+    objective: float, slope: float, reach: float, settings=SCP, solver=CLARABEL
+) -> float:
     """How far inside an active constraint row an SCP run may stop (distance units).
 
-    The run stops when the predicted decrease is below ``tol_decrease · max(1, |f|)`` or an
-    accepted step is below ``tol_step``; with the remaining gap at most
-    ``SCP_GAP_FACTOR − 1`` times the last decrease or step (see :data:`SCP_GAP_FACTOR`),
-    the margin left unused is at most (gap in f) / |∂f/∂margin| plus (steps left) × reach.
+    Two effects leave margin unused. The SCP stops when the predicted decrease is below
+    ``tol_decrease · max(1, |f|)`` or an accepted step is below ``tol_step``; with the
+    remaining gap at most ``SCP_GAP_FACTOR − 1`` times the last decrease or step (see
+    :data:`SCP_GAP_FACTOR`), that is (gap in f) / |∂f/∂margin| plus (steps left) × reach.
+    And the interior-point solve itself stops with the row's slack s and multiplier z
+    (= |∂f/∂margin| at a KKT point) such that s·z is within the duality gap, so
+    s ≤ (tol_gap_abs + tol_gap_rel · max(1, |f|)) / |∂f/∂margin|.
 
     Parameters
     ----------
@@ -111,9 +116,11 @@ def active_margin_bound(objective: float, slope: float, reach: float, settings=S
     reach : float
         Margin change per unit of ‖Δu‖∞ (≤ √2·dt for Λ = dt·I).
     """
-    gap = SCP_GAP_FACTOR * settings.tol_decrease * max(1.0, abs(objective))
+    scale = max(1.0, abs(objective))
+    gap = SCP_GAP_FACTOR * settings.tol_decrease * scale
     steps = (SCP_GAP_FACTOR - 1.0) * settings.tol_step * reach
-    return gap / abs(slope) + steps
+    interior = solver.tol_gap_abs + solver.tol_gap_rel * scale
+    return (gap + interior) / abs(slope) + steps
 
 
 #: How far a Clarabel "Solved" point may violate one constraint row: ``tol_feas`` times the
