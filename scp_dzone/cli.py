@@ -181,7 +181,7 @@ def _run_and_save(setup, out: Path, *, force: bool, figure: bool) -> Any:
     result.save(out, overwrite=force, figure=figure)
     print(result.summary_text())
     if figure:
-        print(f"figure: {out / 'trajectories.png'}")
+        print(f"figures: {out / 'trajectories.png'}, trace.png, risk.png")
     print(f"results: {out}/")
     return result
 
@@ -287,6 +287,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--output", default=None, help="write here instead of stdout")
     s.add_argument("--force", action="store_true", help="overwrite an existing --output file")
     s.set_defaults(func=cmd_import_config)
+
+    # Subcommands of the layers to the right (e.g. `study`), found by entry point so that
+    # the core never imports them: each entry is a function add_parser(subparsers).
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group="scp_dzone.commands"):
+        ep.load()(sub)
     return p
 
 

@@ -273,7 +273,8 @@ class SimulationResult:
 
     def save(self, out_dir: str | Path, *, overwrite: bool = False, figure: bool = False) -> Path:
         """Write the run folder: robots/targets/steps/risk ``.parquet``, ``scenario.toml``,
-        ``summary.json``, ``trajectories.png`` when ``figure``, and ``run.toml`` last.
+        ``summary.json``, ``trajectories.png``, ``trace.png`` and ``risk.png`` when ``figure``,
+        and ``run.toml`` last.
 
         The files are written into a temporary sibling and moved into place
         (:func:`scp_dzone.runs.write_run_folder`), so an interrupted save never leaves a
@@ -286,7 +287,8 @@ class SimulationResult:
         overwrite : bool
             Allow replacing the run files of a non-empty folder (other files stay).
         figure : bool
-            Also draw the trajectories (:meth:`plot`).
+            Also draw the trajectories (:meth:`plot`), the trace and the risk per robot
+            (:func:`scp_dzone.plotting.plot_trace`, :func:`~scp_dzone.plotting.plot_risk`).
 
         Returns
         -------
@@ -311,10 +313,16 @@ class SimulationResult:
             with open(folder / "summary.json", "w", encoding="utf-8") as fh:
                 json.dump(self.summary(), fh, indent=2)
             if figure:
-                ax = self.plot(path=folder / "trajectories.png")
                 import matplotlib.pyplot as plt
 
-                plt.close(ax.figure)
+                from . import plotting
+
+                drawn = [self.plot(path=folder / "trajectories.png")]
+                for name, draw in (("trace", plotting.plot_trace), ("risk", plotting.plot_risk)):
+                    drawn.append(draw(self))
+                    plotting.save_figure(drawn[-1], folder / f"{name}.png")
+                for ax in drawn:
+                    plt.close(ax.figure)
             write_run_toml(record, folder / RUN_FILE)
 
         return write_run_folder(out_dir, write, force=overwrite)

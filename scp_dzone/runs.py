@@ -66,6 +66,8 @@ RUN_FILES = (
     "scenario.toml",
     "summary.json",
     "trajectories.png",
+    "trace.png",
+    "risk.png",
     RUN_FILE,
 )
 #: Root of the default run folders.
