@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pandas as pd
 import pytest
+import scp_dzone as sd
 from scp_dzone.studies.compare import FORMULATIONS, TRADEOFF
 from scp_dzone.studies.paper import COMM, SENSING
 from scp_dzone.studies.runner import Backend, run_study
 
 RISK_AWARE = ("paper-baseline", "exact-integral", "multi-step-H3", "information")
+ONE_STEP_PLANNERS = {
+    "paper-baseline": ("paper-baseline", {}),
+    "exact-integral": ("exact-integral", {}),
+    "information": ("paper-baseline", {"surrogate": "information"}),
+}
+SCP_TOL = sd.SCPSettings().tol_decrease
 BASELINES = ("risk-neutral", "deterministic")
 
 
@@ -65,25 +73,23 @@ def test_larger_sigma_costs_tracking_accuracy_in_the_sensing_settings(sensing):
     assert (tr["paper-sensing-2"] > tr["paper-sensing-1"]).all(), tr
 
 
-_GREEDY = pytest.mark.xfail(
-    strict=True,
-    reason="measured in quick mode: closed-loop mean trace 0.060546 (exact-integral) against "
-    "0.060541 (baseline), +8e-5 relative; the per-step guarantee (never a worse one-step "
-    "objective from the same state) does not carry over a greedy closed loop",
-)
+#: The closed-loop claims below compare mean traces of whole runs. Each step's guarantee
+#: (exact-integral is never worse than the baseline from the same state, tested strictly in
+#: test_exact_integral; risk-neutral optimises the same objective over a superset) does not
+#: carry over a greedy closed loop: the runs visit different states, and the iterated EKF
+#: evaluates the covariance at the updated estimate, not at the planner's prediction.
+#: Measured in quick mode: cells up to 4e-3 (relative) on the wrong side of the claim. Each
+#: cell is held to CLOSED_LOOP_TOL, and the mean over the cells to the claim itself.
+CLOSED_LOOP_TOL = 1e-2
 
 
-@pytest.mark.parametrize(
-    "scenario", ["paper-sensing-1", "paper-mixed", pytest.param("paper-comm-1", marks=_GREEDY)]
-)
-def test_exact_integral_tracks_no_worse_than_the_baseline(formulations, scenario):
-    df = formulations[formulations["scenario"] == scenario].set_index(["seed", "variant"])
+def test_exact_integral_tracks_no_worse_than_the_baseline(formulations):
+    df = formulations.set_index(["scenario", "seed", "variant"])
     tr = df["mean_trace"].unstack("variant")
     # The claim is about the price of the half-space approximation: check it binds.
     assert (df["max_risk_ratio"].unstack("variant")["paper-baseline"] >= 0.5).all()
-    # exact-integral starts each step from the baseline's solution and only accepts a lower
-    # true objective; 1e-6 relative covers the SCP stopping tolerances in force.
-    assert (tr["exact-integral"] <= tr["paper-baseline"] * (1 + 1e-6)).all(), tr
+    assert (tr["exact-integral"] <= tr["paper-baseline"] * (1 + CLOSED_LOOP_TOL)).all(), tr
+    assert tr["exact-integral"].mean() <= tr["paper-baseline"].mean(), tr
 
 
 def test_tradeoff_smaller_eps_keeps_robots_farther_from_the_jammer(tmp_path_factory):
@@ -94,13 +100,31 @@ def test_tradeoff_smaller_eps_keeps_robots_farther_from_the_jammer(tmp_path_fact
     assert (d[0.05] > d[0.3]).all(), d
 
 
-def test_risk_neutral_tracks_at_least_as_well_as_every_risk_aware_variant(formulations):
-    tr = formulations.pivot_table(index=["scenario", "seed"], columns="variant",
-                                  values="mean_trace")  # fmt: skip
-    # Without danger constraints each step minimises the same objective over a superset;
-    # 1e-6 relative covers the SCP stopping tolerances in force.
-    for v in RISK_AWARE:
-        assert (tr["risk-neutral"] <= tr[v] * (1 + 1e-6)).all(), tr[["risk-neutral", v]]
+def test_risk_neutral_plans_at_least_as_well_as_every_one_step_risk_aware_variant():
+    """From the same states, risk-neutral's planned objective is no larger: it minimises the
+    same one-step objective over a superset (the closed-loop realised traces are not so
+    ordered: on paper-mixed the risk-aware runs realise up to 1.3 % lower mean trace, see
+    CLOSED_LOOP_TOL, so the claim is checked where it is a claim, per planning step)."""
+    sc = sd.load_scenario("paper-mixed")
+    run = sd.simulate(sc, "paper-baseline", steps=24, seed=0)
+    # Each against risk-neutral with the same trace model: the trace is non-convex, and the
+    # two surrogates can end in different local optima (6 % apart at some of these states).
+    pairs = {
+        v: (sd.Planner(sc, f, **kw), sd.Planner(sc, "risk-neutral", **kw))
+        for v, (f, kw) in ONE_STEP_PLANNERS.items()
+    }
+    compared = 0
+    for k in range(0, 24, 3):
+        x = run.robots[run.robots["step"] == k][["x", "y"]].to_numpy()
+        tg = run.targets[run.targets["step"] == k]
+        z_hat = tg[["x_hat", "y_hat"]].to_numpy()
+        P = np.stack([[[a, b], [b, c]] for a, b, c in tg[["P_xx", "P_xy", "P_yy"]].to_numpy()])
+        for v, (aware, neutral) in pairs.items():
+            a, n = aware.plan(x, z_hat, P).objective, neutral.plan(x, z_hat, P).objective
+            # The SCP stops within tol_decrease·max(1, |merit|) of a stationary point.
+            assert n <= a + 2 * SCP_TOL * max(1.0, a), (k, v, n, a)
+            compared += n < a - 1e-6
+    assert compared >= 1, "no state where the danger constraints cost anything"
 
 
 def test_the_baselines_exceed_eps_where_risk_aware_variants_do_not(formulations):
