@@ -13,9 +13,9 @@ import numpy as np
 import pandas as pd
 from PIL import Image
 from scipy.optimize import brentq
-from scp_dzone.paper_figures import style
 
 from scp_dzone import risk
+from scp_dzone.paper_figures import style
 
 
 def assert_image(path, figsize, dpi=style.DPI):

@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import tomli_w
-from scp_dzone.formulations.risk_neutral import RiskNeutral
 
 import scp_dzone as sd
 from scp_dzone import formulations
+from scp_dzone.formulations.risk_neutral import RiskNeutral
 from scp_dzone.scp import SCPSettings
 
 from .instances import bench_scenario, feasible_states, make_scenario

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from scipy.special import ndtri
-from scp_dzone.formulations import exact_integral
-from scp_dzone.formulations.exact_integral import ExactIntegral, certified_risk, exact_rows
 
 import scp_dzone as sd
 from scp_dzone import risk
+from scp_dzone.formulations import exact_integral
+from scp_dzone.formulations.exact_integral import ExactIntegral, certified_risk, exact_rows
 from scp_dzone.planner import paper_objective
 from scp_dzone.restriction import Rows, linearize_rows
 

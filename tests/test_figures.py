@@ -12,6 +12,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from PIL import Image
+
+import scp_dzone as sd
+from scp_dzone import plotting, risk
+from scp_dzone.cli import main
 from scp_dzone.paper_figures import (
     FIGURES,
     approximation,
@@ -24,10 +28,6 @@ from scp_dzone.paper_figures import (
     trajectories,
 )
 from scp_dzone.paper_figures.animate import FRAME, FRAME_DPI
-
-import scp_dzone as sd
-from scp_dzone import plotting, risk
-from scp_dzone.cli import main
 
 from .figures_helpers import assert_image
 

@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scp_dzone.paper_figures import formulations, sources, tightness, tradeoff
 
 from scp_dzone.cli import main
 from scp_dzone.errors import SettingsError
+from scp_dzone.paper_figures import formulations, sources, tightness, tradeoff
 
 from .figures_helpers import assert_image, formulations_frame, tightness_frame, tradeoff_frame
 

@@ -9,6 +9,10 @@ import numpy as np
 import pytest
 import scipy.optimize
 from hypothesis import HealthCheck, given, settings
+
+import scp_dzone as sd
+from scp_dzone import risk, sensing
+from scp_dzone.blocks import Dynamics, InformationTrace
 from scp_dzone.formulations.horizon import (
     control_map,
     information_jacobian,
@@ -17,10 +21,6 @@ from scp_dzone.formulations.horizon import (
     propagate,
     trace_gradient,
 )
-
-import scp_dzone as sd
-from scp_dzone import risk, sensing
-from scp_dzone.blocks import Dynamics, InformationTrace
 
 from .instances import (
     bench_scenario,

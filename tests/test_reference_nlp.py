@@ -9,15 +9,14 @@ import pytest
 
 casadi = pytest.importorskip("casadi")
 
+import scp_dzone as sd  # noqa: E402
+from scp_dzone import sensing  # noqa: E402
+from scp_dzone.errors import MissingExtraError, SettingsError  # noqa: E402
 from scp_dzone.formulations.reference_nlp import (  # noqa: E402
     NLPProblem,
     ReferenceNLP,
     ReferenceNLPSettings,
 )
-
-import scp_dzone as sd  # noqa: E402
-from scp_dzone import sensing  # noqa: E402
-from scp_dzone.errors import MissingExtraError, SettingsError  # noqa: E402
 from scp_dzone.planner import StepState, next_positions, paper_objective  # noqa: E402
 from scp_dzone.restriction import row_margins  # noqa: E402
 

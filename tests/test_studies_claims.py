@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+
 import scp_dzone as sd
 from scp_dzone.studies.compare import FORMULATIONS, TRADEOFF
 from scp_dzone.studies.paper import COMM, SENSING

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
+from scp_dzone import load_scenario, risk
 from scp_dzone.studies.performance import (
     SCALING,
     SOLVERS,
@@ -12,8 +14,6 @@ from scp_dzone.studies.performance import (
     scaling_scenario,
 )
 from scp_dzone.studies.runner import Backend, run_study
-
-from scp_dzone import load_scenario, risk
 
 
 def test_growth_exponent_recovers_a_power_law():

@@ -13,14 +13,14 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+
+from scp_dzone.cli import main as cli_main
+from scp_dzone.errors import SettingsError
 from scp_dzone.studies import registry
 from scp_dzone.studies.paper import SENSING
 from scp_dzone.studies.runner import Backend, run_study
 from scp_dzone.studies.study import cell_key, parse_grid_overrides
 from scp_dzone.studies.tightness import STUDY as TIGHTNESS
-
-from scp_dzone.cli import main as cli_main
-from scp_dzone.errors import SettingsError
 
 from .test_studies_support import TOY
 

@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 import pandas as pd
+
 from scp_dzone.studies.study import Study
 
 

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 from scipy.stats import binom, ncx2, norm
+
 from scp_dzone.studies.runner import Backend, run_study
 from scp_dzone.studies.tightness import STUDY, covariance, tightness_rows
 

@@ -7,12 +7,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
-from scp_dzone.formulations.curvature import gradient_and_hessian
-from scp_dzone.formulations.horizon import information_model_hessian, path_gradient
 
 import scp_dzone as sd
 from scp_dzone import risk
 from scp_dzone.blocks import Curvature, InformationTrace, LinearTrace
+from scp_dzone.formulations.curvature import gradient_and_hessian
+from scp_dzone.formulations.horizon import information_model_hessian, path_gradient
 
 from .instances import bench_scenario as _bench_like
 from .instances import feasible_instances, identity_covariances, make_scenario
