@@ -33,6 +33,7 @@ import numpy as np
 from .authors_config import AuthorsImport, ImportNote
 from .errors import ScenarioError
 from .scenario import parse_scenario
+from .scenario_model import Scenario
 from .validation import Table
 
 __all__ = [
@@ -88,6 +89,8 @@ class _Reader:
         """The first n rows [x, y] of a list (their code indexes the first n)."""
         a = self.array(t, key)
         if n == 0:
+            if a.size:
+                self.note(t.field(key), f"{len(a)} rows for 0 zones; unused, as in their code")
             return np.zeros((0, width))
         if a.ndim != 2 or a.shape[1] != width or a.shape[0] < n:
             t.fail(key, a.tolist(), f"must be a list of at least {n} rows of {width} numbers")
@@ -105,6 +108,14 @@ class _Reader:
         if a.size > n:
             self.note(t.field(key), f"{a.size} values for {n} zones; the last {a.size - n} unused")
         return a[:n]
+
+
+def _count(t: Table, key: str) -> int:
+    """len of an id list (their loader's nRobot / nTarget)."""
+    ids = t.raw(key)
+    if not isinstance(ids, list) or not ids:
+        t.fail(key, ids, "must be a non-empty list of ids")
+    return len(ids)
 
 
 def _open01(t: Table, key: str) -> float:
@@ -131,8 +142,7 @@ def convert_followup_config(cfg: Mapping[str, Any], *, source: str = "exp.yaml")
     zt = top.table("Zones")
     top.done()
 
-    M = len(p.raw("robotID"))
-    N = len(p.raw("targetID"))
+    M, N = (_count(p, key) for key in ("robotID", "targetID"))
     x0 = r.rows(p, "robotStartPos", M)
     v0 = r.array(p, "robotStartVel")
     z0 = r.rows(p, "targetStartPos", N)
@@ -160,6 +170,8 @@ def convert_followup_config(cfg: Mapping[str, Any], *, source: str = "exp.yaml")
     if ub.shape != (2,) or not (ub[1] > 0 and ub[0] == -ub[1]):
         p.fail("u_bounds", ub.tolist(), "must be [-u_max, u_max] with u_max > 0")
     xb = r.array(p, "x_bounds")
+    if xb.shape != (2, 2) or not np.all(xb[:, 0] < xb[:, 1]):
+        p.fail("x_bounds", xb.tolist(), "must be [[xmin, xmax], [ymin, ymax]] with min < max")
     w = r.array(p, "weights")
     if w.shape != (4,) or np.any(w < 0):
         p.fail("weights", w.tolist(), "must be [control, trace, slack 1, slack 2], all >= 0")
@@ -184,7 +196,7 @@ def convert_followup_config(cfg: Mapping[str, Any], *, source: str = "exp.yaml")
     eps1, eps2 = _open01(zt, "eps1"), _open01(zt, "eps2")
     zt.number("eps2_single", rule="open01")
     zt.raw("is_random", required=False)
-    attack = {k: zt.number(k, rule="nonnegative") for k in ("attack_recover_eps", "attack_dt")}
+    attack = {k: zt.number(k, rule="positive") for k in ("attack_recover_eps", "attack_dt")}
     zt.integer("attack_mcnt", minimum=0)
     zt.integer("attack_seed", minimum=0)
     zt.done()
@@ -257,28 +269,26 @@ def convert_followup_config(cfg: Mapping[str, Any], *, source: str = "exp.yaml")
         attack=attack,
         max_dist=max_dist,
         xb=xb,
-        M=M,
     )
     return FollowupImport(scenario=scenario, notes=tuple(r.notes))
 
 
 def _notes(
     r: _Reader,
-    sc,
+    sc: Scenario,
     *,
-    exp,
-    stages,
-    tam,
-    w,
-    eps2,
-    K,
-    v0,
-    central,
-    target_dyn,
-    attack,
-    max_dist,
-    xb,
-    M,
+    exp: Any,
+    stages: int,
+    tam: np.ndarray,
+    w: np.ndarray,
+    eps2: float,
+    K: int,
+    v0: np.ndarray,
+    central: Any,
+    target_dyn: str,
+    attack: dict[str, float],
+    max_dist: float,
+    xb: np.ndarray,
 ) -> None:
     """The mapping decisions that are not one-to-one, one line each."""
     if exp != "simulation":
@@ -302,9 +312,9 @@ def _notes(
     )
     r.note(
         "Problem.weights",
-        f"their chance rows are soft (slack penalised by {w[2]:g}·s² sensing, {w[3]:g}·s² comm, "
-        "rows ≥ −1e-4); the toolkit keeps them hard (elastic slacks only when the start "
-        "violates a row)",
+        f"their chance rows are soft (row + s ≥ −1e-4, s ∈ [−1e-4, 5·xmax], penalised by "
+        f"{w[2]:g}·s² sensing, {w[3]:g}·s² comm); the toolkit keeps them hard (elastic slacks "
+        "only where the current position violates a row)",
     )
     if np.any(tam != 1):
         r.note(
@@ -330,12 +340,12 @@ def _notes(
         r.note(
             "Problem.max_dist",
             f"{max_dist:g} → comm_range (c_max); their upper bound ‖x_i − x_j‖ ≤ max_dist is "
-            "dropped",
+            "dropped (the toolkit caps c* at c_max instead)",
         )
     r.note(
         "Problem.min_dist",
-        f"{sc.robots.min_separation:g} → [robots] min_separation, hard in both (their row: ‖x_i "
-        "− x_j‖² + 1e-4 ≥ min_dist²)",
+        f"{sc.robots.min_separation:g} → [robots] min_separation, hard in both (their row "
+        "≈ ‖x_i − x_j‖² + 2e-4 ≥ min_dist², void for a pair with a jammed robot)",
     )
     r.note(
         "Problem.x_bounds",

@@ -87,3 +87,34 @@ def test_cli_dispatches_by_file_type(tmp_path, capsys):
     bad.write_text("Problem: [unclosed\n", encoding="utf-8")
     assert main(["import-config", str(bad)]) == 2
     assert capsys.readouterr().err.count("\n") == 1
+
+
+@pytest.mark.parametrize(
+    ("table", "key", "value", "field"),
+    [
+        ("Problem", "u_bounds", [-1.0, 0.5], "Problem.u_bounds"),
+        ("Problem", "x_bounds", [[2.0, -2.0], [-2.0, 2.0]], "Problem.x_bounds"),
+        ("Problem", "weights", [0.05, 10.0], "Problem.weights"),
+        ("Problem", "robot_dyn_type", "second_order_dynamics", "Problem.robot_dyn_type"),
+        ("Problem", "robotID", 2, "Problem.robotID"),
+        ("Zones", "eps2", 1.0, "Zones.eps2"),
+        ("Zones", "typeI_delta", [], "Zones.typeI_delta"),
+    ],
+)
+def test_entries_the_toolkit_cannot_represent_are_one_line_errors(table, key, value, field):
+    cfg = _load(FIXTURES / "exp1.yaml")
+    cfg[table][key] = value
+    with pytest.raises(ScenarioError, match=field.replace(".", r"\.")) as err:
+        convert_followup_config(cfg)
+    assert "\n" not in str(err.value)
+
+
+def test_more_stages_become_multi_step_with_the_trace_at_the_last():
+    """N FORCES stages: stage 1 is the current position, the trace is at stage N only."""
+    cfg = _load(FIXTURES / "exp1.yaml")
+    cfg["Problem"]["N"] = 4
+    sc = convert_followup_config(cfg).scenario
+    assert sc.planner.formulation == "multi-step"
+    assert sc.planner.settings == {"horizon": 3, "stage_cost": "terminal", "effort": "squared"}
+    planner = sd.Planner(sc)
+    assert planner.formulation.horizon == 3
