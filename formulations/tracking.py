@@ -43,7 +43,7 @@ from scp_dzone.blocks import (
     TrustRegion,
 )
 from scp_dzone.errors import SettingsError
-from scp_dzone.guards import GuardRows, GuardValues
+from scp_dzone.guards import GuardRows, GuardValues, guard_layout
 from scp_dzone.problem import EFFORTS, StepState, tracking_objective
 from scp_dzone.restriction import RowLayout, Rows, linearize_rows
 from scp_dzone.scp import Evaluation, Linearization
@@ -213,9 +213,10 @@ def linearize_trace(
 
 
 def add_tracking_blocks(mb: ModelBuilder, form, c_trace, c_effort) -> Dynamics:
-    """Dynamics, trust region, trace model, effort, curvature and the separation and
-    workspace rows (``form.guards``, :mod:`scp_dzone.guards`) for ``form``'s settings and
-    horizon; returns the dynamics block (its ``x`` are the planned positions)."""
+    """Dynamics, trust region, trace model, effort, curvature and, when the scenario has
+    them, the separation and workspace rows (:mod:`scp_dzone.guards`; the linearisation
+    must then carry ``guards``) for ``form``'s settings and horizon; returns the dynamics
+    block (its ``x`` are the planned positions)."""
     sc, s, H, M = form.scenario, form.settings, form.horizon, form.scenario.M
     dyn = Dynamics(mb, H=H, M=M, Phi=sc.dynamics.Phi, Lam=sc.dynamics.Lambda)
     TrustRegion(mb, u_max=sc.robots.u_max)
@@ -228,6 +229,7 @@ def add_tracking_blocks(mb: ModelBuilder, form, c_trace, c_effort) -> Dynamics:
     Effort(mb, dyn.u, w2=sc.weights.effort, c=c_effort, M=M, kind=s.effort)
     if s.curvature == "hessian":
         Curvature(mb)
-    if form.guards is not None:
-        GuardRows(mb, dyn.x, layout=form.guards, H=H)
+    guards = guard_layout(sc)  # the scenario's, whatever the formulation
+    if guards is not None:
+        GuardRows(mb, dyn.x, layout=guards, H=H)
     return dyn

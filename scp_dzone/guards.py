@@ -176,7 +176,12 @@ class GuardRows:
         mb.add(self)
 
     def load(self, lin) -> None:
-        g: GuardValues = lin.guards
+        g: GuardValues | None = getattr(lin, "guards", None)
+        if g is None:
+            raise TypeError(
+                f"{type(lin).__name__} carries no guards: a model with separation or "
+                "workspace rows needs them in its linearisation (guard_violation)"
+            )
         if self.A is not None:
             assign(self.A, g.a)
         self.elastic.load(g.b, g.margin)

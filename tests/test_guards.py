@@ -119,6 +119,24 @@ def test_multi_step_keeps_every_stage_inside_the_workspace():
 
 
 @pytest.mark.parametrize("name", SCP_NAMES)
+def test_models_with_guards_are_dpp_with_a_row_per_pair_bound_and_stage(name):
+    sc = make_scenario(
+        robots={
+            "start": [[-1.0, 0.0], [1.0, 0.0], [0.0, 1.5]],
+            "min_separation": 0.5,
+            "workspace": [[-3.0, 3.0], [-3.0, 3.0]],
+        },
+        sensing_zones=[FAR_ZONE],
+    )
+    kw = {"horizon": 3} if name == "multi-step" else {}
+    model = sd.Planner(sc, formulation=name, **kw).model
+    assert model.problem.is_dpp()
+    H = 3 if name == "multi-step" else 1
+    block = next(b for b in model.blocks if type(b).__name__ == "GuardRows")
+    assert block.elastic.slack.shape == (H * (3 + 4 * 3),)
+
+
+@pytest.mark.parametrize("name", SCP_NAMES)
 def test_a_start_closer_than_d_is_recovered_elastically(name):
     """Robots 0.5 apart with d = 1: the elastic step separates them as fast as the box
     allows (each robot 0.3·0.75 along the axis: 0.95), and the true violation the planner
