@@ -387,7 +387,11 @@ def _notes(
         "sensor min_range is the toolkit's standoff (their code adds 1e-4 to R⁻¹ instead)",
     )
     dropped = [k for k in (*_TOP_DROPPED, *_PROBLEM_DROPPED) if k != "exp"]
-    r.note("bookkeeping keys", "dropped (ids, ROS frame, solver names): " + ", ".join(dropped))
+    r.note(
+        "bookkeeping keys",
+        "dropped (ids, ROS frame, solver names; help and solver are never read by their code): "
+        + ", ".join(dropped),
+    )
 
 
 def import_followup_config(path: str | Path) -> FollowupImport:

@@ -27,7 +27,8 @@ SCP_NAMES = [n for n in NAMES if not issubclass(formulation_class(n), sd.Planner
 AGREE = 1e-3
 #: Active: the plan's margin is within this of 0. The SCP stops when its predicted decrease
 #: is below 1e-7 relative; the margin of a binding row it leaves is of that order, far
-#: below the 0.2 m and 0.2 m the unconstrained plans overshoot by (asserted).
+#: below the 0.2 m (separation) and 0.1 m (workspace) by which the unconstrained plans
+#: overshoot (asserted).
 ACTIVE = 1e-4
 FAR_ZONE = {"mean": [3.0, 3.0], "cov": [[0.1, 0.0], [0.0, 0.1]], "radius": 0.5, "eps": 0.2}
 
