@@ -87,6 +87,7 @@ class ModelBuilder:
         self.constraints: list[cp.Constraint] = []
         self.blocks: list[Any] = []
         self.slack: cp.Variable | None = None
+        self.slacks: list[cp.Variable] = []  # of every elastic block, in order
         self.trust: TrustRegion | None = None
 
     def add(self, block):
@@ -107,13 +108,18 @@ class ModelBuilder:
         objective = self.terms[0]
         for term in self.terms[1:]:
             objective = objective + term
-        problem = cp.Problem(cp.Minimize(objective), self.constraints)
+        constraints, slack = list(self.constraints), self.slack
+        if len(self.slacks) > 1:
+            # One variable for the record of the model's slacks (the engine sums it).
+            slack = cp.Variable(sum(v.size for v in self.slacks), name="slack_all")
+            constraints.append(slack == cp.hstack(self.slacks))
+        problem = cp.Problem(cp.Minimize(objective), constraints)
         qp = all(getattr(b, "qp", True) for b in self.blocks)
         return ConvexModel(
             problem=problem,
             du=self.du,
             penalty=self.penalty,
-            slack=self.slack,
+            slack=slack,
             solvers=("OSQP", "CLARABEL") if qp else ("CLARABEL",),
             blocks=tuple(self.blocks),
             trust=self.trust,

@@ -212,8 +212,8 @@ class ElasticRows:
     A row the iterate violates gets a slack 0 ≤ s ≤ SLACK_CAP priced by the exact-penalty
     weight W of ``mb``; the other rows get s ≤ 0 and are nudged by their margin when it lies
     within FEASIBILITY_TOL, so the iterate is feasible for the model and the model's
-    penalty at Δu = 0 equals W times the true violation. The first elastic block of a model
-    is the one ``mb.slack`` records.
+    penalty at Δu = 0 equals W times the true violation. The model records the slacks of
+    all its elastic blocks (:meth:`~scp_dzone.blocks.ModelBuilder.build`).
 
     Parameters
     ----------
@@ -234,6 +234,7 @@ class ElasticRows:
         self.slack = cp.Variable(n, name=f"{prefix}slack")
         mb.constraints += [lhs <= self.b + self.slack, self.slack >= 0, self.slack <= self.slack_ub]
         mb.terms.append(mb.penalty * cp.sum(self.slack))
+        mb.slacks.append(self.slack)
         if mb.slack is None:
             mb.slack = self.slack
 

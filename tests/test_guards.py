@@ -17,6 +17,7 @@ import scp_dzone as sd
 from scp_dzone.errors import ScenarioError
 from scp_dzone.guards import guard_layout, guard_values
 from scp_dzone.registry import formulation_class
+from scp_dzone.restriction import row_layout
 
 from .instances import identity_covariances, make_scenario
 
@@ -135,6 +136,9 @@ def test_models_with_guards_are_dpp_with_a_row_per_pair_bound_and_stage(name):
     H = 3 if name == "multi-step" else 1
     block = next(b for b in model.blocks if type(b).__name__ == "GuardRows")
     assert block.elastic.slack.shape == (H * (3 + 4 * 3),)
+    # the record (the engine's slack column) holds every elastic block's slacks
+    danger = 0 if name == "risk-neutral" else H * row_layout(sc).n
+    assert model.slack.size == H * (3 + 4 * 3) + danger
 
 
 @pytest.mark.parametrize("name", SCP_NAMES)
@@ -153,6 +157,8 @@ def test_a_start_closer_than_d_is_recovered_elastically(name):
     gap = _separation(step.x_next)
     assert gap == pytest.approx(0.5 + 2 * 0.3 * 0.75, abs=1e-6)
     assert step.violation == pytest.approx(1.0 - gap, abs=1e-9)
+    # the model's record holds the guard slacks next to the (inactive) danger rows' ones
+    assert step.scp.history["slack"].iloc[0] > 0
 
 
 @settings(max_examples=200, deadline=None)
