@@ -195,13 +195,14 @@ def cmd_run(args: argparse.Namespace) -> int:
             args.parser.error("give a scenario (file or built-in name), or --from RUN_DIR")
         settings = _parse_set(args.set)
         setup = prepare(args.scenario, args.formulation, steps=args.steps, seed=args.seed,
-                        **settings)  # fmt: skip
+                        source_seed=args.source_seed, **settings)  # fmt: skip
         out = Path(args.out) if args.out else default_run_dir(setup.scenario.name, setup.record)
         _run_and_save(setup, out, force=args.force, figure=not args.no_figure)
         return 0
 
     given = [name for name, v in (("scenario", args.scenario), ("--formulation", args.formulation),
-             ("--steps", args.steps), ("--seed", args.seed), ("--set", args.set)) if v]  # fmt: skip
+             ("--steps", args.steps), ("--seed", args.seed), ("--set", args.set),
+             ("--source-seed", args.source_seed is not None)) if v]  # fmt: skip
     if given:
         args.parser.error(f"--from reruns a saved run exactly; drop {', '.join(given)}")
     source = Path(args.from_dir)
@@ -261,6 +262,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--steps", type=_positive_int("--steps"), default=None)
     s.add_argument("--seed", type=_nonnegative_int("--seed"), default=None)
+    s.add_argument(
+        "--source-seed",
+        type=_nonnegative_int("--source-seed"),
+        default=None,
+        help="seed of the true danger sources (with [simulation] danger other than none)",
+    )
     s.add_argument(
         "--out",
         default=None,

@@ -68,6 +68,11 @@ class SimulationResult:
     robots : DataFrame
         One row per step × robot: ``step, robot, x, y, ux, uy`` (the control executed to
         reach the step; 0 at step 0), ``p_sensing_{l}`` and ``p_jamming_{k}`` (exact risk).
+        With ``[simulation] danger`` other than ``"none"`` also, per zone, the boolean
+        ``inside_sensing_{l}`` (within the true source's disk) and ``inside_comm_{k}``
+        (jammed), and ``sensor_ok`` and ``delivered`` (the robot's measurements reached the
+        filter at this step; False at step 0, where nothing is measured; all True in
+        ``"observe"`` mode) (:mod:`scp_dzone.danger`).
     targets : DataFrame
         One row per step × target: ``step, target, x, y`` (true), ``x_hat, y_hat, P_xx,
         P_xy, P_yy`` (the estimate after the step's update).
@@ -157,6 +162,60 @@ class SimulationResult:
         n = self.nees
         return float(n.mean()) if len(n) else math.nan
 
+    @property
+    def danger_zones(self) -> list[str]:
+        """Zones with an ``inside_<zone>`` column (empty when ``danger = "none"``)."""
+        return [c[len("inside_") :] for c in self.robots.columns if c.startswith("inside_")]
+
+    def _hit(self) -> pd.Series:
+        """Per robots row: some zone's true source hits the robot."""
+        cols = [f"inside_{z}" for z in self.danger_zones]
+        return self.robots[cols].any(axis=1)
+
+    @property
+    def failures(self) -> dict[str, int]:
+        """Per zone, the executed robot-steps (steps ≥ 1) at which its true source hit a
+        robot: within the disk (sensing) or jammed (comm). Empty when ``danger = "none"``."""
+        r = self.robots[self.robots["step"] > 0]
+        return {z: int(r[f"inside_{z}"].sum()) for z in self.danger_zones}
+
+    @property
+    def first_failure_step(self) -> int | None:
+        """First step (0 is the initial state) at which any zone's true source hit any
+        robot; None when none did or ``danger = "none"``."""
+        if not self.danger_zones:
+            return None
+        hit = self.robots.loc[self._hit(), "step"]
+        return int(hit.min()) if len(hit) else None
+
+    def _rmse_where(self, keep) -> float:
+        t = self.targets[self.targets["step"] > 0]
+        t = t[keep(t["step"])]
+        e2 = (t["x_hat"] - t["x"]) ** 2 + (t["y_hat"] - t["y"]) ** 2
+        return float(np.sqrt(e2.mean())) if len(t) else math.nan
+
+    @property
+    def rmse_before_failure(self) -> float:
+        """Estimate RMSE over the executed steps before :attr:`first_failure_step` (all of
+        them when there is none; NaN when there are none before it)."""
+        k = self.first_failure_step
+        return self.rmse if k is None else self._rmse_where(lambda s: s < k)
+
+    @property
+    def rmse_after_failure(self) -> float:
+        """Estimate RMSE over the executed steps from :attr:`first_failure_step` on (NaN
+        when there is no failure)."""
+        k = self.first_failure_step
+        return math.nan if k is None else self._rmse_where(lambda s: s >= k)
+
+    def _danger_summary(self) -> dict[str, Any]:
+        sim = self.scenario.simulation
+        return {"mode": sim.danger, "source": sim.source, "sensor_failure": sim.sensor_failure,
+                "source_seed": int(sim.source_seed), "failures": self.failures,
+                "first_failure_step": self.first_failure_step,
+                "rmse_before_failure": _json(self.rmse_before_failure),
+                "rmse_after_failure": _json(self.rmse_after_failure)}  # fmt: skip
+
     def _initial_stretch(self) -> pd.Series:
         """True on the risk rows of a robot that has been over ε since step 0 (a zone it
         started inside and has not yet left)."""
@@ -224,7 +283,9 @@ class SimulationResult:
     def summary(self) -> dict[str, Any]:
         """JSON-ready summary: scenario, formulation, steps, seed, traces, estimate RMSE and
         mean NEES, median solve time, per zone its ε, max risk, violations and the robots
-        that started inside it, the true fallbacks and the benign events."""
+        that started inside it, the true fallbacks and the benign events; with realised or
+        observed danger also ``danger``: the mode, :attr:`failures`,
+        :attr:`first_failure_step` and the RMSE before and after it."""
         inside = self.started_inside
         zones = {}
         for row in self.max_risk.itertuples():
@@ -241,6 +302,8 @@ class SimulationResult:
                "rmse": _json(self.rmse), "mean_nees": _json(self.mean_nees),
                "median_solve_ms": _json(self.median_solve_ms), "max_risk": zones,
                "fallbacks": self.fallbacks, "events": self.events}  # fmt: skip
+        if self.danger_zones:
+            out["danger"] = self._danger_summary()
         if self.record is not None:
             out["settings_hash"] = self.record.settings_hash
         return out
@@ -266,6 +329,14 @@ class SimulationResult:
             verdict = "; ".join(verdicts) or "OK"
             lines.append(f"  {r.zone:<10} max risk {r.max_probability:.3g} vs eps {eps}: "
                          f"{verdict}")  # fmt: skip
+        if self.danger_zones:
+            sim, k = self.scenario.simulation, self.first_failure_step
+            hits = ", ".join(f"{z} x{n}" for z, n in self.failures.items())
+            first = "none" if k is None else (
+                f"step {k}; RMSE {self.rmse_before_failure:.3g} m before, "
+                f"{self.rmse_after_failure:.3g} m after")  # fmt: skip
+            lines.append(f"  danger {sim.danger} (source seed {sim.source_seed}): "
+                         f"hits {hits}; first failure {first}")  # fmt: skip
         used = ", ".join(f"{k} x{v}" for k, v in self.fallbacks.items())
         benign = ", ".join(f"{k} x{v}" for k, v in self.events.items())
         return "\n".join([*lines, f"  fallbacks: {used or 'none'}",

@@ -43,6 +43,7 @@ import tomli_w
 from .errors import SettingsError
 
 __all__ = [
+    "DANGER_DEFAULTS",
     "DEFAULT_RUNS_DIR",
     "RUN_FILE",
     "RUN_FILES",
@@ -77,6 +78,9 @@ RUN_FORMAT = 1
 #: Distributions whose versions a run records (their numerics decide the results).
 _LIBRARIES = ("scp_dzone", "numpy", "scipy", "cvxpy", "clarabel", "osqp", "pandas", "pyarrow")
 _NOISE_KEYS = ("localization_noise", "actuation_noise")
+#: ``[simulation]`` danger settings a run record holds (:mod:`scp_dzone.danger`), defaults.
+DANGER_DEFAULTS = {"danger": "none", "source": "per-run", "sensor_failure": "permanent",
+                   "source_seed": 0}  # fmt: skip
 
 
 def library_versions() -> dict[str, str]:
@@ -90,8 +94,14 @@ def library_versions() -> dict[str, str]:
     return out
 
 
-def settings_hash(in_force: Mapping[str, Any], noise: Mapping[str, float]) -> str:
-    """8 hex digits of SHA-256 over the settings in force and the noise levels.
+def settings_hash(
+    in_force: Mapping[str, Any],
+    noise: Mapping[str, float],
+    danger: Mapping[str, Any] | None = None,
+) -> str:
+    """8 hex digits of SHA-256 over the settings in force, the noise levels and, when
+    ``danger`` is not ``"none"``, the danger settings (so that runs without realised
+    danger keep the hash they always had).
 
     Parameters
     ----------
@@ -100,8 +110,12 @@ def settings_hash(in_force: Mapping[str, Any], noise: Mapping[str, float]) -> st
         :meth:`scp_dzone.planner.Planner.settings_in_force`.
     noise : mapping
         ``localization_noise`` and ``actuation_noise`` of the run.
+    danger : mapping, optional
+        The keys of :data:`DANGER_DEFAULTS`.
     """
     payload = {"planner": dict(in_force), "noise": {k: float(noise[k]) for k in _NOISE_KEYS}}
+    if danger is not None and danger.get("danger", "none") != "none":
+        payload["danger"] = {k: danger[k] for k in DANGER_DEFAULTS}
     text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:8]
 
@@ -123,6 +137,9 @@ class RunRecord:
         The noise standard deviations used.
     versions : mapping
         Library versions of the machine that produced the run (:func:`library_versions`).
+    danger : mapping
+        ``danger, source, sensor_failure, source_seed`` of the run (:data:`DANGER_DEFAULTS`
+        when absent, as in a ``run.toml`` written before realised danger existed).
     """
 
     formulation: str
@@ -133,6 +150,7 @@ class RunRecord:
     localization_noise: float = 0.0
     actuation_noise: float = 0.0
     versions: Mapping[str, str] = field(default_factory=library_versions)
+    danger: Mapping[str, Any] = field(default_factory=lambda: dict(DANGER_DEFAULTS))
 
     @property
     def in_force(self) -> dict[str, Any]:
@@ -151,7 +169,7 @@ class RunRecord:
     @property
     def settings_hash(self) -> str:
         """:func:`settings_hash` of this run (the middle of its default folder name)."""
-        return settings_hash(self.in_force, self.noise)
+        return settings_hash(self.in_force, self.noise, self.danger)
 
     def planner_settings(self) -> dict[str, Any]:
         """Engine and formulation settings as keywords for a planner (TOML arrays, which
@@ -171,6 +189,7 @@ class RunRecord:
             "engine": dict(self.engine),
             "settings": dict(self.settings),
             "versions": dict(self.versions),
+            "danger": dict(self.danger),
         }
 
     @classmethod
@@ -196,6 +215,13 @@ class RunRecord:
             values[key] = float(entry(key, (int, float), noise))
         for key in ("engine", "settings", "versions"):
             values[key] = entry(key, dict)
+        danger = d.get("danger", {})
+        if not isinstance(danger, dict):
+            raise SettingsError(f"{source}: danger", danger, "must be a table")
+        values["danger"] = {**DANGER_DEFAULTS}
+        for key, default in DANGER_DEFAULTS.items():
+            if key in danger:
+                values["danger"][key] = entry(key, type(default), danger)
         return cls(**values)
 
     def version_differences(self) -> list[str]:

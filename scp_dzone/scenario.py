@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from .danger import DANGER_MODES, FAILURE_MODES, SOURCE_MODES
 from .errors import ScenarioError, UnknownNameError
 from .scenario_model import (
     MOTION_FIELDS,
@@ -115,6 +116,11 @@ def _parse_target(t: Table) -> Target:
     )
 
 
+def _choice(t: Table, key: str, options: tuple[str, ...]) -> str:
+    """An optional choice; the first option is the default."""
+    return t.choice(key, options) if key in t.data else options[0]
+
+
 def _parse_planner(t: Table) -> PlannerDefaults:
     formulation = t.string("formulation", required=False)
     settings = {key: t.setting(key) for key in list(t.data)}
@@ -208,6 +214,10 @@ def parse_scenario(
         seed=sim_t.integer("seed", default=0, minimum=0),
         localization_noise=sim_t.number("localization_noise", default=0.0, rule="nonnegative"),
         actuation_noise=sim_t.number("actuation_noise", default=0.0, rule="nonnegative"),
+        danger=_choice(sim_t, "danger", DANGER_MODES),
+        source=_choice(sim_t, "source", SOURCE_MODES),
+        sensor_failure=_choice(sim_t, "sensor_failure", FAILURE_MODES),
+        source_seed=sim_t.integer("source_seed", default=0, minimum=0),
     )
     sim_t.done()
     planner = _parse_planner(top.table("planner", required=False))

@@ -123,11 +123,21 @@ class Simulation:
     the planner is given; ``actuation_noise`` the standard deviation of the additive error in
     each executed displacement. Both default to 0 (off); they are how the sim-to-real
     infeasibility of the paper's hardware runs arises.
+
+    ``danger`` (``"none"``, ``"observe"``, ``"realised"``) draws the true sources from their
+    own stream seeded by ``source_seed`` (once per run or every step: ``source``) and records
+    which robots they hit, with ``"realised"`` also failing sensors (``sensor_failure``:
+    ``"permanent"`` or ``"while-inside"``) and dropping jammed robots' measurements
+    (:mod:`scp_dzone.danger`).
     """
 
     seed: int = 0
     localization_noise: float = 0.0
     actuation_noise: float = 0.0
+    danger: str = "none"
+    source: str = "per-run"
+    sensor_failure: str = "permanent"
+    source_seed: int = 0
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

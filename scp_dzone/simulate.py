@@ -13,13 +13,21 @@ estimate (ẑ, P):
    from solver trouble itself and reports how in its status);
 2. the robots move, ``x ← Φ x + Λ u + N(0, σ_act²)`` (eq. opt_dynamics, actuation noise);
 3. the targets move to ``scenario.target_positions(k + 1)``;
-4. EKF: random-walk prediction ``P⁻ = P + qI``, then range-bearing measurements taken from
-   the true robot positions and the Kalman update (:mod:`scp_dzone.sensing`). The estimator
+4. danger (``[simulation] danger``, :mod:`scp_dzone.danger`): with ``"observe"`` or
+   ``"realised"``, which robots the true sources hit at the new positions; ``"realised"``
+   fails their sensors and drops jammed robots' measurements;
+5. EKF: random-walk prediction ``P⁻ = P + qI``, then range-bearing measurements taken from
+   the true robot positions and the Kalman update (:mod:`scp_dzone.sensing`) with the
+   *delivered* measurements only (none delivered: the prediction stands). The estimator
    is given the true robot positions: localisation noise models the planner's error only.
 
 Three generators spawned from ``np.random.SeedSequence(seed)`` (measurement, localisation,
 actuation) make a run reproducible from its seed, and switching one noise source on leaves
-the draws of the others unchanged.
+the draws of the others unchanged. Measurements are drawn for every robot, delivered or
+not, so realised danger does not shift the measurement stream either. The true sources
+come from a fourth stream of their own, seeded by ``[simulation] source_seed``
+(:func:`scp_dzone.danger.source_path`); the planner never sees them. With
+``danger = "none"`` (the default) nothing is drawn and no column is added.
 
 :func:`prepare` does every check of a run without simulating (a caller can then check its
 output folder before the long work); :func:`rerun` runs a saved run folder again from its
@@ -41,10 +49,11 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from . import ekf, risk
+from .danger import DangerStep, DangerTracker, zone_names
 from .errors import SettingsError
 from .planner import Planner, PlanStep, next_positions
 from .result import RISK_TOL, SimulationResult, frames_differ
-from .runs import RunRecord, read_run_record
+from .runs import DANGER_DEFAULTS, RunRecord, read_run_record
 from .scenario import Scenario, load_scenario
 
 __all__ = [
@@ -121,13 +130,20 @@ class _Recorder:
         self.risk: list[dict[str, Any]] = []
         self.steps: list[dict[str, Any]] = []
 
-    def add(self, k: int, x, u, z, z_hat, P, step: PlanStep | None) -> None:
+    def add(self, k: int, x, u, z, z_hat, P, step: PlanStep | None,
+            danger: DangerStep | None = None) -> None:  # fmt: skip
         M, N = self.sc.M, self.sc.N
         rob = _cols(_ROBOT_COLS, (np.full(M, k), np.arange(M), *x.T, *u.T))
         for zone, kind, col, p, eps, margin in _zone_risk(self.sc, x):
             rob[col] = p
             values = (np.full(M, k), np.arange(M), [zone] * M, [kind] * M, p, eps, margin)
             self.risk.append(_cols(_RISK_COLS, values))
+        if danger is not None:
+            for zone, inside in zip(zone_names(self.sc), danger.inside.T, strict=True):
+                rob[f"inside_{zone}"] = inside
+            rob["sensor_ok"] = danger.sensor_ok
+            # Nothing is measured at the initial state.
+            rob["delivered"] = danger.delivered if k > 0 else np.zeros(M, dtype=bool)
         self.robots.append(rob)
         est = (*z.T, *z_hat.T, P[:, 0, 0], P[:, 0, 1], P[:, 1, 1])
         self.targets.append(_cols(_TARGET_COLS, (np.full(N, k), np.arange(N), *est)))
@@ -149,6 +165,15 @@ class _Recorder:
                 "targets": stack(self.targets, _TARGET_COLS),
                 "steps": pd.DataFrame(self.steps),
                 "risk": stack(self.risk, _RISK_COLS)}  # fmt: skip
+
+
+def _fuse(z_hat, P_prior, x, y, sc: Scenario, delivered: np.ndarray):
+    """The update with the delivered robots' measurements; the prediction when none is."""
+    if delivered.all():
+        return ekf.iekf_update(z_hat, P_prior, x, y, sc.sensor)
+    if not delivered.any():
+        return z_hat, P_prior
+    return ekf.iekf_update(z_hat, P_prior, x[delivered], y[delivered], sc.sensor)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -185,6 +210,7 @@ def prepare(
     *,
     steps: int | None = None,
     seed: int | None = None,
+    source_seed: int | None = None,
     planner: Any = None,
     **settings: Any,
 ) -> RunSetup:
@@ -201,10 +227,14 @@ def prepare(
     sc = load_scenario(scenario)
     T = sc.steps if steps is None else _count("steps", steps)
     seed = sc.simulation.seed if seed is None else _count("seed", seed)
+    if source_seed is not None:
+        source_seed = _count("source_seed", source_seed)
+    else:
+        source_seed = sc.simulation.source_seed
     noise = {k: _noise(k, settings.pop(k)) for k in _NOISE_KEYS if k in settings}
     # The scenario as run: its TOML reproduces the run (a 0-step run keeps the scenario's
     # own steps, since a scenario file needs steps >= 1; run.toml records the 0).
-    sim = replace(sc.simulation, seed=seed, **noise)
+    sim = replace(sc.simulation, seed=seed, source_seed=source_seed, **noise)
     sc = replace(sc, steps=T if T >= 1 else sc.steps, simulation=sim)
     if planner is None:
         planner = Planner(sc, formulation, **settings)
@@ -220,7 +250,8 @@ def prepare(
     record = RunRecord(formulation=planner.name, engine=in_force["engine"],
                        settings=in_force["settings"], seed=seed, steps=T,
                        localization_noise=sim.localization_noise,
-                       actuation_noise=sim.actuation_noise)  # fmt: skip
+                       actuation_noise=sim.actuation_noise,
+                       danger={k: getattr(sim, k) for k in DANGER_DEFAULTS})  # fmt: skip
     return RunSetup(scenario=sc, planner=planner, steps=T, seed=seed, record=record)
 
 
@@ -238,7 +269,8 @@ def prepare_rerun(run_dir: str | Path, *, name: str = "run_dir") -> RunSetup:
     if not path.is_file():
         raise SettingsError(name, str(run_dir), "has no scenario.toml: not a run folder")
     return prepare(path, record.formulation, steps=record.steps, seed=record.seed,
-                   **record.noise, **record.planner_settings())  # fmt: skip
+                   source_seed=record.danger["source_seed"], **record.noise,
+                   **record.planner_settings())  # fmt: skip
 
 
 def rerun(run_dir: str | Path, *, progress: bool = False) -> SimulationResult:
@@ -255,6 +287,7 @@ def simulate(
     *,
     steps: int | None = None,
     seed: int | None = None,
+    source_seed: int | None = None,
     progress: bool = False,
     planner: Planner | None = None,
     **settings: Any,
@@ -273,6 +306,9 @@ def simulate(
         Control steps T ≥ 0 (default ``scenario.steps``); 0 records only the initial state.
     seed : int, optional
         Seed ≥ 0 of all noise (default ``scenario.simulation.seed``).
+    source_seed : int, optional
+        Seed ≥ 0 of the true sources' stream (default ``scenario.simulation.source_seed``;
+        used only when ``[simulation] danger`` is not ``"none"``).
     progress : bool
         Show a tqdm progress bar.
     planner : Planner, optional
@@ -298,7 +334,8 @@ def simulate(
     --------
     prepare : the same checks without simulating; rerun : a saved run folder again.
     """
-    setup = prepare(scenario, formulation, steps=steps, seed=seed, planner=planner, **settings)
+    setup = prepare(scenario, formulation, steps=steps, seed=seed, source_seed=source_seed,
+                    planner=planner, **settings)  # fmt: skip
     sc, T, seed, planner = setup.scenario, setup.steps, setup.seed, setup.planner
     formulation = planner.name
     planner.reset()
@@ -312,7 +349,9 @@ def simulate(
     z_hat = np.stack([np.asarray(tg.z0_hat, dtype=float) for tg in sc.targets])
     P = np.repeat(sc.estimator.initial_cov * np.eye(2)[None], N, axis=0)
     rec = _Recorder(sc)
-    rec.add(0, x, np.zeros((M, 2)), z, z_hat, P, None)
+    tracker = DangerTracker(sc, T) if sc.simulation.danger != "none" else None
+    danger = tracker.step(0, x) if tracker is not None else None
+    rec.add(0, x, np.zeros((M, 2)), z, z_hat, P, None, danger)
 
     t0 = time.perf_counter()
     bar = tqdm(total=T, disable=not progress, desc=f"{sc.name} / {formulation}", unit="step")
@@ -327,8 +366,12 @@ def simulate(
             z = sc.target_positions(k + 1)
             z_hat, P_prior = ekf.ekf_predict(z_hat, P, sc.estimator.process_noise)
             y = ekf.measure(x, z, sc.sensor, rng_meas)
-            z_hat, P = ekf.iekf_update(z_hat, P_prior, x, y, sc.sensor)
-            rec.add(k + 1, x, u, z, z_hat, P, step)
+            if tracker is None:
+                z_hat, P = ekf.iekf_update(z_hat, P_prior, x, y, sc.sensor)
+            else:
+                danger = tracker.step(k + 1, x)
+                z_hat, P = _fuse(z_hat, P_prior, x, y, sc, danger.delivered)
+            rec.add(k + 1, x, u, z, z_hat, P, step, danger)
             bar.update()
             bar.set_postfix_str(step.status, refresh=False)
     finally:

@@ -153,6 +153,10 @@ GENERATORS: dict[type, dict[str, typing.Any]] = {
         "seed": st.integers(1, 2**40),
         "localization_noise": _num(1e-6, 1.0),
         "actuation_noise": _num(1e-6, 1.0),
+        "danger": st.sampled_from(["observe", "realised"]),
+        "source": st.just("per-step"),
+        "sensor_failure": st.just("while-inside"),
+        "source_seed": st.integers(1, 2**40),
     },
     PlannerDefaults: {
         "formulation": st.sampled_from(sd.formulation_names()),
