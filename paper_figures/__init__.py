@@ -14,6 +14,7 @@ name                      reads       what
 ``tightness``             study       bound / exact ratio and extra clearance heat maps
 ``tradeoff``              study       mean trace against realised risk across ε
 ``formulations``          study       per-formulation trace, risk / ε and ms per step
+``resilience``            study       realised failure frequency against ε; trace vs failures
 ========================  ==========  =======================================================
 
 Figures reading runs take run folders or results (:func:`.sources.load_runs`), and
@@ -40,7 +41,7 @@ __all__ = [
 
 STATIC_FIGURES = ("approximation",)
 RUN_FIGURES = ("sensing-trajectories", "comm-trajectories", "quantitative", "mixed")
-STUDY_FIGURES = ("tightness", "tradeoff", "formulations")
+STUDY_FIGURES = ("tightness", "tradeoff", "formulations", "resilience")
 FIGURES = (*STATIC_FIGURES, *RUN_FIGURES, *STUDY_FIGURES)
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 from .compare import FORMULATIONS, TRADEOFF
 from .paper import COMM, SENSING
 from .performance import SCALING, SOLVERS
+from .resilience import STUDY as RESILIENCE
 from .study import Study
 from .tightness import STUDY as TIGHTNESS
 
@@ -32,7 +33,7 @@ def register(study: Study) -> Study:
     return study
 
 
-for _study in (TIGHTNESS, SENSING, COMM, FORMULATIONS, TRADEOFF, SOLVERS, SCALING):
+for _study in (TIGHTNESS, SENSING, COMM, FORMULATIONS, TRADEOFF, SOLVERS, SCALING, RESILIENCE):
     register(_study)
 
 

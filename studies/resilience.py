@@ -1,0 +1,188 @@
+"""Study ``resilience``: what risk-awareness buys when the danger is real.
+
+Each cell is one closed-loop run with ``[simulation] danger = "realised"``
+(:mod:`scp_dzone.danger`): the true sources are drawn from the cell's ``source_seed``, a
+robot inside the true sensing disk loses its sensor (permanently), a jammed robot's
+measurements do not reach the filter. The risk-aware formulations (``paper-baseline``,
+``exact-integral``, ``multi-step``) run against the baselines ``risk-neutral`` (no danger
+constraint) and ``deterministic`` (the zone's mean as the source), on the sensing, comm
+and mixed built-ins, with every zone's ε set to the cell's ``eps``.
+
+Per cell (:func:`resilience_row`): per kind of zone the executed robot-steps hit
+(``hits_KIND``: within a true sensing disk / jammed) out of ``robot_steps``, the mean
+exact probability of those robot-steps (``mean_p_KIND``: for comm zones the probability
+the constraint bounds, with the capped c*_i of eq. max_dist, an upper bound on the realised
+jamming probability), whether any robot was hit, the first failure step, mean trace,
+estimate RMSE and RMSE from the first failure on, fallbacks.
+
+:func:`reduce_resilience` pools the draws: the failure frequency per robot-step with its
+Clopper–Pearson 95 % interval, against ε. With ``source = "per-step"`` (the quick grid) the
+sources are drawn afresh every step, independently of the trajectory so far, so every
+robot-step is a Bernoulli trial of probability at most ε where the planner satisfied its
+chance constraint, and the interval is a test of the constraint. With ``"per-run"`` (the
+realistic persistent source; in the full grid) the robot-steps of one run are correlated
+and those after a first failure are conditioned on it, so the interval is only indicative.
+
+Axes: ``scenario``, ``formulation``, ``eps``, ``source``, ``steps``, ``seed`` (noise) and
+``source_seed`` (the draw; ≥ 200 draws in the full grid, 5 in the quick one).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Sequence
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+from scipy.stats import beta
+
+from scp_dzone import Scenario, load_scenario, simulate
+from scp_dzone.danger import SOURCE_MODES
+from scp_dzone.errors import SettingsError
+
+from .metrics import scenario_hash, with_zone_uncertainty
+from .paper import check_simulation_cell
+from .study import Axes, Cell, Study
+
+__all__ = [
+    "BUILTIN_SCENARIOS",
+    "FOLLOW_UP_SCENARIOS",
+    "FORMULATIONS",
+    "STUDY",
+    "clopper_pearson",
+    "reduce_resilience",
+    "resilience_row",
+]
+
+#: The sensing, comm and mixed built-ins.
+BUILTIN_SCENARIOS = ("paper-sensing-1", "paper-comm-1", "paper-mixed")
+#: The follow-up work's configurations (resilient-target-tracking ``config/exp*.yaml``),
+#: imported to TOML by ``scp-dzone import-config``: they join the grid here once the
+#: importer and its two chosen configs are in the package.
+FOLLOW_UP_SCENARIOS: tuple[str, ...] = ()
+#: Risk-aware formulations first, then the two baselines.
+FORMULATIONS = ("paper-baseline", "exact-integral", "multi-step", "risk-neutral", "deterministic")
+#: Kinds of zone, in table order.
+KINDS = ("sensing", "comm")
+#: Coverage of the failure-frequency interval.
+CONFIDENCE = 0.95
+
+
+def clopper_pearson(k: np.ndarray, n: np.ndarray, confidence: float = CONFIDENCE):
+    """Exact (Clopper–Pearson) binomial interval of k successes in n trials: (low, high)."""
+    k, n = np.asarray(k, dtype=float), np.asarray(n, dtype=float)
+    a = (1 - confidence) / 2
+    with np.errstate(invalid="ignore"):
+        low = np.where(k > 0, beta.ppf(a, k, n - k + 1), 0.0)
+        high = np.where(k < n, beta.ppf(1 - a, k + 1, n - k), 1.0)
+    return low, high
+
+
+def _axes(quick: bool) -> Axes:
+    return {"scenario": (*BUILTIN_SCENARIOS, *FOLLOW_UP_SCENARIOS), "formulation": FORMULATIONS,
+            "eps": (0.1, 0.3) if quick else (0.05, 0.1, 0.2, 0.3),
+            "source": ("per-step",) if quick else SOURCE_MODES,
+            "steps": (30,) if quick else (60,), "seed": (0,),
+            "source_seed": tuple(range(5 if quick else 200))}  # fmt: skip
+
+
+def _check(cell: Cell) -> None:
+    check_simulation_cell(cell)
+    if not 0 < cell["eps"] < 1:
+        raise SettingsError("--set eps", cell["eps"], "must lie in the open interval (0, 1)")
+    if cell["source"] not in SOURCE_MODES:
+        rule = f"must be one of {', '.join(SOURCE_MODES)}"
+        raise SettingsError("--set source", cell["source"], rule)
+    v = cell["source_seed"]
+    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 0:
+        raise SettingsError("--set source_seed", v, "must be an integer >= 0")
+
+
+def realised_scenario(scenario: Scenario, *, eps: float, source: str) -> Scenario:
+    """The scenario with every zone's ε replaced and danger realised (permanent failure)."""
+    sc = with_zone_uncertainty(scenario, eps=eps)
+    sim = replace(sc.simulation, danger="realised", source=source, sensor_failure="permanent")
+    return sc.replace(simulation=sim)
+
+
+def resilience_row(run) -> dict:
+    """The metrics of one realised run (module docstring)."""
+    sc, T = run.scenario, run.n_steps
+    rob = run.robots[run.robots["step"] > 0]
+    risk = run.risk[run.risk["step"] > 0]
+    first = run.first_failure_step
+    row = {"scenario_hash": scenario_hash(sc), "robot_steps": len(rob),
+           "any_failure": first is not None,
+           "first_failure_step": math.nan if first is None else float(first),
+           "mean_trace": run.mean_trace, "rmse": run.rmse,
+           "rmse_after_failure": run.rmse_after_failure,
+           "fallbacks": int(sum(run.fallbacks.values()))}  # fmt: skip
+    for kind, zones in (("sensing", sc.sensing_zones), ("comm", sc.comm_zones)):
+        if not zones:
+            continue
+        cols = [f"inside_{kind}_{i}" for i in range(len(zones))]
+        row[f"hits_{kind}"] = int(rob[cols].any(axis=1).sum()) if T else 0
+        p = risk[risk["kind"] == kind].groupby(["step", "robot"])["probability"].max()
+        row[f"mean_p_{kind}"] = float(p.mean()) if len(p) else 0.0
+    return row
+
+
+def run_resilience_cell(cell: Cell) -> pd.DataFrame:
+    """One realised run of a formulation on a scenario with one source draw."""
+    sc = realised_scenario(load_scenario(cell["scenario"]), eps=cell["eps"],
+                           source=cell["source"])  # fmt: skip
+    run = simulate(sc, cell["formulation"], steps=cell["steps"], seed=cell["seed"],
+                   source_seed=cell["source_seed"])  # fmt: skip
+    return pd.DataFrame([resilience_row(run)])
+
+
+def reduce_resilience(frames: Sequence[pd.DataFrame]) -> dict[str, pd.DataFrame]:
+    """One row per scenario × formulation × source × ε × kind of zone, draws pooled.
+
+    Columns: ``draws``, ``robot_steps``, ``hits``, ``frequency`` (hits / robot-steps) with
+    ``ci_low``/``ci_high`` (Clopper–Pearson 95 %), ``eps``, ``mean_p`` (mean exact
+    probability, module docstring), ``share_any_failure`` (runs with any failure, any kind),
+    ``first_failure_step`` (mean over runs with one), ``mean_trace``, ``rmse``,
+    ``rmse_after_failure`` (mean over runs with a failure), ``fallbacks``.
+    """
+    df = pd.concat(frames, ignore_index=True)
+    keys = ["scenario", "formulation", "source", "eps"]
+    order = {f: i for i, f in enumerate(FORMULATIONS)}
+    out = []
+    for kind in KINDS:
+        if f"hits_{kind}" not in df.columns:
+            continue
+        d = df[df[f"hits_{kind}"].notna()]
+        g = d.groupby(keys, sort=False)
+        t = g.agg(draws=("source_seed", "size"), robot_steps=("robot_steps", "sum"),
+                  hits=(f"hits_{kind}", "sum"), mean_p=(f"mean_p_{kind}", "mean"),
+                  share_any_failure=("any_failure", "mean"),
+                  first_failure_step=("first_failure_step", "mean"),
+                  mean_trace=("mean_trace", "mean"), rmse=("rmse", "mean"),
+                  rmse_after_failure=("rmse_after_failure", "mean"),
+                  fallbacks=("fallbacks", "sum")).reset_index()  # fmt: skip
+        t.insert(len(keys), "kind", kind)
+        t["hits"] = t["hits"].astype(int)
+        t["frequency"] = t["hits"] / t["robot_steps"]
+        t["ci_low"], t["ci_high"] = clopper_pearson(t["hits"], t["robot_steps"])
+        out.append(t)
+    t = pd.concat(out, ignore_index=True)
+    t = t.assign(rank=t["formulation"].map(order).fillna(len(order)))
+    t = t.sort_values(["scenario", "kind", "source", "eps", "rank"]).drop(columns="rank")
+    cols = [*keys[:3], "kind", "eps", "draws", "robot_steps", "hits", "frequency", "ci_low",
+            "ci_high", "mean_p", "share_any_failure", "first_failure_step", "mean_trace",
+            "rmse", "rmse_after_failure", "fallbacks"]  # fmt: skip
+    return {"resilience": t[cols].reset_index(drop=True)}
+
+
+STUDY = Study(
+    name="resilience",
+    description="realised danger: failure frequency against eps, failures against trace",
+    axes=_axes,
+    run_cell=run_resilience_cell,
+    reduce=reduce_resilience,
+    choices={"source": SOURCE_MODES},
+    check=_check,
+)
