@@ -21,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scp_dzone.studies.resilience import KINDS, clopper_pearson, reduce_resilience
 
 from scp_dzone.errors import SettingsError
 from scp_dzone.plotting import TRACE_LABEL
+from scp_dzone.studies.resilience import KINDS, clopper_pearson, reduce_resilience
 
 from . import sources, style
 

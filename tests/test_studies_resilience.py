@@ -8,12 +8,12 @@ import numpy as np
 import pandas as pd
 import pytest
 from scipy.stats import binomtest
-from scp_dzone.paper_figures import resilience as figure
-from scp_dzone.studies import resilience
-from scp_dzone.studies.runner import Backend, run_study
 
 import scp_dzone as sd
 from scp_dzone.errors import SettingsError
+from scp_dzone.paper_figures import resilience as figure
+from scp_dzone.studies import resilience
+from scp_dzone.studies.runner import Backend, run_study
 
 from .figures_helpers import assert_image
 
