@@ -3,9 +3,9 @@
 A run folder holds the tidy frames of one closed-loop run (``robots``, ``targets``,
 ``steps``, ``risk`` as parquet), the scenario as run (``scenario.toml``), ``summary.json``
 and ``run.toml``: the formulation, every engine and formulation setting in force (defaults
-included), the noise levels, seed, steps, and the versions of the package and of the
-numerical libraries. Those two TOML files are everything needed to rerun it
-(:func:`scp_dzone.simulate.rerun`, ``scp-dzone run --from``).
+included), the noise levels, seed, steps, the realised-danger settings, and the versions of
+the package and of the numerical libraries. Those two TOML files are everything needed to
+rerun it (:func:`scp_dzone.simulate.rerun`, ``scp-dzone run --from``).
 
 Rules that keep results from being lost or clobbered, all checked before a simulation
 starts (:func:`check_output_dir`):

@@ -38,12 +38,11 @@ import numpy as np
 import pandas as pd
 from scipy.stats import beta
 
-from scp_dzone import Scenario, load_scenario, simulate
+from scp_dzone import Scenario, formulation_names, load_scenario, simulate
 from scp_dzone.danger import SOURCE_MODES
-from scp_dzone.errors import SettingsError
+from scp_dzone.errors import SettingsError, UnknownNameError
 
 from .metrics import scenario_hash, with_zone_uncertainty
-from .paper import check_simulation_cell
 from .study import Axes, Cell, Study
 
 __all__ = [
@@ -88,16 +87,22 @@ def _axes(quick: bool) -> Axes:
             "source_seed": tuple(range(5 if quick else 200))}  # fmt: skip
 
 
+def _count(key: str, v, low: int) -> None:
+    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < low:
+        raise SettingsError(f"--set {key}", v, f"must be an integer >= {low}")
+
+
 def _check(cell: Cell) -> None:
-    check_simulation_cell(cell)
+    load_scenario(cell["scenario"])
+    if cell["formulation"] not in formulation_names():
+        raise UnknownNameError("formulation", cell["formulation"], formulation_names())
+    for key, low in (("steps", 1), ("seed", 0), ("source_seed", 0)):
+        _count(key, cell[key], low)
     if not 0 < cell["eps"] < 1:
         raise SettingsError("--set eps", cell["eps"], "must lie in the open interval (0, 1)")
     if cell["source"] not in SOURCE_MODES:
         rule = f"must be one of {', '.join(SOURCE_MODES)}"
         raise SettingsError("--set source", cell["source"], rule)
-    v = cell["source_seed"]
-    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 0:
-        raise SettingsError("--set source_seed", v, "must be an integer >= 0")
 
 
 def realised_scenario(scenario: Scenario, *, eps: float, source: str) -> Scenario:
