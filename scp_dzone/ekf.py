@@ -82,7 +82,11 @@ def measure(
     r_d, r_az = measurement_noise(x, z_true, sensor)
     noise = rng.standard_normal(y.shape)
     seen = r_az > 0
-    y[..., 0] += noise[..., 0] / np.sqrt(r_d)
+    # Far enough away (kilometres) R⁻¹ underflows to 0: such a range carries no information
+    # and is drawn as NaN; the filter leaves every zero-information measurement out.
+    ranged = r_d > 0
+    y[..., 0] += np.divide(noise[..., 0], np.sqrt(r_d, where=ranged, out=np.ones_like(r_d)))
+    y[..., 0][~ranged] = np.nan
     y[..., 1] += np.divide(noise[..., 1], np.sqrt(r_az, where=seen, out=np.ones_like(r_az)))
     if not seen.all():
         y[..., 1][~seen] = rng.uniform(-np.pi, np.pi, size=int((~seen).sum()))
@@ -103,7 +107,10 @@ def _information_vector(x, z, y, sensor):
     h_d, h_theta, _ = measurement_jacobians(x, z, sensor.min_range)
     r_d, r_az = measurement_noise(x, z, sensor)
     nu = innovation(x, z, y, sensor)
-    b = (r_d * nu[..., 0])[..., None] * h_d + (r_az * nu[..., 1])[..., None] * h_theta
+    # A zero-information measurement (nadir azimuth, underflowed range) is left out.
+    w_d = np.where(r_d > 0, r_d * nu[..., 0], 0.0)
+    w_az = np.where(r_az > 0, r_az * nu[..., 1], 0.0)
+    b = w_d[..., None] * h_d + w_az[..., None] * h_theta
     return b.sum(axis=0)
 
 
@@ -261,7 +268,9 @@ def _cost(x, z, y, sensor, z_prior, Y_prior):
     seen = r_az > 0
     log_r_az = np.log(r_az, where=seen, out=np.zeros_like(r_az))
     bearing = np.where(seen, r_az * nu[..., 1] ** 2 - log_r_az, 0.0)
-    meas = r_d * nu[..., 0] ** 2 - np.log(r_d) + bearing
+    ranged = r_d > 0
+    log_r_d = np.log(r_d, where=ranged, out=np.zeros_like(r_d))
+    meas = np.where(ranged, r_d * nu[..., 0] ** 2 - log_r_d, 0.0) + bearing
     return 0.5 * (np.einsum("na,nab,nb->n", e, Y_prior, e) + meas.sum(axis=0))
 
 

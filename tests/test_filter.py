@@ -253,3 +253,24 @@ def test_consistency_on_every_scenario(scenario):
     assert paths.mean() >= 1.0
     walk = np.concatenate([random_walk_loop(scenario, steps, s) for s in seeds])
     assert 1.6 <= walk.mean() <= 2.6 and np.mean(walk > CHI2_5PCT) <= 0.08
+
+
+def test_a_robot_too_far_to_sense_leaves_the_prediction_standing():
+    """At kilometres R⁻¹ = a·e^{-λd} underflows to 0: the measurement carries no information,
+    so the update must return the prediction (not NaN from 0·∞)."""
+    sc = sd.parse_scenario(
+        {
+            "dt": 0.75,
+            "steps": 2,
+            "robots": {"start": [[3800.0, 0.0]]},
+            "targets": [
+                {"start": [0.0, 0.0], "motion": "constant-velocity", "velocity": [0.0, 0.0]}
+            ],
+        }
+    )
+    run = sd.simulate(sc, steps=2)
+    t = run.targets
+    q = sc.estimator.process_noise
+    assert np.all(np.isfinite(t[["x_hat", "y_hat", "P_xx", "P_xy", "P_yy"]].to_numpy()))
+    np.testing.assert_array_equal(t["x_hat"], 0.0)
+    np.testing.assert_allclose(t["P_xx"], sc.estimator.initial_cov + q * t["step"], rtol=1e-12)
