@@ -139,16 +139,22 @@ def planner_defaults(scenario: Scenario, formulation: str | type | None):
     """The formulation class to use and the scenario's default settings for it.
 
     ``formulation=None`` takes the scenario's ``[planner] formulation``, else
-    :data:`DEFAULT_FORMULATION`. The table's settings apply only when the formulation in use
-    is the one the table names (``"paper-baseline"`` when it names none): another
-    formulation starts from its own defaults.
+    :data:`DEFAULT_FORMULATION`. The table's settings are defaults for the formulation the
+    table names (``"paper-baseline"`` when it names none), all of them (an unknown one is
+    the usual error). Another formulation takes those of them that it accepts (engine
+    settings and its own): settings such as ``effort`` describe the scenario's objective
+    (an imported config's squared effort), so a study comparing formulations on it compares
+    them on the same problem; the rest do not apply to it. ``run.toml`` records what did.
     """
     table = getattr(scenario, "planner", None)
     named = getattr(table, "formulation", None) or DEFAULT_FORMULATION
     cls = resolve_formulation(named if formulation is None else formulation)
-    if table is not None and cls.name == named:
+    if table is None:
+        return cls, {}
+    if cls.name == named:
         return cls, dict(table.settings)
-    return cls, {}
+    accepted = SCPSettings.field_names() | {f.name for f in dataclasses.fields(cls.Settings)}
+    return cls, {k: v for k, v in table.settings.items() if k in accepted}
 
 
 def split_settings(cls: type, settings: Mapping[str, Any]) -> tuple[SCPSettings, dict[str, Any]]:

@@ -49,8 +49,13 @@ __all__ = [
     "violation",
 ]
 
-#: Rows violated by less than this at the iterate count as satisfied (solver noise).
-FEASIBILITY_TOL = 1e-9
+#: Rows violated by less than this at the iterate count as satisfied (solver noise): the
+#: convex model's solution meets its rows only to the solver's accuracy (Clarabel's tol_feas
+#: is 1e-8; OSQP's polished QP solutions, taken for the squared effort, land a few 1e-8
+#: outside), so a step that ends on a row boundary can be "violated" at the next state by
+#: that much. 1e-7 m moves a half-space bound's probability by at most 1e-7 times the
+#: density on the boundary, and the exact risk of a half-space step lies further below ε.
+FEASIBILITY_TOL = 1e-7
 #: Upper bound of an active elastic slack (a finite stand-in for +inf that solvers accept).
 SLACK_CAP = 1e6
 

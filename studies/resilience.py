@@ -60,7 +60,7 @@ BUILTIN_SCENARIOS = ("paper-sensing-1", "paper-comm-1", "paper-mixed")
 #: The follow-up work's configurations (resilient-target-tracking ``config/exp*.yaml``),
 #: imported to TOML by ``scp-dzone import-config``: they join the grid here once the
 #: importer and its two chosen configs are in the package.
-FOLLOW_UP_SCENARIOS: tuple[str, ...] = ()
+FOLLOW_UP_SCENARIOS: tuple[str, ...] = ("followup-exp1", "followup-exp3")
 #: Risk-aware formulations first, then the two baselines.
 FORMULATIONS = ("paper-baseline", "exact-integral", "multi-step", "risk-neutral", "deterministic")
 #: Kinds of zone, in table order.

@@ -78,15 +78,23 @@ def test_the_scenario_names_the_default_formulation_and_its_settings():
     assert p.settings.max_iterations == 7
     # keyword settings override the table
     assert sd.Planner(sc, horizon=4).formulation.horizon == 4
-    # another formulation does not take the table's settings
+    # another formulation takes the table's settings it accepts (engine ones here), not horizon
     other = sd.Planner(sc, formulation="paper-baseline")
-    assert other.name == "paper-baseline" and other.settings.max_iterations == 30
+    assert other.name == "paper-baseline" and other.settings.max_iterations == 7
+    assert (
+        other.settings_in_force()["settings"]
+        == sd.Planner(make_scenario(), formulation="paper-baseline").settings_in_force()["settings"]
+    )
     # no table, no name: paper-baseline
     assert sd.Planner(bench_scenario()).name == "paper-baseline"
     # a table that names no formulation sets paper-baseline's defaults
     table = make_scenario(planner={"max_iterations": 5})
     assert sd.Planner(table).settings.max_iterations == 5
-    assert sd.Planner(table, formulation="risk-neutral").settings.max_iterations == 30
+    assert sd.Planner(table, formulation="risk-neutral").settings.max_iterations == 5
+    # a model setting the scenario's objective needs (an imported config's effort) carries over
+    squared = make_scenario(planner={"effort": "squared"})
+    for name in ("risk-neutral", "deterministic", "exact-integral", "multi-step"):
+        assert sd.Planner(squared, formulation=name).formulation.settings.effort == "squared"
     # a class in place of the name the table gives takes the table's settings too
     named = make_scenario(planner={"formulation": "risk-neutral", "max_iterations": 4})
     assert sd.Planner(named, formulation=RiskNeutral).settings.max_iterations == 4

@@ -240,7 +240,9 @@ def test_builtin_round_trips_through_toml(name):
 @pytest.mark.parametrize("name", sd.builtin_scenarios())
 def test_builtins_start_feasible_and_targets_cross_a_zone(name):
     """Every built-in starts with all robots satisfying every deterministic constraint, and
-    some target comes within a zone's danger radius during the run (the zones matter)."""
+    some target comes within a zone's clearance during the run (the zones matter): the
+    radius plus the widest γ = Φ⁻¹(1 − ε)·√λ_max(Σ) for a sensing zone (a robot on such a
+    path must leave it), δ·c_max for a comm zone."""
     sc = sd.load_scenario(name)
     x = sc.robots.start
     for z in sc.sensing_zones:
@@ -252,7 +254,8 @@ def test_builtins_start_feasible_and_targets_cross_a_zone(name):
     paths = np.stack([sc.target_positions(k) for k in range(sc.steps + 1)])  # (T, N, 2)
     close = []
     for z in sc.sensing_zones:
-        close.append(np.linalg.norm(paths - z.mean, axis=-1).min() < z.radius)
+        gamma = risk.risk_quantile(z.eps.min()) * np.sqrt(np.linalg.eigvalsh(z.cov).max())
+        close.append(np.linalg.norm(paths - z.mean, axis=-1).min() < z.radius + max(gamma, 0))
     for z in sc.comm_zones:
         close.append(np.linalg.norm(paths - z.mean, axis=-1).min() < z.delta * sc.robots.comm_range)
     assert any(close)

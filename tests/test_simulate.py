@@ -614,15 +614,14 @@ def test_planner_table_gives_defaults_that_keywords_override():
     assert p.settings.max_iterations == 1
     p = Planner(sc, horizon=4)
     assert p.formulation.settings.horizon == 4 and p.settings.max_iterations == 1
-    # Another formulation: the table's settings are the named formulation's only.
+    # Another formulation takes the table's settings it accepts: the engine's, not horizon.
     p = Planner(sc, "paper-baseline")
-    assert p.name == "paper-baseline" and p.settings == SCPSettings()
+    assert p.name == "paper-baseline" and p.settings.max_iterations == 1
     # A table without a formulation names paper-baseline.
     p = Planner(make_scenario(planner={"max_iterations": 3}))
     assert p.name == "paper-baseline" and p.settings.max_iterations == 3
-    assert Planner(make_scenario(planner={"max_iterations": 3}), "multi-step").settings == (
-        SCPSettings()
-    )
+    p = Planner(make_scenario(planner={"max_iterations": 3}), "multi-step")
+    assert p.settings.max_iterations == 3
 
 
 def test_planner_table_acts_in_the_closed_loop():
