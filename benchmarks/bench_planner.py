@@ -1,12 +1,20 @@
 """Planner timing: paper-baseline (SCP, cvxpy + Clarabel) against reference-nlp (CasADi +
 IPOPT), in the same run, on the same states, both from u = 0.
 
-For each size (M, N) with 2 sensing zones and 1 comm zone, a fixed set of random states is
-planned by both; printed are the median milliseconds per plan call, their ratio
+First the near-zone table of issue 11 with its goals (states where the danger constraints
+bind, :mod:`near_zone`): time ratio to IPOPT, objective gap to IPOPT's best of 8 starts,
+convex solves per plan (a confirming solve included), 12×12 against the peer and against
+3×3, multi-step H = 5 against one-step at 6×6, and the median solves per closed-loop step
+on every built-in scenario.
+
+Then the random states (the robots mostly away from the zones): for each size (M, N)
+with 2 sensing zones and 1 comm zone, a fixed set of random states is planned by both;
+printed are the median milliseconds per plan call, their ratio
 (baseline / reference; < 1 means SCP is faster), the median number of convex solves or IPOPT
 iterations, and the objective gap (baseline − reference) / reference, median and worst.
 
     python benchmarks/bench_planner.py [--states 10] [--repeat 3] [--sizes 2x2,3x3]
+        [--near-states 24] [--near 1|0]
 
 A second table times every registered formulation variant (information surrogate,
 multi-step H = 1, 3, 5, exact-integral, the baselines risk-neutral and deterministic,
@@ -28,6 +36,12 @@ import scp_dzone as sd
 
 # The instance generators are the tests' (one source); the tests never import this script.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.near_zone import (
+    best_ipopt_objective,
+    closed_loop_iterations,
+    near_zone_cases,
+    time_plans,
+)
 from tests.instances import bench_scenario as make_scenario
 from tests.instances import feasible_states
 
@@ -96,23 +110,106 @@ def formulation_table(sizes, n_states: int, repeat: int) -> None:
             )
 
 
+def _row(measure: str, value: str, goal: str, met: bool) -> None:
+    print(f"| {measure} | {value} | {goal} | {'met' if met else 'MISS'} |", flush=True)
+
+
+def near_zone_table(n_states: int, repeat: int, have_ref: bool) -> None:
+    """The issue-11 table (module docstring); ratios are medians of per-state ratios."""
+    print("\n## Near-zone states (2 sensing + 1 comm zone, anisotropic; from u = 0)\n")
+    print("| measure | now | goal | |\n|---|---|---|---|")
+    small = near_zone_cases(3, 3, n_states)
+    scp = time_plans(small, "paper-baseline", repeat)
+    its = scp.iterations
+    _row(
+        "3x3 SCP solves per plan (median / mean / max, incl. confirmation)",
+        f"{np.median(its):.0f} / {its.mean():.1f} / {its.max()}",
+        "median <= 3",
+        np.median(its) <= 3,
+    )
+    print(f"|  control components on the box | {100 * scp.on_box:.0f} % | about 60 % | |")
+    if have_ref:
+        ref = time_plans(small, "reference-nlp", repeat)
+        ratio = float(np.median(scp.ms / ref.ms))
+        _row(
+            "3x3 median time per plan, planner / IPOPT",
+            f"{ratio:.2f}x ({scp.median_ms:.1f} ms against {ref.median_ms:.1f} ms)",
+            "<= 0.5x",
+            ratio <= 0.5,
+        )
+        best = best_ipopt_objective(small)
+        gap = (scp.objective - best) / np.abs(best)
+        share = float(np.mean(gap <= 1e-3))
+        _row(
+            "3x3 plans within 0.1 % of IPOPT's best of 8 (worst gap)",
+            f"{100 * share:.0f} % (worst {100 * gap.max():.2f} %; IPOPT from 0 reached the "
+            f"best in {np.sum(ref.objective <= best * (1 + 1e-6) + 1e-12)}/{len(small)})",
+            ">= 98 %, none worse than 0.5 %",
+            share >= 0.98 and gap.max() <= 5e-3,
+        )
+    big = near_zone_cases(12, 12, 3)
+    scp12 = time_plans(big, "paper-baseline", repeat)
+    growth = scp12.median_ms / scp.median_ms
+    _row(
+        "12x12 plan time / 3x3 plan time",
+        f"{growth:.1f}x ({scp12.median_ms:.1f} ms; solves {scp12.iterations.tolist()})",
+        "<= 4x",
+        growth <= 4,
+    )
+    if have_ref:
+        ref12 = time_plans(big, "reference-nlp", 1)
+        best12 = best_ipopt_objective(big)
+        gap12 = (scp12.objective - best12) / np.abs(best12)
+        r12 = float(np.median(scp12.ms / ref12.ms))
+        _row(
+            "12x12 planner / reference-nlp (worst gap to its best of 8)",
+            f"{r12:.2f}x ({ref12.median_ms:.1f} ms; worst {100 * gap12.max():.3f} %)",
+            "<= 0.25x, no optimum worse by > 0.1 %",
+            r12 <= 0.25 and gap12.max() <= 1e-3,
+        )
+    mid = near_zone_cases(6, 6, max(4, n_states // 4))
+    one = time_plans(mid, "paper-baseline", repeat)
+    h5 = time_plans(mid, "multi-step", repeat, horizon=5)
+    r5 = float(np.median(h5.ms / one.ms))
+    _row(
+        "multi-step H=5 / one-step, 6x6",
+        f"{r5:.1f}x ({h5.median_ms:.0f} ms against {one.median_ms:.1f} ms; "
+        f"solves {np.median(h5.iterations):.0f} against {np.median(one.iterations):.0f})",
+        "<= 5x",
+        r5 <= 5,
+    )
+    loop = closed_loop_iterations()
+    worst = max(loop.values())
+    _row(
+        "closed loop: median SCP solves per step, built-ins",
+        ", ".join(f"{k} {v:g}" for k, v in loop.items()),
+        "<= 4 on every one",
+        worst <= 4,
+    )
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--states", type=int, default=10)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--sizes", default=",".join(f"{m}x{n}" for m, n in SIZES))
     ap.add_argument("--formulation", default="paper-baseline")
+    ap.add_argument("--near-states", type=int, default=24, help="3x3 near-zone states")
+    ap.add_argument("--near", type=int, default=1, help="print the near-zone table (1/0)")
     ap.add_argument(
         "--table-sizes", default="3x3,6x6", help="sizes of the all-formulations table ('' to skip)"
     )
     args = ap.parse_args(argv)
-    sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes.split(",")]
+    sizes = [tuple(int(v) for v in s.split("x")) for s in args.sizes.split(",") if s]
     try:
         sd.Planner(make_scenario(2, 2), formulation="reference-nlp").model  # noqa: B018
         have_ref = True
     except sd.MissingExtraError as exc:
         print(f"reference-nlp unavailable ({exc}); timing {args.formulation} alone")
         have_ref = False
+    if args.near:
+        near_zone_table(args.near_states, args.repeat, have_ref)
+        print("\n## Random states\n")
     header = (
         f"{'size':>6} {'scp ms':>8} {'ipopt ms':>9} {'ratio':>6} {'scp it':>7} "
         f"{'ipopt it':>9} {'gap med':>9} {'gap max':>9} {'status':>s}"

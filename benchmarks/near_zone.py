@@ -1,0 +1,184 @@
+"""The near-zone benchmark: planner against IPOPT where the danger constraints bind.
+
+State distribution (issue 11): 2 anisotropic sensing zones and 1 comm zone per state
+(eigen-variances 0.01–0.4, random orientation; radii 0.3–1.0; ε ∈ {0.05, 0.1, 0.2, 0.3};
+comm range 1.5, δ₂ 0.3–0.8); every robot 0.3–1.5 beyond a sensing zone's clearance radius
+r + Φ⁻¹(1−ε)·√(aᵀΣa) along its direction, resampled until its own rows hold with the worst
+c* = c_max; target estimates N(μ, 0.4² I) around a zone mean; prior covariances
+AAᵀ + 0.05 I with A entries N(0, 0.3²).
+
+The peer is ``reference-nlp`` (CasADi SX graph, exact Hessian, no printing), timed from the
+same start u = 0 in the same run; its best objective over 8 starts (u = 0 and 7 uniform
+starts in the box) is the objective reference.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+import scp_dzone as sd
+from scp_dzone.problem import StepState, paper_objective
+from scp_dzone.risk import risk_quantile
+
+__all__ = ["Case", "PlanTimes", "closed_loop_iterations", "near_zone_cases", "time_plans"]
+
+EPS_CHOICES = (0.05, 0.1, 0.2, 0.3)
+
+
+@dataclass(frozen=True)
+class Case:
+    """One benchmark state with its own scenario (the zones are drawn per state)."""
+
+    scenario: sd.Scenario
+    x: np.ndarray
+    z_hat: np.ndarray
+    P: np.ndarray
+
+
+def _cov(rng: np.random.Generator) -> list[list[float]]:
+    lam = rng.uniform(0.01, 0.4, 2)
+    t = rng.uniform(0, np.pi)
+    R = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+    return (R @ np.diag(lam) @ R.T).tolist()
+
+
+def _margins_ok(x: np.ndarray, sensing: list[dict], comm: list[dict], c_max: float) -> bool:
+    """Rows of one robot at x with a = a(x), comm rows at the worst c* = c_max."""
+    for z in sensing + comm:
+        d = np.asarray(z["mean"]) - x
+        dist = np.linalg.norm(d)
+        a = d / dist
+        gamma = risk_quantile(z["eps"]) * np.sqrt(a @ np.asarray(z["cov"]) @ a)
+        need = z["radius"] if "radius" in z else z["delta"] * c_max
+        if dist - need - gamma < 0:
+            return False
+    return True
+
+
+def near_zone_case(M: int, N: int, rng: np.random.Generator) -> Case:
+    """One state of the near-zone distribution (module docstring)."""
+    c_max = 1.5
+    sensing = [
+        {
+            "mean": rng.uniform(-2.5, 2.5, 2).tolist(),
+            "cov": _cov(rng),
+            "radius": float(rng.uniform(0.3, 1.0)),
+            "eps": float(rng.choice(EPS_CHOICES)),
+        }
+        for _ in range(2)
+    ]
+    comm = [
+        {
+            "mean": rng.uniform(-2.5, 2.5, 2).tolist(),
+            "cov": _cov(rng),
+            "delta": float(rng.uniform(0.3, 0.8)),
+            "eps": float(rng.choice(EPS_CHOICES)),
+        }
+    ]
+    x = np.empty((M, 2))
+    for i in range(M):
+        while True:
+            z = sensing[rng.integers(2)]
+            t = rng.uniform(0, 2 * np.pi)
+            out = np.array([np.cos(t), np.sin(t)])  # from the mean to the robot
+            clearance = z["radius"] + risk_quantile(z["eps"]) * np.sqrt(
+                out @ np.asarray(z["cov"]) @ out
+            )
+            x[i] = np.asarray(z["mean"]) + (clearance + rng.uniform(0.3, 1.5)) * out
+            if _margins_ok(x[i], sensing, comm, c_max):
+                break
+    means = [z["mean"] for z in sensing + comm]
+    z_hat = np.array([means[rng.integers(3)] for _ in range(N)]) + rng.normal(0, 0.4, (N, 2))
+    A = rng.normal(0, 0.3, (N, 2, 2))
+    P = A @ A.transpose(0, 2, 1) + 0.05 * np.eye(2)
+    d = {
+        "name": f"near-zone-{M}x{N}",
+        "dt": 0.75,
+        "steps": 1,
+        "robots": {"start": x.tolist(), "u_max": 0.3, "comm_range": c_max},
+        "targets": [
+            {"start": z.tolist(), "motion": "constant-velocity", "velocity": [0.0, 0.0]}
+            for z in z_hat
+        ],
+        "sensing_zones": sensing,
+        "comm_zones": comm,
+    }
+    sc = sd.parse_scenario(d)
+    assert not sd.planner.escape_control(sc, x)[1].any()
+    return Case(sc, x, z_hat, P)
+
+
+def near_zone_cases(M: int, N: int, count: int, seed: int = 11) -> list[Case]:
+    rng = np.random.default_rng(seed + 1000 * M + N)
+    return [near_zone_case(M, N, rng) for _ in range(count)]
+
+
+@dataclass
+class PlanTimes:
+    """Per state: best-of-repeat milliseconds, iterations, objective, status, u on the box."""
+
+    ms: np.ndarray
+    iterations: np.ndarray
+    objective: np.ndarray
+    status: list[str]
+    on_box: float
+
+    @property
+    def median_ms(self) -> float:
+        return float(statistics.median(self.ms))
+
+
+def time_plans(cases: list[Case], formulation: str, repeat: int, **settings) -> PlanTimes:
+    """Plan every case from u = 0 ``repeat`` times (best time), with a planner built and
+    warmed per case outside the timing."""
+    ms, its, obj, st, box = [], [], [], [], []
+    for c in cases:
+        planner = sd.Planner(c.scenario, formulation=formulation, **settings)
+        planner.plan(c.x, c.z_hat, c.P, warm_start=False)
+        best = np.inf
+        for _ in range(repeat):
+            planner.reset()
+            t0 = time.perf_counter()
+            step = planner.plan(c.x, c.z_hat, c.P, warm_start=False)
+            best = min(best, 1e3 * (time.perf_counter() - t0))
+        ms.append(best)
+        its.append(step.iterations)
+        obj.append(step.objective)
+        st.append(step.status)
+        box.append(np.mean(np.abs(step.u) >= c.scenario.robots.u_max - 1e-6))
+    return PlanTimes(np.array(ms), np.array(its), np.array(obj), st, float(np.mean(box)))
+
+
+def best_ipopt_objective(cases: list[Case], starts: int = 8, seed: int = 5) -> np.ndarray:
+    """IPOPT's best feasible objective over u = 0 and ``starts − 1`` uniform starts."""
+    from formulations.reference_nlp import ipopt_engine
+
+    rng = np.random.default_rng(seed)
+    best = []
+    for c in cases:
+        planner = sd.Planner(c.scenario, formulation="reference-nlp")
+        form, model = planner.formulation, planner.model
+        state = StepState.from_arrays(c.scenario, c.x, c.z_hat, c.P)
+        u_max = c.scenario.robots.u_max
+        values = []
+        for k in range(starts):
+            shape = (c.scenario.M, 2)
+            u0 = np.zeros(shape) if k == 0 else rng.uniform(-u_max, u_max, shape)
+            res = ipopt_engine(form, model, state, u0, planner.settings)
+            if res.status == "converged" and res.evaluation.total_violation == 0:
+                values.append(paper_objective(c.scenario, state, res.iterate))
+        best.append(min(values) if values else np.nan)
+    return np.array(best)
+
+
+def closed_loop_iterations(formulation: str = "paper-baseline", **settings) -> dict[str, float]:
+    """Median convex solves per step of the closed loop on every built-in scenario."""
+    out = {}
+    for name in sd.builtin_scenarios():
+        run = sd.simulate(name, formulation, **settings)
+        out[name] = float(np.median(run.steps["iterations"].to_numpy()[1:]))
+    return out
