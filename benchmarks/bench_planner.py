@@ -25,10 +25,16 @@ paper-baseline on the same states. Notes on past measurements: ``benchmarks/NOTE
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
 from pathlib import Path
+
+# One BLAS thread unless the caller says otherwise (read when numpy loads): the matrices
+# here are at most a few hundred wide, and on a shared 2-core machine OpenBLAS's threads
+# make a 60×60 eigh 5–100× slower (benchmarks/NOTES.md). Both planners run under it.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
 

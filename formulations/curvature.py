@@ -12,7 +12,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["gradient_and_hessian", "psd_factor"]
+__all__ = ["gradient_and_hessian", "psd_factor", "split_psd_factor"]
 
 
 def gradient_and_hessian(
@@ -36,3 +36,21 @@ def psd_factor(H: np.ndarray) -> np.ndarray:
     """L with LᵀL = the PSD part of symmetric ``H`` (negative eigenvalues clipped to 0)."""
     lam, V = np.linalg.eigh(H)
     return np.sqrt(np.clip(lam, 0.0, None))[:, None] * V.T
+
+
+def split_psd_factor(H: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """L (n, n) with LᵀL = the PSD part of H on the ``free`` coordinates plus the PSD part of
+    H on the others, without cross terms (a block-diagonal PSD matrix).
+
+    Where some coordinates stay on their bounds, what decides the step of the others is the
+    reduced Hessian H_FF, which can be positive definite where H is not; the PSD part of the
+    whole H restricted to them over-states their curvature (its clipped negative directions
+    mix in), and SCP then converges only linearly along the free coordinates.
+    """
+    free = np.asarray(free, dtype=bool).ravel()
+    if free.all() or not free.any():
+        return psd_factor(H)
+    L = np.zeros_like(H)
+    for idx in (np.flatnonzero(free), np.flatnonzero(~free)):
+        L[np.ix_(idx, idx)] = psd_factor(H[np.ix_(idx, idx)])
+    return L

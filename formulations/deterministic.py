@@ -63,7 +63,7 @@ class Deterministic(Formulation):
         return TrackingLinearization(
             iterate=iterate,
             positions=evaluation.X.reshape(-1, 2),
-            trace=linearize_trace(self, state, evaluation.horizon, self.B, ONE_STAGE),
+            trace=linearize_trace(self, state, evaluation.horizon, self.B, ONE_STAGE, iterate),
             rows=rows,
             directions=None if rows is None else rows.a,
         )

@@ -72,7 +72,9 @@ class PaperBaseline(Formulation):
         return TrackingLinearization(
             iterate=np.asarray(iterate, dtype=float).reshape(-1, 2),
             positions=evaluation.X.reshape(-1, 2),
-            trace=linearize_trace(self, state, evaluation.horizon, self.B, self.stage_weights()[0]),
+            trace=linearize_trace(
+                self, state, evaluation.horizon, self.B, self.stage_weights()[0], iterate
+            ),
             rows=rows,
             directions=None if rows is None else rows.a,
         )

@@ -52,7 +52,7 @@ class RiskNeutral(Formulation):
         return TrackingLinearization(
             iterate=iterate,
             positions=evaluation.X.reshape(-1, 2),
-            trace=linearize_trace(self, state, evaluation.horizon, self.B, ONE_STAGE),
+            trace=linearize_trace(self, state, evaluation.horizon, self.B, ONE_STAGE, iterate),
         )
 
     def build(self, scenario: Scenario) -> ConvexModel:

@@ -42,12 +42,13 @@ from scp_dzone.blocks import (
     TraceLinearization,
     TrustRegion,
 )
+from scp_dzone.decrement import BOX_TOL
 from scp_dzone.errors import SettingsError
 from scp_dzone.problem import EFFORTS, StepState, tracking_objective
 from scp_dzone.restriction import RowLayout, Rows, linearize_rows
 from scp_dzone.scp import Evaluation, Linearization
 
-from .curvature import gradient_and_hessian, psd_factor
+from .curvature import gradient_and_hessian, psd_factor, split_psd_factor
 from .horizon import (
     Horizon,
     information_linearization,
@@ -178,10 +179,18 @@ def evaluate_objective(
 
 
 def linearize_trace(
-    form, state: StepState, hz: Horizon, B: np.ndarray, c_trace: np.ndarray
+    form,
+    state: StepState,
+    hz: Horizon,
+    B: np.ndarray,
+    c_trace: np.ndarray,
+    iterate: np.ndarray | None = None,
 ) -> TraceLinearization:
     """The trace model's data at the path ``hz.X`` (module docstring), for the settings of
-    ``form``; ``B`` the control map of the dynamics (:func:`~formulations.horizon.control_map`)."""
+    ``form``; ``B`` the control map of the dynamics (:func:`~formulations.horizon.control_map`).
+
+    With ``iterate`` (u^k, (H·M, 2)) the curvature is split between the controls on the box
+    |u| ≤ u_max and the free ones (:func:`~formulations.curvature.split_psd_factor`)."""
     sc, s, w1 = form.scenario, form.settings, form.scenario.weights.trace
     n_u = B.shape[0] // 2
     gX = hess = None
@@ -194,15 +203,24 @@ def linearize_trace(
             s.fd_step,
         )
         hess = w1 * (B.T @ Hx @ B)
+
+    def factor(hess):
+        if hess is None:
+            return None
+        if iterate is None:
+            return psd_factor(hess)
+        on_box = np.abs(np.asarray(iterate).reshape(-1)) >= sc.robots.u_max - BOX_TOL
+        return split_psd_factor(hess, ~on_box)
+
     if s.surrogate == "linear":
         if gX is None:
             gX = trace_gradient(hz, state.z_hat, sc.sensor, c_trace)
         f, g = w1 * float(c_trace @ hz.trace), w1 * (gX.reshape(-1) @ B).reshape(n_u, 2)
-        return TraceLinearization(f=f, g=g, L=None if hess is None else psd_factor(hess))
+        return TraceLinearization(f=f, g=g, L=factor(hess))
     Yk, G = information_linearization(hz, state.z_hat, sc.sensor, B)
     if hess is not None:  # only the curvature the model lacks
         hess = hess - w1 * information_model_hessian(hz, G, c_trace)
-    return TraceLinearization(Yk=Yk, G=G, L=None if hess is None else psd_factor(hess))
+    return TraceLinearization(Yk=Yk, G=G, L=factor(hess))
 
 
 def add_tracking_blocks(mb: ModelBuilder, form, c_trace, c_effort) -> Dynamics:

@@ -21,6 +21,10 @@ stage for the one-step problem). Blocks:
   ``lin.trace``;
 * :class:`Curvature`: ½‖L vec(Δu)‖², a PSD proximal term; reads ``lin.trace.L``;
 * the danger rows with their elastic slacks: :class:`scp_dzone.restriction.DangerRows`.
+
+Every block also reports its objective's gradient and Hessian at Δu = 0,
+``block.local(lin) -> (g, H)`` (0.0 for none; None when it cannot), which
+:func:`scp_dzone.decrement.newton_decrement` sums to test convergence without a solve.
 """
 
 from __future__ import annotations
@@ -146,6 +150,10 @@ class Dynamics:
         assign(self.u_k, lin.iterate)
         assign(self.x_base, lin.positions)
 
+    def local(self, lin):
+        """No objective term."""
+        return 0.0, 0.0
+
 
 class TrustRegion:
     """|u^k + Δu|∞ ≤ u_max and |Δu|∞ ≤ η as one pair of bounds on Δu.
@@ -173,6 +181,10 @@ class TrustRegion:
         assign(self.lo, np.maximum(lo, -radius))
         assign(self.hi, np.minimum(hi, radius))
 
+    def local(self, lin):
+        """No objective term (the box is the decrement's own business)."""
+        return 0.0, 0.0
+
 
 class Effort:
     """w2·Σ_h c_h Σ_i ‖u_hi‖₂ (``kind="norm"``, eq. opt_approx_objective) or
@@ -186,11 +198,30 @@ class Effort:
         else:
             effort = cp.sum_squares(u if np.all(w == 1) else cp.multiply(np.sqrt(w)[:, None], u))
         self.qp = kind != "norm"
+        self.kind, self.weight, self.M = kind, w2 * w, M
         mb.terms.append(w2 * effort)
         mb.add(self)
 
     def load(self, lin) -> None:
         """No parameters."""
+
+    def local(self, lin):
+        """Gradient and Hessian at u^k, and for the norm the kink: where u_i = 0 the
+        subdifferential is the ball of radius w2·c_h, returned per row (0 elsewhere)."""
+        u = np.asarray(lin.iterate, dtype=float).reshape(-1, 2)
+        w = self.weight[:, None]
+        if self.kind != "norm":
+            return 2.0 * w * u, np.diag(np.repeat(2.0 * self.weight, 2))
+        norm = np.linalg.norm(u, axis=1)
+        kink = norm <= KINK
+        safe = np.where(kink, 1.0, norm)
+        unit = np.where(kink[:, None], 0.0, u / safe[:, None])
+        scale = np.where(kink, 0.0, self.weight / safe)
+        blocks = (np.eye(2) - unit[:, :, None] * unit[:, None, :]) * scale[:, None, None]
+        n = u.shape[0]
+        H = np.zeros((n, 2, n, 2))
+        H[np.arange(n), :, np.arange(n), :] = blocks
+        return w * unit, H.reshape(2 * n, 2 * n), np.where(kink, self.weight, 0.0)
 
 
 class LinearTrace:
@@ -208,6 +239,12 @@ class LinearTrace:
         assign(self.f, lin.trace.f)
         assign(self.g, lin.trace.g)
 
+    def local(self, lin):
+        return lin.trace.g, 0.0
+
+
+#: ‖u_i‖ at or below this is the norm's kink u_i = 0 (the solver's zero).
+KINK = 1e-9
 
 #: Constant selectors: Y = Y00·E00 + Y01·E01 + Y11·E11 for the entries (00, 01, 11).
 _SELECTORS = (
@@ -267,6 +304,10 @@ class InformationTrace:
         for h, Gh in self.G:
             assign(Gh, lin.trace.G[h][:, : Gh.shape[1]])
 
+    def local(self, lin):
+        """Not derived here: a model with this block is confirmed by a solve."""
+        return None
+
 
 class Curvature:
     """½‖L vec(Δu)‖² with LᵀL PSD (a proximal term; reads ``lin.trace.L``)."""
@@ -281,3 +322,6 @@ class Curvature:
 
     def load(self, lin) -> None:
         assign(self.L, lin.trace.L)
+
+    def local(self, lin):
+        return 0.0, lin.trace.L.T @ lin.trace.L

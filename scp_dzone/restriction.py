@@ -261,3 +261,8 @@ class DangerRows:
         assign(self.slack_ub, np.where(violated, SLACK_CAP, 0.0))
         if self.sel is not None:
             assign(self.sel, rows.sel[self.comm])
+
+    def local(self, lin):
+        """The penalty on the slacks is zero at Δu = 0 when no row is violated (the rows
+        themselves only restrict the step: :mod:`scp_dzone.decrement`); else None."""
+        return None if np.any(lin.rows.margin < -FEASIBILITY_TOL) else (0.0, 0.0)

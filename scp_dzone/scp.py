@@ -32,6 +32,7 @@ import cvxpy as cp
 import numpy as np
 import pandas as pd
 
+from .decrement import newton_decrement
 from .errors import SettingsError
 
 __all__ = [
@@ -84,6 +85,10 @@ class SCPSettings:
         Re-solve with Clarabel directly from cvxpy's compiled parameter map
         (:mod:`scp_dzone.fastsolve`, same answer, about 3x less overhead); ``False`` goes
         through ``Problem.solve`` every time.
+    newton_test : bool
+        After an accepted step, stop without a convex solve when the model's Newton
+        decrement at the new iterate (:mod:`scp_dzone.decrement`) is below the
+        ``tol_decrease`` test; ``False`` always confirms convergence by a solve.
     """
 
     rho0: float = 0.0
@@ -102,6 +107,7 @@ class SCPSettings:
     fallback_solvers: tuple[str, ...] = ("CLARABEL", "SCS")
     infeasible: str = "elastic"
     fast_resolve: bool = True
+    newton_test: bool = True
 
     def __post_init__(self) -> None:
         if not (self.rho0 <= self.rho1 <= self.rho2 < 1):
@@ -398,7 +404,8 @@ def solve_scp(
     Returns
     -------
     SCPResult
-        ``status`` is ``"converged"`` (small predicted decrease or step), ``"max_iterations"``,
+        ``status`` is ``"converged"`` (small predicted decrease, Newton decrement or step),
+        ``"max_iterations"``,
         ``"radius_min"`` (the region collapsed), or ``"solver_failed"`` (no convex solve
         succeeded; the iterate is ``iterate0``).
     """
@@ -423,6 +430,11 @@ def solve_scp(
             lin = formulation.linearize(state, u, ev)
             model.load(lin)
             linearised = True
+            if settings.newton_test and len(path) > 1 and ev.total_violation == 0:
+                delta = newton_decrement(model.blocks, lin, u_max)
+                if delta is not None and delta <= settings.tol_decrease * max(1.0, abs(merit)):
+                    status = "converged"
+                    break
         model.set_radius(eta)
         # Try each solver in turn; the first usable answer wins.
         for solver in solvers:

@@ -1,0 +1,135 @@
+"""The SCP engine's convergence machinery: the Newton-decrement test and the split
+curvature factor."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import scp_dzone as sd
+from formulations.curvature import psd_factor, split_psd_factor
+from formulations.tracking import TrackingLinearization
+from scp_dzone import scp
+from scp_dzone.blocks import (
+    Curvature,
+    Dynamics,
+    Effort,
+    LinearTrace,
+    ModelBuilder,
+    TraceLinearization,
+    TrustRegion,
+)
+from scp_dzone.decrement import newton_decrement
+from scp_dzone.problem import StepState
+
+from .instances import bench_scenario, feasible_states, random_instance
+
+#: Clarabel's default gap tolerances (tol_gap_abs = tol_gap_rel = 1e-8): a model value it
+#: returns is within about this of the optimum, in the objective's units.
+CLARABEL_GAP = 1e-8
+
+
+def _quadratic_model(n_u: int, u_max: float):
+    mb = ModelBuilder(n_u)
+    dyn = Dynamics(mb, H=1, M=n_u, Phi=np.eye(2), Lam=0.75 * np.eye(2))
+    TrustRegion(mb, u_max=u_max)
+    LinearTrace(mb)
+    Effort(mb, dyn.u, w2=0.05, c=[1.0], M=n_u, kind="squared")
+    Curvature(mb)
+    return mb.build()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_newton_decrement_is_the_predicted_decrease_of_a_quadratic_model(seed):
+    """With the squared effort the model is exactly quadratic; where its minimiser lies
+    inside the box and the trust region, δ is the decrease the solve predicts."""
+    rng = np.random.default_rng(seed)
+    n_u, u_max = 3, 0.3
+    model = _quadratic_model(n_u, u_max)
+    A = rng.normal(size=(2 * n_u, 2 * n_u))
+    L = 0.3 * A + 2.0 * np.eye(2 * n_u)  # well conditioned: the minimiser is a small step
+    u_k = rng.uniform(-0.1, 0.1, (n_u, 2))
+    g = 0.05 * rng.normal(size=(n_u, 2))
+    trace = TraceLinearization(f=1.0, g=g, L=L)
+    lin = TrackingLinearization(iterate=u_k, positions=np.zeros_like(u_k), trace=trace)
+    model.load(lin)
+    model.set_radius(2 * u_max)
+    model.penalty.value = 1e3
+    sol = scp._solve_once(model, "CLARABEL")
+    assert sol.usable
+    merit0 = 1.0 + 0.05 * float(np.sum(u_k**2))
+    predicted = merit0 - sol.value
+    step = np.max(np.abs(sol.du))
+    assert step < 0.1 and np.max(np.abs(u_k + sol.du)) < u_max  # interior minimiser
+    delta = newton_decrement(model.blocks, lin, u_max)
+    assert delta == pytest.approx(predicted, abs=10 * CLARABEL_GAP)
+
+
+def test_newton_decrement_declines_where_it_cannot_say():
+    """A robot at u_i = 0 (the norm's kink) or a block without ``local``: no estimate."""
+    sc = bench_scenario()
+    planner = sd.Planner(sc)
+    x, z, P = feasible_states(sc, 1)[0]
+    state = StepState.from_arrays(sc, x, z, P)
+    form, model = planner.formulation, planner.model
+    u0 = np.zeros((sc.M, 2))
+    lin = form.linearize(state, u0, form.evaluate(state, u0))
+    model.load(lin)
+    assert newton_decrement(model.blocks, lin, sc.robots.u_max) is None
+    assert newton_decrement((*model.blocks, object()), lin, sc.robots.u_max) is None
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_a_plan_stopped_by_the_newton_test_would_be_confirmed_by_a_solve(seed):
+    """Where the engine stops on δ ≤ tol, one more convex solve at the final iterate (what
+    the engine did before) predicts a decrease below the same tolerance, up to the solver's
+    gap; and the plan's objective is that of the always-confirming engine within it."""
+    inst = random_instance(np.random.default_rng(seed))
+    if inst is None:
+        pytest.skip("no feasible instance for this seed")  # the generator's own rejection
+    sc, z_hat, P = inst
+    fast = sd.Planner(sc)
+    slow = sd.Planner(sc, newton_test=False)
+    a = fast.plan(sc.robots.start, z_hat, P)
+    b = slow.plan(sc.robots.start, z_hat, P)
+    tol = fast.settings.tol_decrease
+    scale = max(1.0, abs(b.objective))
+    # Both stop at a point the model cannot improve by more than tol (+ the solver's gap);
+    # on a non-convex objective they may sit on different sides of such a flat optimum.
+    assert a.objective <= b.objective + 2 * (tol + CLARABEL_GAP) * scale + 1e-9
+    assert a.iterations <= b.iterations
+    if a.scp.records and a.scp.records[-1]["accepted"] and a.scp.status == "converged":
+        form, model = fast.formulation, fast.model
+        state = StepState.from_arrays(sc, sc.robots.start, z_hat, P)
+        ev = form.evaluate(state, a.scp.iterate, None)
+        if ev.total_violation > 0:
+            return
+        lin = form.linearize(state, a.scp.iterate, ev)
+        model.load(lin)
+        model.set_radius(a.scp.records[-1]["radius"])
+        sol = scp._solve_once(model, "CLARABEL")
+        merit = ev.merit(fast.settings.slack_penalty)
+        assert merit - sol.value <= (tol + CLARABEL_GAP) * max(1.0, abs(merit))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_split_psd_factor_is_the_block_psd_part(seed):
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(6, 6))
+    H = A + A.T
+    free = rng.random(6) < 0.5
+    L = split_psd_factor(H, free)
+    C = L.T @ L
+    assert np.linalg.eigvalsh(C).min() >= -1e-12
+    F, R = np.flatnonzero(free), np.flatnonzero(~free)
+    for idx in (F, R):
+        if idx.size:
+            Li = psd_factor(H[np.ix_(idx, idx)])
+            np.testing.assert_allclose(C[np.ix_(idx, idx)], Li.T @ Li, atol=1e-12)
+    np.testing.assert_allclose(C[np.ix_(F, R)], 0.0, atol=1e-14)
+    # on the free block it is the PSD part of the reduced Hessian: exact where that is PSD
+    Hp = H[np.ix_(F, F)]
+    lam = np.linalg.eigvalsh(Hp) if F.size else np.zeros(0)
+    if lam.size and lam.min() > 0:
+        np.testing.assert_allclose(C[np.ix_(F, F)], Hp, atol=1e-10)
+    np.testing.assert_allclose(split_psd_factor(H, np.ones(6, bool)), psd_factor(H))
