@@ -9,6 +9,10 @@ import numpy as np
 import pytest
 import scipy.optimize
 from hypothesis import HealthCheck, given, settings
+
+import scp_dzone as sd
+from scp_dzone import risk, sensing
+from scp_dzone.blocks import Dynamics, InformationTrace
 from scp_dzone.formulations.horizon import (
     control_map,
     information_jacobian,
@@ -18,10 +22,6 @@ from scp_dzone.formulations.horizon import (
     trace_gradient,
 )
 
-import scp_dzone as sd
-from scp_dzone import risk, sensing
-from scp_dzone.blocks import Dynamics, InformationTrace
-
 from .instances import (
     bench_scenario,
     feasible_instances,
@@ -29,6 +29,7 @@ from .instances import (
     identity_covariances,
     make_scenario,
 )
+from .tolerances import scp_value_tol, scp_vs_ipopt_tol, tightened_scp
 
 SENSOR = sensing.SensorModel(min_range=0.3)
 Q = 0.05
@@ -188,6 +189,8 @@ def test_horizon_one_reproduces_paper_baseline(surrogate, curvature):
     multi = sd.Planner(sc, formulation="multi-step", horizon=1, **kw)
     for x, z, P in _feasible_states(sc, 4):
         a, b = base.plan(x, z, P), multi.plan(x, z, P)
+        # H = 1 builds the baseline's problem with the same data: the same computation, so
+        # equal to rounding (no solver tolerance enters).
         np.testing.assert_allclose(b.u, a.u, atol=1e-6)
         assert b.objective == pytest.approx(a.objective, rel=1e-9)
         assert b.plan.shape == (1, sc.M, 2) and b.status == a.status
@@ -278,9 +281,15 @@ def test_agrees_with_reference_nlp_when_no_constraint_is_active(surrogate):
     sc = sd.load_scenario("paper-sensing-1")
     args = (sc.robots.start, sc.target_positions(0), identity_covariances(sc.N))
     ref = sd.Planner(sc, formulation="reference-nlp").plan(*args)
-    step = sd.Planner(sc, formulation="multi-step", horizon=1, surrogate=surrogate).plan(*args)
+    # One interior optimum, two methods: SCP stopped 1000x tighter than its default against
+    # IPOPT at its tol (tests/tolerances.py).
+    tight = tightened_scp()
+    step = sd.Planner(sc, formulation="multi-step", horizon=1, surrogate=surrogate, **tight).plan(
+        *args
+    )
     assert ref.status == step.status == "optimal" and step.violation == 0
-    assert step.objective == pytest.approx(ref.objective, rel=1e-3)
+    rtol, atol = scp_vs_ipopt_tol(sd.SCPSettings(**tight))
+    assert step.objective == pytest.approx(ref.objective, rel=rtol, abs=atol)
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -379,7 +388,8 @@ def test_fast_resolve_matches_problem_solve(surrogate):
     slow = sd.Planner(sc, formulation="multi-step", surrogate=surrogate, fast_resolve=False)
     for x, z, P in _feasible_states(sc, 2):
         a, b = fast.plan(x, z, P), slow.plan(x, z, P)
-        assert a.objective == pytest.approx(b.objective, rel=1e-6)
+        rtol, atol = scp_value_tol()  # one SCP on two solve paths (tests/tolerances.py)
+        assert a.objective == pytest.approx(b.objective, rel=rtol, abs=atol)
     assert fast.model.data["resolver"] is not None  # the fast path ran, not a fallback
 
 
