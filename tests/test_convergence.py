@@ -23,10 +23,7 @@ from scp_dzone.decrement import newton_decrement
 from scp_dzone.problem import StepState
 
 from .instances import bench_scenario, feasible_states, random_instance
-
-#: Clarabel's default gap tolerances (tol_gap_abs = tol_gap_rel = 1e-8): a model value it
-#: returns is within about this of the optimum, in the objective's units.
-CLARABEL_GAP = 1e-8
+from .tolerances import scp_value_tol, value_bound
 
 
 def _quadratic_model(n_u: int, u_max: float):
@@ -62,7 +59,8 @@ def test_newton_decrement_is_the_predicted_decrease_of_a_quadratic_model(seed):
     step = np.max(np.abs(sol.du))
     assert step < 0.1 and np.max(np.abs(u_k + sol.du)) < u_max  # interior minimiser
     delta = newton_decrement(model.blocks, lin, u_max)
-    assert delta == pytest.approx(predicted, abs=10 * CLARABEL_GAP)
+    # δ is exact for this model; the solve's value is within Clarabel's bound of the optimum.
+    assert delta == pytest.approx(predicted, abs=value_bound(merit0))
 
 
 def test_newton_decrement_declines_where_it_cannot_say():
@@ -93,10 +91,10 @@ def test_a_plan_stopped_by_the_newton_test_would_be_confirmed_by_a_solve(seed):
     a = fast.plan(sc.robots.start, z_hat, P)
     b = slow.plan(sc.robots.start, z_hat, P)
     tol = fast.settings.tol_decrease
-    scale = max(1.0, abs(b.objective))
-    # Both stop at a point the model cannot improve by more than tol (+ the solver's gap);
-    # on a non-convex objective they may sit on different sides of such a flat optimum.
-    assert a.objective <= b.objective + 2 * (tol + CLARABEL_GAP) * scale + 1e-9
+    # Both runs stop where the model cannot improve the merit by more than tol: the same
+    # optimum within the SCP stopping bound.
+    rtol, atol = scp_value_tol()
+    assert a.objective <= b.objective + atol + rtol * abs(b.objective)
     assert a.iterations <= b.iterations
     if a.scp.records and a.scp.records[-1]["accepted"] and a.scp.status == "converged":
         form, model = fast.formulation, fast.model
@@ -109,7 +107,7 @@ def test_a_plan_stopped_by_the_newton_test_would_be_confirmed_by_a_solve(seed):
         model.set_radius(a.scp.records[-1]["radius"])
         sol = scp._solve_once(model, "CLARABEL")
         merit = ev.merit(fast.settings.slack_penalty)
-        assert merit - sol.value <= (tol + CLARABEL_GAP) * max(1.0, abs(merit))
+        assert merit - sol.value <= tol * max(1.0, abs(merit)) + value_bound(merit)
 
 
 @pytest.mark.parametrize("seed", range(5))
