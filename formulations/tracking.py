@@ -189,8 +189,9 @@ def linearize_trace(
     """The trace model's data at the path ``hz.X`` (module docstring), for the settings of
     ``form``; ``B`` the control map of the dynamics (:func:`~formulations.horizon.control_map`).
 
-    With ``iterate`` (u^k, (H·M, 2)) the curvature is split between the controls on the box
-    |u| ≤ u_max and the free ones (:func:`~formulations.curvature.split_psd_factor`)."""
+    With ``iterate`` (u^k, (H·M, 2)) the linear model's curvature is split between the
+    controls on the box |u| ≤ u_max and the free ones
+    (:func:`~formulations.curvature.split_psd_factor`)."""
     sc, s, w1 = form.scenario, form.settings, form.scenario.weights.trace
     n_u = B.shape[0] // 2
     gX = hess = None
@@ -207,7 +208,9 @@ def linearize_trace(
     def factor(hess):
         if hess is None:
             return None
-        if iterate is None:
+        if iterate is None or s.surrogate != "linear":
+            # measured on the linear model only (benchmarks/NOTES.md); the information
+            # model's missing curvature keeps the whole-matrix PSD part
             return psd_factor(hess)
         on_box = np.abs(np.asarray(iterate).reshape(-1)) >= sc.robots.u_max - BOX_TOL
         return split_psd_factor(hess, ~on_box)
