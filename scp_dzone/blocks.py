@@ -198,7 +198,7 @@ class Effort:
         else:
             effort = cp.sum_squares(u if np.all(w == 1) else cp.multiply(np.sqrt(w)[:, None], u))
         self.qp = kind != "norm"
-        self.kind, self.weight, self.M = kind, w2 * w, M
+        self.kind, self.weight = kind, w2 * w
         mb.terms.append(w2 * effort)
         mb.add(self)
 
