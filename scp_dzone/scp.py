@@ -86,9 +86,10 @@ class SCPSettings:
         (:mod:`scp_dzone.fastsolve`, same answer, about 3x less overhead); ``False`` goes
         through ``Problem.solve`` every time.
     newton_test : bool
-        After an accepted step, stop without a convex solve when the model's Newton
-        decrement at the new iterate (:mod:`scp_dzone.decrement`) is below the
-        ``tol_decrease`` test; ``False`` always confirms convergence by a solve.
+        After an accepted step whose predicted decrease was below √tol_decrease (relative),
+        stop without a convex solve when the model's Newton decrement at the new iterate
+        (:mod:`scp_dzone.decrement`) passes the ``tol_decrease`` test; ``False`` always
+        confirms convergence by a solve.
     """
 
     rho0: float = 0.0
@@ -506,6 +507,7 @@ def solve_scp(
     records: list[dict[str, Any]] = []
     used: list[str] = []
     status, total_ms, linearised = "max_iterations", 0.0, False
+    last_predicted = math.inf  # of the last accepted step (the Newton test's gate)
     any_success = False
 
     for k in range(settings.max_iterations):
@@ -513,9 +515,17 @@ def solve_scp(
             lin = formulation.linearize(state, u, ev)
             model.load(lin)
             linearised = True
-            if settings.newton_test and len(path) > 1 and ev.total_violation == 0:
+            # Only after a step whose own predicted decrease was below √tol: at the
+            # (at best quadratic) local rate no larger one is followed by one below tol,
+            # and the test then costs more than the solves it saves.
+            scale = max(1.0, abs(merit))
+            if (
+                settings.newton_test
+                and last_predicted <= math.sqrt(settings.tol_decrease) * scale
+                and ev.total_violation == 0
+            ):
                 delta = newton_decrement(model.blocks, lin, u_max)
-                if delta is not None and delta <= settings.tol_decrease * max(1.0, abs(merit)):
+                if delta is not None and delta <= settings.tol_decrease * scale:
                     status = "converged"
                     break
         model.set_radius(eta)
@@ -572,6 +582,7 @@ def solve_scp(
             eta *= settings.shrink
         else:
             u, ev, merit, linearised = cand, ev_c, merit_c, False
+            last_predicted = predicted
             path.append(u)
             if rho < settings.rho1:
                 eta *= settings.shrink
