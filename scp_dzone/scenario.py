@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from .danger import DANGER_MODES, FAILURE_MODES, SOURCE_MODES
 from .errors import ScenarioError, UnknownNameError
 from .scenario_model import (
     MOTION_FIELDS,
@@ -115,6 +116,11 @@ def _parse_target(t: Table) -> Target:
     )
 
 
+def _choice(t: Table, key: str, options: tuple[str, ...]) -> str:
+    """An optional choice; the first option is the default."""
+    return t.choice(key, options) if key in t.data else options[0]
+
+
 def _parse_planner(t: Table) -> PlannerDefaults:
     formulation = t.string("formulation", required=False)
     settings = {key: t.setting(key) for key in list(t.data)}
@@ -150,6 +156,12 @@ def parse_scenario(
     start = rt.matrix("start", cols=2)
     u_max = rt.number("u_max", default=0.3, rule="positive")
     comm_range = rt.number("comm_range", required=False, rule="positive")
+    min_separation = rt.number("min_separation", required=False, rule="positive")
+    workspace = rt.matrix("workspace", rows=2, cols=2, required=False)
+    if workspace is not None and not np.all(workspace[:, 0] < workspace[:, 1]):
+        rt.fail(
+            "workspace", workspace.tolist(), "must be [[xmin, xmax], [ymin, ymax]] with min < max"
+        )
     rt.done()
 
     et = top.table("estimator", required=False)
@@ -208,6 +220,10 @@ def parse_scenario(
         seed=sim_t.integer("seed", default=0, minimum=0),
         localization_noise=sim_t.number("localization_noise", default=0.0, rule="nonnegative"),
         actuation_noise=sim_t.number("actuation_noise", default=0.0, rule="nonnegative"),
+        danger=_choice(sim_t, "danger", DANGER_MODES),
+        source=_choice(sim_t, "source", SOURCE_MODES),
+        sensor_failure=_choice(sim_t, "sensor_failure", FAILURE_MODES),
+        source_seed=sim_t.integer("source_seed", default=0, minimum=0),
     )
     sim_t.done()
     planner = _parse_planner(top.table("planner", required=False))
@@ -217,7 +233,13 @@ def parse_scenario(
         name=scen_name,
         dt=dt,
         steps=steps,
-        robots=Robots(start=start, u_max=u_max, comm_range=comm_range),
+        robots=Robots(
+            start=start,
+            u_max=u_max,
+            comm_range=comm_range,
+            min_separation=min_separation,
+            workspace=workspace,
+        ),
         estimator=estimator,
         sensor=sensor,
         weights=weights,

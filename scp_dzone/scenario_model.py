@@ -80,11 +80,17 @@ class _ValueEquality:
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Robots(_ValueEquality):
     """The team: start positions ``start`` (M, 2), per-axis bound ``u_max`` on |u|_inf, and
-    the communication range ``comm_range`` (c_max of eq. max_dist, the authors' cap)."""
+    the communication range ``comm_range`` (c_max of eq. max_dist, the authors' cap).
+
+    ``min_separation`` d asks ‖x_i − x_j‖ ≥ d for every pair of robots and ``workspace``
+    [[xmin, xmax], [ymin, ymax]] bounds every planned position (:mod:`scp_dzone.guards`);
+    None: no such constraint."""
 
     start: np.ndarray
     u_max: float = 0.3
     comm_range: float | None = None
+    min_separation: float | None = None
+    workspace: np.ndarray | None = None
 
     @property
     def M(self) -> int:
@@ -123,11 +129,21 @@ class Simulation:
     the planner is given; ``actuation_noise`` the standard deviation of the additive error in
     each executed displacement. Both default to 0 (off); they are how the sim-to-real
     infeasibility of the paper's hardware runs arises.
+
+    ``danger`` (``"none"``, ``"observe"``, ``"realised"``) draws the true sources from their
+    own stream seeded by ``source_seed`` (once per run or every step: ``source``) and records
+    which robots they hit, with ``"realised"`` also failing sensors (``sensor_failure``:
+    ``"permanent"`` or ``"while-inside"``) and dropping jammed robots' measurements
+    (:mod:`scp_dzone.danger`).
     """
 
     seed: int = 0
     localization_noise: float = 0.0
     actuation_noise: float = 0.0
+    danger: str = "none"
+    source: str = "per-run"
+    sensor_failure: str = "permanent"
+    source_seed: int = 0
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

@@ -22,7 +22,13 @@ from scp_dzone.blocks import (
 from scp_dzone.decrement import newton_decrement
 from scp_dzone.problem import StepState
 
-from .instances import bench_scenario, feasible_states, random_instance
+from .instances import (
+    bench_scenario,
+    feasible_states,
+    identity_covariances,
+    make_scenario,
+    random_instance,
+)
 from .tolerances import scp_value_tol, value_bound
 
 
@@ -131,3 +137,20 @@ def test_split_psd_factor_is_the_block_psd_part(seed):
     if lam.size and lam.min() > 0:
         np.testing.assert_allclose(C[np.ix_(F, F)], Hp, atol=1e-10)
     np.testing.assert_allclose(split_psd_factor(H, np.ones(6, bool)), psd_factor(H))
+
+
+def test_guard_rows_keep_the_newton_test_and_its_answer():
+    """With workspace rows (a block of their own) the test still applies where no row is
+    violated, and the plan equals the always-confirming engine's within the SCP bound."""
+    sc = make_scenario(
+        robots={"start": [[0.2, 0.0], [-0.3, 0.4]], "u_max": 0.3,
+                "workspace": [[-3.0, 3.0], [-3.0, 3.0]]},
+        targets=[{"start": [1.5, 0.5], "motion": "constant-velocity", "velocity": [0.0, 0.0]}],
+    )  # fmt: skip
+    args = (sc.robots.start, sc.target_positions(0), identity_covariances(sc.N))
+    fast, slow = sd.Planner(sc), sd.Planner(sc, newton_test=False)
+    assert any(type(b).__name__ == "GuardRows" for b in fast.model.blocks)
+    a, b = fast.plan(*args), slow.plan(*args)
+    rtol, atol = scp_value_tol()
+    assert a.objective <= b.objective + atol + rtol * abs(b.objective)
+    assert a.iterations < b.iterations  # the confirming solve was skipped
