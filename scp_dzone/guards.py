@@ -34,7 +34,7 @@ import numpy as np
 
 from . import kernels
 from .blocks import ModelBuilder
-from .restriction import ElasticRows, violation
+from .restriction import FEASIBILITY_TOL, ElasticRows, violation
 from .scenario import Scenario
 from .scp import assign
 
@@ -185,3 +185,9 @@ class GuardRows:
         if self.A is not None:
             assign(self.A, g.a)
         self.elastic.load(g.b, g.margin)
+
+    def local(self, lin):
+        """No objective term at Δu = 0 unless a row is violated (its slack's penalty):
+        then None (:mod:`scp_dzone.decrement`)."""
+        g: GuardValues = lin.guards
+        return None if np.any(g.margin < -FEASIBILITY_TOL) else (0.0, 0.0)

@@ -32,6 +32,7 @@ import cvxpy as cp
 import numpy as np
 import pandas as pd
 
+from .decrement import newton_decrement
 from .errors import SettingsError
 
 __all__ = [
@@ -84,6 +85,11 @@ class SCPSettings:
         Re-solve with Clarabel directly from cvxpy's compiled parameter map
         (:mod:`scp_dzone.fastsolve`, same answer, about 3x less overhead); ``False`` goes
         through ``Problem.solve`` every time.
+    newton_test : bool
+        After an accepted step whose predicted decrease was below √tol_decrease (relative),
+        stop without a convex solve when the model's Newton decrement at the new iterate
+        (:mod:`scp_dzone.decrement`) passes the ``tol_decrease`` test; ``False`` always
+        confirms convergence by a solve.
     """
 
     rho0: float = 0.0
@@ -102,6 +108,7 @@ class SCPSettings:
     fallback_solvers: tuple[str, ...] = ("CLARABEL", "SCS")
     infeasible: str = "elastic"
     fast_resolve: bool = True
+    newton_test: bool = True
 
     def __post_init__(self) -> None:
         if not (self.rho0 <= self.rho1 <= self.rho2 < 1):
@@ -481,7 +488,8 @@ def solve_scp(
     Returns
     -------
     SCPResult
-        ``status`` is ``"converged"`` (small predicted decrease or step), ``"max_iterations"``,
+        ``status`` is ``"converged"`` (small predicted decrease, Newton decrement or step),
+        ``"max_iterations"``,
         ``"radius_min"`` (the region collapsed), or ``"solver_failed"`` (no convex solve
         succeeded; the iterate is ``iterate0``).
     """
@@ -499,6 +507,7 @@ def solve_scp(
     records: list[dict[str, Any]] = []
     used: list[str] = []
     status, total_ms, linearised = "max_iterations", 0.0, False
+    last_predicted = math.inf  # of the last accepted step (the Newton test's gate)
     any_success = False
 
     for k in range(settings.max_iterations):
@@ -506,6 +515,19 @@ def solve_scp(
             lin = formulation.linearize(state, u, ev)
             model.load(lin)
             linearised = True
+            # Only after a step whose own predicted decrease was below √tol: at the
+            # (at best quadratic) local rate no larger one is followed by one below tol,
+            # and the test then costs more than the solves it saves.
+            scale = max(1.0, abs(merit))
+            if (
+                settings.newton_test
+                and last_predicted <= math.sqrt(settings.tol_decrease) * scale
+                and ev.total_violation == 0
+            ):
+                delta = newton_decrement(model.blocks, lin, u_max)
+                if delta is not None and delta <= settings.tol_decrease * scale:
+                    status = "converged"
+                    break
         model.set_radius(eta)
         # Try each solver in turn; the first usable answer wins.
         for solver in solvers:
@@ -560,6 +582,7 @@ def solve_scp(
             eta *= settings.shrink
         else:
             u, ev, merit, linearised = cand, ev_c, merit_c, False
+            last_predicted = predicted
             path.append(u)
             if rho < settings.rho1:
                 eta *= settings.shrink
