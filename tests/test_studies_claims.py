@@ -11,13 +11,15 @@ from scp_dzone.studies.compare import FORMULATIONS, TRADEOFF
 from scp_dzone.studies.paper import COMM, SENSING
 from scp_dzone.studies.runner import Backend, run_study
 
+from .tolerances import scp_value_tol
+
 RISK_AWARE = ("paper-baseline", "exact-integral", "multi-step-H3", "information")
 ONE_STEP_PLANNERS = {
     "paper-baseline": ("paper-baseline", {}),
     "exact-integral": ("exact-integral", {}),
     "information": ("paper-baseline", {"surrogate": "information"}),
 }
-SCP_TOL = sd.SCPSettings().tol_decrease
+RTOL, ATOL = scp_value_tol()
 BASELINES = ("risk-neutral", "deterministic")
 
 
@@ -122,8 +124,8 @@ def test_risk_neutral_plans_at_least_as_well_as_every_one_step_risk_aware_varian
         P = np.stack([[[a, b], [b, c]] for a, b, c in tg[["P_xx", "P_xy", "P_yy"]].to_numpy()])
         for v, (aware, neutral) in pairs.items():
             a, n = aware.plan(x, z_hat, P).objective, neutral.plan(x, z_hat, P).objective
-            # The SCP stops within tol_decrease·max(1, |merit|) of a stationary point.
-            assert n <= a + 2 * SCP_TOL * max(1.0, a), (k, v, n, a)
+            # Both SCP runs stop within their tolerances of a stationary point.
+            assert n <= a * (1 + RTOL) + ATOL, (k, v, n, a)
             compared += n < a - 1e-6
     assert compared >= 1, "no state where the danger constraints cost anything"
 
