@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from scp_dzone.cli import int_option
 from scp_dzone.errors import SettingsError, UnknownNameError
 from scp_dzone.runs import RUN_FILE
 
@@ -95,16 +96,6 @@ def cmd_animate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--fps = {text!r}: must be an integer") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"--fps = {v}: must be >= 1")
-    return v
-
-
 def add_figures_parser(sub) -> None:
     """Add ``figures`` to the ``scp-dzone`` subcommands (entry point ``scp_dzone.commands``)."""
     s = sub.add_parser("figures", help="draw the paper's figures (PNG and PDF)")
@@ -141,5 +132,7 @@ def add_animate_parser(sub) -> None:
         metavar="FILE",
         help="a .gif or .mp4 (default RUN_DIR/animation.mp4 with ffmpeg, else .gif)",
     )
-    s.add_argument("--fps", type=_positive_int, default=6, help="steps per second (default 6)")
+    s.add_argument(
+        "--fps", type=int_option("--fps", 1), default=6, help="steps per second (default 6)"
+    )
     s.set_defaults(func=cmd_animate)

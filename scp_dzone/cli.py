@@ -52,14 +52,18 @@ def _parse_set(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def _nonnegative_int(name: str):
+def int_option(name: str, minimum: int = 0):
+    """An argparse ``type`` for an integer option ``name`` ≥ ``minimum``: a bad value is the
+    one-line error ``NAME = VALUE: must be an integer >= MINIMUM`` (exit 2). The layers'
+    own commands (``study``, ``figures``) use it too."""
+
     def parse(text: str) -> int:
         try:
             v = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} = {text!r}: must be an integer") from None
-        if v < 0:
-            raise argparse.ArgumentTypeError(f"{name} = {v}: must be >= 0")
+        if v < minimum:
+            raise argparse.ArgumentTypeError(f"{name} = {v}: must be an integer >= {minimum}")
         return v
 
     return parse
@@ -147,19 +151,6 @@ def cmd_import_config(args: argparse.Namespace) -> int:
     out.write_text(text, encoding="utf-8")
     print(f"wrote {out}")
     return 0
-
-
-def _positive_int(name: str):
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} = {text!r}: must be an integer") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} = {v}: must be an integer >= 1")
-        return v
-
-    return parse
 
 
 def _holds_same_run(folder: Path, setup) -> bool:
@@ -264,11 +255,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="registered name (default: the scenario's [planner] formulation, else paper-baseline)",
     )
-    s.add_argument("--steps", type=_positive_int("--steps"), default=None)
-    s.add_argument("--seed", type=_nonnegative_int("--seed"), default=None)
+    s.add_argument("--steps", type=int_option("--steps", 1), default=None)
+    s.add_argument("--seed", type=int_option("--seed"), default=None)
     s.add_argument(
         "--source-seed",
-        type=_nonnegative_int("--source-seed"),
+        type=int_option("--source-seed"),
         default=None,
         help="seed of the true danger sources (with [simulation] danger other than none)",
     )

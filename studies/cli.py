@@ -11,20 +11,9 @@ from __future__ import annotations
 import argparse
 import sys
 
+from scp_dzone.cli import int_option
+
 __all__ = ["add_parser"]
-
-
-def _positive_int(name: str):
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} = {text!r}: must be an integer") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} = {v}: must be >= 1")
-        return v
-
-    return parse
 
 
 def cmd_list(args: argparse.Namespace) -> int:
@@ -85,15 +74,15 @@ def add_parser(subparsers) -> None:
     s.add_argument("name", help="study name (see `scp-dzone study list`)")
     s.add_argument("--out", default=None, help="folder (default out/studies/NAME[-quick])")
     where = s.add_mutually_exclusive_group()
-    where.add_argument("--jobs", type=_positive_int("--jobs"), default=None,
+    where.add_argument("--jobs", type=int_option("--jobs", 1), default=None,
                        help="local worker processes (default: the number of cores)")  # fmt: skip
     where.add_argument("--scheduler", default=None, metavar="ADDRESS",
                        help="an existing Dask scheduler, e.g. tcp://host:8786")  # fmt: skip
-    where.add_argument("--dask-workers", type=_positive_int("--dask-workers"), default=None,
+    where.add_argument("--dask-workers", type=int_option("--dask-workers", 1), default=None,
                        help="start a local Dask cluster with this many workers")  # fmt: skip
     s.add_argument("--set", action="append", default=[], metavar="KEY=V1,V2",
                    help="replace a grid axis' values, repeatable")  # fmt: skip
-    s.add_argument("--seeds", type=_positive_int("--seeds"), default=None,
+    s.add_argument("--seeds", type=int_option("--seeds", 1), default=None,
                    help="seeds 0..K-1 instead of the default")  # fmt: skip
     s.add_argument("--quick", action="store_true", help="the small grid (under a minute)")
     s.add_argument(
