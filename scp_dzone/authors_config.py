@@ -32,7 +32,7 @@ import numpy as np
 from .errors import ScenarioError
 from .scenario import SCENARIO_MIN_RANGE, parse_scenario
 from .scenario_model import Scenario
-from .validation import Table
+from .validation import Table, read_config_file
 
 __all__ = [
     "AUTHORS_KEYS",
@@ -374,13 +374,7 @@ def import_authors_config(path: str | Path) -> AuthorsImport:
         the file or the key).
     """
     source = str(path)
-    p = Path(path)
-    if p.is_dir():
-        raise ScenarioError("file", source, "is a directory, not a config.json")
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError("file", source, f"cannot be read ({exc.strerror})") from None
+    text = read_config_file(path, "a config.json")
     try:
         cfg = json.loads(text)
     except json.JSONDecodeError as exc:

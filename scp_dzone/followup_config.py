@@ -34,7 +34,7 @@ from .authors_config import AuthorsImport, ImportNote
 from .errors import ScenarioError
 from .scenario import parse_scenario
 from .scenario_model import Scenario
-from .validation import Table
+from .validation import Table, read_config_file
 
 __all__ = [
     "INITIAL_COV",
@@ -405,13 +405,7 @@ def import_followup_config(path: str | Path) -> FollowupImport:
     import yaml
 
     source = str(path)
-    p = Path(path)
-    if p.is_dir():
-        raise ScenarioError("file", source, "is a directory, not a YAML config")
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError("file", source, f"cannot be read ({exc.strerror})") from None
+    text = read_config_file(path, "a YAML config")
     try:
         cfg = yaml.safe_load(text)
     except yaml.YAMLError as exc:

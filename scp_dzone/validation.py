@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import difflib
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .errors import _MISSING, ScenarioError
 
-__all__ = ["Table"]
+__all__ = ["Table", "read_config_file"]
 
 _RULES = {
     "finite": ("must be a finite number", lambda v: True),
@@ -225,3 +226,16 @@ class Table:
         if len(v) < minimum:
             self.fail(key, v, f"needs at least {minimum} entry")
         return [Table(t, f"{self.field(key)}[{i}]", self.source) for i, t in enumerate(v)]
+
+
+def read_config_file(path: Any, what: str) -> str:
+    """The text of the configuration file ``path`` (``what`` names its kind in the error,
+    e.g. ``"a config.json"``); a folder or an unreadable file is one ScenarioError line
+    naming the file."""
+    p = Path(path)
+    if p.is_dir():
+        raise ScenarioError("file", str(path), f"is a directory, not {what}")
+    try:
+        return p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError("file", str(path), f"cannot be read ({exc.strerror})") from None
