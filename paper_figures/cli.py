@@ -36,9 +36,11 @@ def _selected(only: list[str]) -> list[str]:
     return list(dict.fromkeys(names)) or list(FIGURES)
 
 
-def _plan(names: list[str], results: Path | None, studies: Path, quick: bool, explicit: bool):
-    """(name, source, note) per figure to draw, and the skipped ones; raises on bad input."""
-    todo, skipped = [], []
+def _plan(names: list[str], results: Path | None, quick: bool):
+    """(name, source, note) per figure to draw; raises on bad input. A study figure reads
+    ``--results``, else the default study folder, where a missing study's quick run is made
+    first."""
+    todo = []
     for name in names:
         if name in RUN_FIGURES:
             runs = _RUNS[name]
@@ -46,23 +48,14 @@ def _plan(names: list[str], results: Path | None, studies: Path, quick: bool, ex
             note = f"runs from {results}" if have else "simulated" + (" (quick)" * quick)
             todo.append((name, results if have else None, note))
         elif name in STUDY_FIGURES:
-            try:
-                path = sources.study_file(name, studies, quick=quick)
-            except SettingsError:
-                if explicit:
-                    raise
-                skipped.append(
-                    (
-                        name,
-                        f"no {name}/results.parquet under {studies} "
-                        f"(`scp-dzone study run {name}` makes it)",
-                    )
-                )
-                continue
+            if results is None:  # the default location: run the quick study if it is missing
+                path = sources.ensure_study(name, quick=quick)
+            else:
+                path = sources.study_file(name, results, quick=quick)
             todo.append((name, path, f"study {path}"))
         else:
             todo.append((name, None, "static"))
-    return todo, skipped
+    return todo
 
 
 def cmd_figures(args: argparse.Namespace) -> int:
@@ -71,18 +64,15 @@ def cmd_figures(args: argparse.Namespace) -> int:
     results = Path(args.results) if args.results else None
     if results is not None and not results.is_dir():
         raise SettingsError("--results", str(results), "must be an existing folder")
-    studies = results if results is not None else sources.DEFAULT_STUDIES
-    todo, skipped = _plan(names, results, studies, args.quick, explicit=bool(args.only))
     out = Path(args.out) if args.out else DEFAULT_OUT
     if out.exists() and not out.is_dir():
         raise SettingsError("--out", str(out), "must be a folder (it is an existing file)")
+    todo = _plan(names, results, args.quick)
     for name, _, _ in todo:
         figure_module(name)  # import errors surface before drawing starts
     for name, source, note in todo:
         paths = make_figure(name, out, results=source, quick=args.quick)
         print(f"{name} ({note}): " + ", ".join(str(p) for p in paths))
-    for name, why in skipped:
-        print(f"{name}: skipped, {why}")
     return 0
 
 

@@ -13,8 +13,6 @@ import argparse
 import time
 from pathlib import Path
 
-from scp_dzone.errors import SettingsError
-
 from . import STUDY_FIGURES, make_figure, sources
 
 __all__ = ["DOC_FIGURES", "compact_png", "main"]
@@ -53,11 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     for name in (*DOC_FIGURES, *STUDY_FIGURES):
         if name in STUDY_FIGURES:
-            try:
-                sources.study_file(name, quick=args.quick)
-            except SettingsError as exc:  # a missing study is reported, not fatal
-                print(f"{name}: skipped, {exc}")
-                continue
+            sources.ensure_study(name, quick=args.quick)
         paths = make_figure(name, args.out, quick=args.quick)
         line = ", ".join(map(str, paths))
         if name in DOC_FIGURES:

@@ -24,6 +24,8 @@ from scp_dzone.errors import SettingsError
 from scp_dzone.runs import RUN_FILE
 from scp_dzone.scenario import load_scenario
 from scp_dzone.simulate import SimulationResult, simulate
+from scp_dzone.studies.registry import get_study
+from scp_dzone.studies.runner import run_study
 
 __all__ = [
     "COMM_SETTINGS",
@@ -135,6 +137,23 @@ def study_file(name: str, results: str | Path | None = None, *, quick: bool = Fa
         return root / "results.parquet"  # --results pointed at the study folder itself
     rule = f"has no {name}/results.parquet: run `scp-dzone study run {name}` first"
     raise SettingsError("results", str(root), rule)
+
+
+def ensure_study(name: str, *, quick: bool = False) -> Path:
+    """Study ``name``'s results under :data:`DEFAULT_STUDIES`, running its quick study
+    there first when neither ``NAME`` nor ``NAME-quick`` exists (what ``scp-dzone figures``
+    and ``make figures`` do on a clean checkout). A study whose cells fail is an error: a
+    figure of a partial grid would silently misreport it."""
+    try:
+        return study_file(name, quick=quick)
+    except SettingsError:
+        pass
+    print(f"{name}: no results under {DEFAULT_STUDIES}, running its quick study")
+    run = run_study(get_study(name), quick=True, out=DEFAULT_STUDIES / f"{name}-quick")
+    if not run.ok:
+        rule = "the quick study has failed cells: see its table"
+        raise SettingsError("results", str(DEFAULT_STUDIES / f"{name}-quick"), rule)
+    return study_file(name, quick=True)
 
 
 def load_study(

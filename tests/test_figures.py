@@ -179,7 +179,7 @@ def test_figures_command_rejects_bad_input_before_drawing(tmp_path, capsys, monk
     cases = [
         (["figures", "--only", "nope"], "unknown figure 'nope'"),
         (["figures", "--results", str(tmp_path / "missing")], "must be an existing folder"),
-        (["figures", "--only", "tightness"], "tightness/results.parquet"),
+        (["figures", "--only", "tightness", "--results", str(tmp_path)], "tightness/results"),
         (["animate", str(tmp_path)], "must be a run folder"),
         (["figures", "--out", str(tmp_path / "file")], "must be a folder"),
     ]
@@ -187,10 +187,18 @@ def test_figures_command_rejects_bad_input_before_drawing(tmp_path, capsys, monk
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert message in err and len(err.strip().splitlines()) == 1
-    assert not (tmp_path / "out").exists()  # nothing was drawn
+    assert not (tmp_path / "out").exists()  # nothing was drawn, no study was run
 
 
-def test_figures_command_draws_and_skips_missing_studies(tmp_path, capsys, monkeypatch):
+def test_a_missing_study_is_run_quick_at_the_default_location(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # a clean checkout: no out/studies
+    assert main(["figures", "--only", "tightness", "--out", "figs"]) == 0
+    assert (tmp_path / "out" / "studies" / "tightness-quick" / "results.parquet").is_file()
+    assert (tmp_path / "figs" / "tightness.png").is_file()
+    assert "running its quick study" in capsys.readouterr().out
+
+
+def test_figures_command_draws_the_selected_figures(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     argv = ["figures", "--only", "approximation,mixed", "--quick", "--out", "figs"]
     assert main(argv) == 0
