@@ -74,5 +74,9 @@ def newton_decrement(blocks: tuple[Any, ...], lin: Any, u_max: float) -> float |
         c = np.linalg.cholesky(K[np.ix_(free, free)])
     except np.linalg.LinAlgError:  # not positive definite: no quadratic minimiser
         return None
-    y = np.linalg.solve(c, rF)
-    return 0.5 * float(y @ y)
+    with np.errstate(over="ignore", invalid="ignore"):
+        y = np.linalg.solve(c, rF)
+        delta = 0.5 * float(y @ y)
+    # A nearly singular K (a flat direction, e.g. an effort weight of 1e-300) overflows:
+    # no usable quadratic minimiser either, so the step is confirmed by a solve.
+    return delta if np.isfinite(delta) else None

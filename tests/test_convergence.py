@@ -3,12 +3,12 @@ curvature factor."""
 
 from __future__ import annotations
 
+import types
+
 import numpy as np
 import pytest
 
 import scp_dzone as sd
-from formulations.curvature import psd_factor, split_psd_factor
-from formulations.tracking import TrackingLinearization
 from scp_dzone import scp
 from scp_dzone.blocks import (
     Curvature,
@@ -20,6 +20,8 @@ from scp_dzone.blocks import (
     TrustRegion,
 )
 from scp_dzone.decrement import newton_decrement
+from scp_dzone.formulations.curvature import psd_factor, split_psd_factor
+from scp_dzone.formulations.tracking import TrackingLinearization
 from scp_dzone.problem import StepState
 
 from .instances import (
@@ -81,6 +83,18 @@ def test_newton_decrement_declines_where_it_cannot_say():
     model.load(lin)
     assert newton_decrement(model.blocks, lin, sc.robots.u_max) is None
     assert newton_decrement((*model.blocks, object()), lin, sc.robots.u_max) is None
+
+
+def test_newton_decrement_declines_on_a_nearly_singular_hessian():
+    """A flat direction (the fuzzer found an effort weight of 5e-324) makes K⁻¹r overflow:
+    the test must decline (a confirming solve follows), not warn or return inf."""
+
+    class Flat:
+        def local(self, lin):
+            return np.ones((1, 2)), 1e-310 * np.eye(2)
+
+    lin = types.SimpleNamespace(iterate=np.zeros((1, 2)))
+    assert newton_decrement((Flat(),), lin, 1.0) is None
 
 
 @pytest.mark.parametrize("seed", range(12))
