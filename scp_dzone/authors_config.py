@@ -37,6 +37,7 @@ from .validation import Table, read_config_file
 __all__ = [
     "AUTHORS_KEYS",
     "AuthorsImport",
+    "ConfigReader",
     "ImportNote",
     "convert_authors_config",
     "import_authors_config",
@@ -107,11 +108,12 @@ class AuthorsImport:
         return "\n".join(head) + "\n" + self.scenario.to_toml()
 
 
-class _Reader:
-    """Reads their keys through a :class:`Table` (one-line errors, "did you mean" hints)."""
+class ConfigReader:
+    """What an importer of another project's config keeps while it reads: the notes it
+    prints (:class:`ImportNote`) and one-line errors naming the file (shared by the JSON and
+    the YAML importer)."""
 
-    def __init__(self, cfg: Mapping[str, Any], source: str):
-        self.t = Table(dict(cfg), "", source)
+    def __init__(self, source: str):
         self.source = source
         self.notes: list[ImportNote] = []
 
@@ -120,6 +122,14 @@ class _Reader:
 
     def fail(self, key: str, value: Any, rule: str) -> None:
         raise ScenarioError(key, value, rule, self.source)
+
+
+class _Reader(ConfigReader):
+    """Reads their keys through a :class:`Table` (one-line errors, "did you mean" hints)."""
+
+    def __init__(self, cfg: Mapping[str, Any], source: str):
+        super().__init__(source)
+        self.t = Table(dict(cfg), "", source)
 
     def numbers(self, key: str) -> np.ndarray:
         """A number or (nested) list of numbers, as MATLAB's jsondecode gives an array."""

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from .authors_config import AuthorsImport, ImportNote
+from .authors_config import AuthorsImport, ConfigReader
 from .errors import ScenarioError
 from .scenario import parse_scenario
 from .scenario_model import Scenario
@@ -62,16 +62,8 @@ class FollowupImport(AuthorsImport):
         return "\n".join(head) + "\n" + self.scenario.to_toml()
 
 
-class _Reader:
-    def __init__(self, source: str):
-        self.source = source
-        self.notes: list[ImportNote] = []
-
-    def note(self, key: str, text: str) -> None:
-        self.notes.append(ImportNote(key=key, text=text))
-
-    def fail(self, key: str, value: Any, rule: str) -> None:
-        raise ScenarioError(key, value, rule, self.source)
+class _Reader(ConfigReader):
+    """Reads their YAML tables through :class:`~scp_dzone.validation.Table` readers."""
 
     def array(self, t: Table, key: str, *, required: bool = True) -> np.ndarray | None:
         v = t.raw(key, required=required)
