@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 import pandas as pd
 
+from .danger import neighbour_radius
 from .errors import SettingsError
 
 if TYPE_CHECKING:
@@ -354,8 +355,7 @@ def paper_risk_metric(
     X = rob[["x", "y"]].to_numpy().reshape(len(steps), sc.M, 2)
     c_max = sc.robots.comm_range
     if sc.comm_zones:
-        D = np.linalg.norm(X[:, :, None] - X[:, None, :], axis=-1)
-        c_star = np.where(D <= c_max, D, 0.0).max(axis=-1)  # neighbours only, no cap
+        c_star = neighbour_radius(X, c_max)  # neighbours only, no cap
     zones = [
         ("sensing", n, z, np.full((len(steps), sc.M), z.radius))
         for n, z in enumerate(sc.sensing_zones)

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from scp_dzone import Scenario, SimulationResult, simulate
+from scp_dzone import Scenario, SimulationResult, plotting, simulate
 from scp_dzone.result import BENIGN_STATUSES, RISK_TOL
 
 __all__ = [
@@ -71,44 +71,13 @@ def _positions(run: SimulationResult) -> np.ndarray:
     return r[["x", "y"]].to_numpy(dtype=float).reshape(-1, M, 2)
 
 
-def _neighbour_radius(X: np.ndarray, c_max: float) -> np.ndarray:
-    """The paper's metric's c*_i: farthest teammate within comm range, 0 if none. (T, M)."""
-    dist = np.linalg.norm(X[:, :, None, :] - X[:, None, :, :], axis=-1)
-    within = dist <= c_max
-    return np.where(within, dist, 0.0).max(axis=-1)
-
-
 def paper_risk_metric(run: SimulationResult, seed: int) -> dict[str, np.ndarray]:
-    """The paper's risk estimate per executed step, averaged over robots, per zone.
-
-    For each step the source is sampled :data:`PAPER_SAMPLES` times from N(μ, Σ); a robot
-    is inside a sensing zone when ‖x_S − x_i‖ ≤ r, and jammed when ‖x_C − x_i‖ < δ₂·c*_i
-    with c*_i its farthest teammate *within comm range* (Sec. Simulations), not capped
-    as in the constraint. Each zone gets its own generator spawned from ``seed``.
-
-    Returns
-    -------
-    dict
-        Zone name (``sensing_l`` / ``comm_k``) → array (T,) of robot-averaged estimates.
-    """
-    sc = run.scenario
-    X = _positions(run)[1:]  # executed steps
-    zones = [(f"sensing_{i}", z) for i, z in enumerate(sc.sensing_zones)]
-    zones += [(f"comm_{k}", z) for k, z in enumerate(sc.comm_zones)]
-    seeds = np.random.SeedSequence([seed, PAPER_SAMPLES]).spawn(len(zones))
-    out = {}
-    for (name, zone), ss in zip(zones, seeds, strict=True):
-        rng = np.random.default_rng(ss)
-        L = np.linalg.cholesky(np.asarray(zone.cov, dtype=float))
-        src = zone.mean + rng.standard_normal((len(X), PAPER_SAMPLES, 2)) @ L.T  # (T, S, 2)
-        dist = np.linalg.norm(src[:, :, None, :] - X[:, None, :, :], axis=-1)  # (T, S, M)
-        if name.startswith("sensing"):
-            inside = dist <= zone.radius
-        else:
-            c_star = _neighbour_radius(X, sc.robots.comm_range)
-            inside = dist < zone.delta * c_star[:, None, :]
-        out[name] = inside.mean(axis=(1, 2))
-    return out
+    """The paper's risk estimate per executed step, averaged over robots, per zone: zone
+    name (``sensing_l`` / ``comm_k``) → array (T,), from
+    :func:`scp_dzone.plotting.paper_risk_metric` (:data:`PAPER_SAMPLES` draws per step)."""
+    m = plotting.paper_risk_metric(run, samples=PAPER_SAMPLES, seed=seed)
+    m = m[m["step"] > 0].sort_values("step")
+    return {zone: g["p_paper"].to_numpy() for zone, g in m.groupby("zone", sort=False)}
 
 
 def run_metrics(run: SimulationResult, *, seed: int) -> dict[str, Any]:
