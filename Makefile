@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow lint bench figures check-install clean
+.PHONY: demo test test-slow lint bench bench-study figures check-install clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,9 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_disk_probability.py
 	$(BIN)/python benchmarks/bench_planner.py
+
+bench-study: $(STAMP)
+	$(BIN)/python benchmarks/bench_study.py
 
 # Every figure into out/figures (PNG + PDF), compact copies of the README's into docs/figures.
 figures: $(STAMP)

@@ -2,10 +2,16 @@
 
 :func:`execute_cell` runs one cell and turns any exception into a recorded error row.
 :class:`Executor` maps cells over the :class:`Backend` chosen — ``jobs`` local worker
-processes (spawned, one BLAS thread each; ``jobs=1`` runs in this process), an existing
-Dask scheduler, or a local Dask cluster of ``dask_workers`` processes (extra ``dask``) —
-and yields each cell's frame as it finishes. Workers only compute; the caller writes the
+processes (one BLAS thread each; ``jobs=1`` runs in this process), an existing Dask
+scheduler, or a local Dask cluster of ``dask_workers`` processes (extra ``dask``) — and
+yields each cell's frame as it finishes. Workers only compute; the caller writes the
 results, so a remote cluster needs no shared file system.
+
+Start-up is what limits the speed-up of a short study: importing the toolkit (cvxpy,
+scipy.stats, pandas) takes 1.0–1.4 s, as long as two or three closed-loop cells. Local
+workers are therefore forked where fork is safe (Linux), inheriting the imported modules,
+and spawned elsewhere (macOS, Windows); local Dask workers import the toolkit while the
+cluster starts (``preload``). The numbers are in ``benchmarks/NOTES.md``.
 """
 
 from __future__ import annotations
@@ -13,13 +19,16 @@ from __future__ import annotations
 import contextlib
 import multiprocessing
 import os
+import sys
 import time
 import traceback
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
+from typing import Any
 
 import pandas as pd
+from threadpoolctl import threadpool_limits
 
 from scp_dzone.errors import MissingExtraError, SettingsError
 
@@ -27,6 +36,8 @@ from .study import Cell, Study
 
 __all__ = ["Backend", "Executor", "execute_cell"]
 
+#: Modules a local Dask worker imports when it starts (``Worker(preload=…)``).
+DASK_PRELOAD = ("scp_dzone.studies",)
 #: How long to wait for a Dask scheduler to answer before calling it unreachable.
 SCHEDULER_TIMEOUT = "5s"
 _THREAD_VARS = (
@@ -118,15 +129,39 @@ def _single_thread_env() -> Iterator[None]:
 Task = tuple[str, Cell]
 
 
+def _start_method() -> str:
+    """``fork`` on Linux (no re-import per worker), else ``spawn``.
+
+    macOS forbids forking a process that has used its system frameworks (and Python
+    defaults to spawn there); Windows cannot fork.
+    """
+    return "fork" if sys.platform.startswith("linux") else "spawn"
+
+
+def _one_blas_thread() -> None:
+    """Worker initializer: one BLAS/OpenMP thread.
+
+    A forked worker inherits the BLAS its parent loaded with one thread per core, so the
+    environment variables of :func:`_single_thread_env` come too late; ``threadpoolctl``
+    sets the libraries' own thread counts. Kept for the worker's lifetime.
+    """
+    threadpool_limits(limits=1)
+
+
 def _run_local(study: Study, tasks: Sequence[Task], jobs: int, ver: str) -> Iterator[pd.DataFrame]:
     if jobs == 1 or len(tasks) <= 1:
         for key, cell in tasks:
             yield execute_cell(study, cell, key, ver)
         return
-    # spawn: a clean interpreter per worker (no forked solver or thread state), which
-    # imports numpy after _single_thread_env has set the thread counts.
-    ctx = multiprocessing.get_context("spawn")
-    with _single_thread_env(), ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+    ctx = multiprocessing.get_context(_start_method())
+    # A spawned worker imports numpy after _single_thread_env has set the thread counts;
+    # a forked one gets them from the initializer.
+    with (
+        _single_thread_env(),
+        ProcessPoolExecutor(
+            max_workers=min(jobs, len(tasks)), mp_context=ctx, initializer=_one_blas_thread
+        ) as pool,
+    ):
         futures = {pool.submit(execute_cell, study, c, k, ver): (k, c) for k, c in tasks}
         try:
             for fut in as_completed(futures):
@@ -166,6 +201,7 @@ def _dask_client(backend: Backend):
         processes=True,
         host="127.0.0.1",
         dashboard_address=None,
+        preload=list(DASK_PRELOAD),  # the import overlaps the cluster's start
     )
     return Client(cluster), cluster
 
@@ -202,6 +238,18 @@ class Executor:
         self._client = self._cluster = None
         if self.backend.uses_dask:
             self._client, self._cluster = _dask_client(self.backend)
+
+    def describe(self) -> dict[str, Any]:
+        """Where the cells run, for ``study.toml``: ``backend`` and ``workers``."""
+        b = self.backend
+        if b.scheduler is not None:
+            workers = len(self._client.scheduler_info().get("workers", {}))
+            return {"backend": f"dask scheduler {b.scheduler}", "workers": workers}
+        if b.dask_workers is not None:
+            return {"backend": "dask local cluster", "workers": b.dask_workers}
+        if b.jobs == 1:
+            return {"backend": "this process", "workers": 1}
+        return {"backend": f"local pool ({_start_method()})", "workers": b.jobs}
 
     def map(self, study: Study, tasks: Sequence[Task], version: str) -> Iterator[pd.DataFrame]:
         """Each task's (key, cell) shard frame, in order of completion."""

@@ -41,6 +41,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     cells = run.results["cell"].nunique()
     print(f"{cells} cells ({run.computed} computed now, {cells - run.computed} reused), "
           f"{len(run.failed)} failed; results: {run.out}/")  # fmt: skip
+    t = run.timing
+    print(f"cells {t['cells_s']:.1f} s on {t['workers']} worker(s), {t['backend']}; "
+          f"setup {t['setup_s']:.1f} s, total {t['total_s']:.1f} s")  # fmt: skip
     if run.failed:
         errors = run.results.drop_duplicates("cell").set_index("cell")["error"]
         for key in run.failed:

@@ -23,6 +23,10 @@ chance constraint, and the interval is a test of the constraint. With ``"per-run
 realistic persistent source; in the full grid) the robot-steps of one run are correlated
 and those after a first failure are conditioned on it, so the interval is only indicative.
 
+The full grid is 5 scenarios × 5 formulations × 2 ε × 200 draws of a persistent source =
+10 000 runs of 60 steps, about 80 minutes on 2 cores; ``--set source=per-step`` or
+``--set eps=…`` change it (each ε and source adds 5 000 runs).
+
 Axes: ``scenario``, ``formulation``, ``eps``, ``source``, ``steps``, ``seed`` (noise) and
 ``source_seed`` (the draw; ≥ 200 draws in the full grid, 5 in the quick one).
 """
@@ -81,8 +85,8 @@ def clopper_pearson(k: np.ndarray, n: np.ndarray, confidence: float = CONFIDENCE
 
 def _axes(quick: bool) -> Axes:
     return {"scenario": (*BUILTIN_SCENARIOS, *FOLLOW_UP_SCENARIOS), "formulation": FORMULATIONS,
-            "eps": (0.1, 0.3) if quick else (0.05, 0.1, 0.2, 0.3),
-            "source": ("per-step",) if quick else SOURCE_MODES,
+            "eps": (0.1, 0.3),
+            "source": ("per-step",) if quick else ("per-run",),
             "steps": (30,) if quick else (60,), "seed": (0,),
             "source_seed": tuple(range(5 if quick else 200))}  # fmt: skip
 

@@ -5,7 +5,8 @@ default, or Dask); this process writes every shard.
 
 The output folder::
 
-    study.toml        grid, cells with their status, provenance (tomli-w)
+    study.toml        grid, cells with their status, provenance, the last run's
+                      backend and timing (tomli-w)
     cells/KEY.parquet one shard per finished cell, KEY = cell_key(study, cell)
     results.parquet   every shard of the grid, concatenated in grid order
     table.md/.tex     every summary table; table.csv the main one, table-TITLE.csv the rest
@@ -25,6 +26,7 @@ from __future__ import annotations
 import datetime as _dt
 import os
 import platform
+import time
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -84,7 +86,9 @@ def _toml_value(v: Any) -> Any:
     return v.item() if hasattr(v, "item") else v
 
 
-def _write_study_toml(out: Path, study: Study, quick: bool, axes, cells, status) -> None:
+def _write_study_toml(
+    out: Path, study: Study, quick: bool, axes, cells, status, last_run=None
+) -> None:
     now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
     doc = {
         "study": study.name,
@@ -95,6 +99,7 @@ def _write_study_toml(out: Path, study: Study, quick: bool, axes, cells, status)
         "cells_failed": sum(s == "failed" for s in status.values()),
         "cells_missing": sum(s == "missing" for s in status.values()),
         "provenance": provenance(),
+        **({"last_run": last_run} if last_run else {}),
         "axes": {k: [_toml_value(v) for v in vals] for k, vals in axes.items()},
         "cells": [
             {"key": k, "status": status[k], **{n: _toml_value(v) for n, v in c.items()}}
@@ -149,6 +154,12 @@ class StudyRun:
         Cells computed by this call (the rest were reused from earlier shards).
     moved_to : Path or None
         Where ``fresh=True`` moved an earlier folder.
+    timing : dict
+        Wall-clock seconds of this call: ``setup_s`` (grid, folder, connecting to Dask or
+        starting its cluster), ``cells_s`` (from the first cell handed to the backend to
+        the last shard written: the part that more workers shorten), ``total_s``; with
+        ``backend``, ``workers`` and ``cells_computed``. All but ``total_s`` are also in
+        ``study.toml`` under ``[last_run]``.
     """
 
     out: Path
@@ -157,6 +168,7 @@ class StudyRun:
     failed: list[str] = field(default_factory=list)
     computed: int = 0
     moved_to: Path | None = None
+    timing: dict[str, Any] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -215,6 +227,7 @@ def run_study(
     """
     from scp_dzone import __version__ as pkg_version
 
+    t_start = time.perf_counter()
     axes, cells = study.grid(quick=quick, overrides=overrides, seeds=seeds)
     with Executor(backend) as executor:  # an unreachable scheduler fails here
         out = Path(out) if out is not None else default_out(study.name, quick)
@@ -238,6 +251,9 @@ def run_study(
         hide = None if progress is None else not progress  # None: only on a terminal
         bar = tqdm(total=len(keyed), initial=len(keyed) - len(todo), unit="cell",
                    desc=study.name, disable=hide)  # fmt: skip
+        timing = {**executor.describe(), "cells_computed": len(todo)}
+        t_cells = time.perf_counter()
+        timing["setup_s"] = round(t_cells - t_start, 3)
         try:
             for frame in executor.map(study, todo, pkg_version):
                 key = str(frame["cell"].iloc[0])
@@ -247,15 +263,17 @@ def run_study(
                 bar.update()
         finally:
             bar.close()
-            _write_study_toml(out, study, quick, axes, keyed, status)
+            timing["cells_s"] = round(time.perf_counter() - t_cells, 3)
+            _write_study_toml(out, study, quick, axes, keyed, status, timing)
 
     results = pd.concat([shards[k] for k, _ in keyed], ignore_index=True)
     _atomic_write(out / "results.parquet", lambda p: results.to_parquet(p, index=False))
     tables = summary_tables(study, results)
     write_tables(out, tables)
+    timing["total_s"] = round(time.perf_counter() - t_start, 3)
     failed = [k for k, _ in keyed if status[k] == "failed"]
     return StudyRun(out=out, results=results, tables=tables, failed=failed,
-                    computed=len(todo), moved_to=moved)  # fmt: skip
+                    computed=len(todo), moved_to=moved, timing=timing)  # fmt: skip
 
 
 def load_results(out: str | Path) -> pd.DataFrame:

@@ -31,7 +31,7 @@ def study(tmp_path_factory):
 
 
 def test_full_grid_is_the_issues_grid_and_bad_cells_are_refused():
-    axes = resilience.STUDY.axes(False)  # the full grid's 24 000 cells are not expanded here
+    axes = resilience.STUDY.axes(False)  # the full grid's 10 000 cells are not expanded here
     assert set(axes["formulation"]) == {"paper-baseline", "exact-integral", "multi-step",
                                         "risk-neutral", "deterministic"}  # fmt: skip
     assert {"paper-sensing-1", "paper-comm-1", "paper-mixed"} <= set(axes["scenario"])

@@ -22,7 +22,7 @@ from scp_dzone.studies.runner import Backend, run_study
 from scp_dzone.studies.study import cell_key, parse_grid_overrides
 from scp_dzone.studies.tightness import STUDY as TIGHTNESS
 
-from .test_studies_support import TOY
+from .test_studies_support import THREADS, TOY
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Columns that measure wall time, so differ between two identical runs: the runner's
@@ -189,3 +189,17 @@ def test_study_toml_records_grid_and_provenance(tmp_path):
     res = pd.read_parquet(tmp_path / "results.parquet")
     assert set(res["cell"]) == {c["key"] for c in doc["cells"]}
     assert (res["version"] == doc["provenance"]["scp_dzone"]).all()
+    last = doc["last_run"]
+    assert last["backend"] == "this process" and last["workers"] == 1
+    assert last["cells_computed"] == 4 and last["cells_s"] >= 0 and last["setup_s"] >= 0
+
+
+def test_pool_workers_run_one_blas_thread_and_leave_the_parent_alone(tmp_path):
+    from threadpoolctl import threadpool_info
+
+    before = [lib["num_threads"] for lib in threadpool_info()]
+    run = run_study(THREADS, out=tmp_path, backend=Backend(jobs=2), progress=False)
+    assert run.ok and run.timing["workers"] == 2
+    assert (run.results["max_threads"] == 1).all()
+    assert (run.results["pid"] != os.getpid()).all()
+    assert [lib["num_threads"] for lib in threadpool_info()] == before

@@ -4,6 +4,7 @@ or failing, importable by spawned workers and by a subprocess as
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 
@@ -36,6 +37,26 @@ def reduce_toy(frames) -> dict[str, pd.DataFrame]:
 
 TOY = Study(name="toy", description="a toy study for tests", axes=_axes,
             run_cell=run_toy_cell, reduce=reduce_toy)  # fmt: skip
+
+
+def run_threads_cell(cell: dict) -> pd.DataFrame:
+    """The BLAS/OpenMP thread counts and the process a cell ran in."""
+    from threadpoolctl import threadpool_info
+
+    counts = [lib["num_threads"] for lib in threadpool_info()]
+    return pd.DataFrame({"max_threads": [max(counts)], "pid": [os.getpid()]})
+
+
+def _threads_axes(quick: bool) -> dict:
+    return {"x": tuple(range(4))}
+
+
+def _reduce_threads(frames) -> dict[str, pd.DataFrame]:
+    return {"threads": pd.concat(frames, ignore_index=True)}
+
+
+THREADS = Study(name="threads", description="where a cell runs, for tests", axes=_threads_axes,
+                run_cell=run_threads_cell, reduce=_reduce_threads)  # fmt: skip
 
 
 def main(argv: list[str]) -> int:
