@@ -155,7 +155,7 @@ def time_plans(cases: list[Case], formulation: str, repeat: int, **settings) -> 
 
 def best_ipopt_objective(cases: list[Case], starts: int = 8, seed: int = 5) -> np.ndarray:
     """IPOPT's best feasible objective over u = 0 and ``starts − 1`` uniform starts."""
-    from formulations.reference_nlp import ipopt_engine
+    from scp_dzone.formulations.reference_nlp import ipopt_engine
 
     rng = np.random.default_rng(seed)
     best = []

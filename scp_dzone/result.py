@@ -276,6 +276,15 @@ class SimulationResult:
         counts = s[s.isin(BENIGN_STATUSES)].value_counts()
         return {str(k): int(v) for k, v in counts.items()}
 
+    @property
+    def failed_solves(self) -> int:
+        """Convex solve attempts that gave no usable answer, over the run (``steps`` column
+        ``failed_solves``; 0 for runs saved before it existed). Where the step's status is
+        normal or benign, a retry or another solver recovered them."""
+        if "failed_solves" not in self.steps:
+            return 0
+        return int(self.steps["failed_solves"].sum())
+
     def to_frame(self) -> pd.DataFrame:
         """The per-step frame (:attr:`steps`)."""
         return self.steps
@@ -301,7 +310,8 @@ class SimulationResult:
                "mean_trace": _json(self.mean_trace), "final_trace": _json(self.final_trace),
                "rmse": _json(self.rmse), "mean_nees": _json(self.mean_nees),
                "median_solve_ms": _json(self.median_solve_ms), "max_risk": zones,
-               "fallbacks": self.fallbacks, "events": self.events}  # fmt: skip
+               "fallbacks": self.fallbacks, "events": self.events,
+               "failed_solves": self.failed_solves}  # fmt: skip
         if self.danger_zones:
             out["danger"] = self._danger_summary()
         if self.record is not None:
@@ -339,8 +349,11 @@ class SimulationResult:
                          f"hits {hits}; first failure {first}")  # fmt: skip
         used = ", ".join(f"{k} x{v}" for k, v in self.fallbacks.items())
         benign = ", ".join(f"{k} x{v}" for k, v in self.events.items())
-        return "\n".join([*lines, f"  fallbacks: {used or 'none'}",
-                          f"  benign events: {benign or 'none'}"])  # fmt: skip
+        lines += [f"  fallbacks: {used or 'none'}", f"  benign events: {benign or 'none'}"]
+        if self.failed_solves:
+            n = self.failed_solves
+            lines.append(f"  failed convex solve attempts: {n} (recovered unless a fallback)")
+        return "\n".join(lines)
 
     def save(self, out_dir: str | Path, *, overwrite: bool = False, figure: bool = False) -> Path:
         """Write the run folder: robots/targets/steps/risk ``.parquet``, ``scenario.toml``,

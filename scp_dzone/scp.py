@@ -277,6 +277,12 @@ class SCPResult:
     path: list[np.ndarray] = field(default_factory=list)
 
     @property
+    def failed_solves(self) -> int:
+        """Convex solve attempts without a usable answer (the fast re-solve's included):
+        those a retry or another solver recovered, and iterations that none answered."""
+        return sum(r.get("failed_attempts", 0) for r in self.records)
+
+    @property
     def history(self) -> pd.DataFrame:
         """One row per convex solve (see :func:`solve_scp` for the columns)."""
         return pd.DataFrame.from_records(self.records, columns=_HISTORY_COLUMNS)
@@ -288,6 +294,8 @@ _HISTORY_COLUMNS = [
     "solver",
     "solver_status",
     "fast_failure",
+    "failed_solvers",
+    "failed_attempts",
     "solve_ms",
     "merit",
     "model_value",
@@ -480,7 +488,11 @@ def solve_scp(
     linearisation as ``at``, so what the formulation keeps between iterates travels in it.
 
     The record of each convex solve has the columns ``iteration, radius, solver,
-    solver_status, fast_failure`` (see :class:`ConvexSolution`), ``solve_ms, merit`` (true
+    solver_status, fast_failure`` (see :class:`ConvexSolution`), ``failed_solvers`` (the
+    solvers tried before ``solver`` in this iteration, each ``"NAME: status"``, with the
+    failed fast re-solve in parentheses), ``failed_attempts`` (how many attempts gave no
+    usable answer, fast re-solves counted), ``solve_ms`` (of ``solver``'s attempt; the
+    time of every attempt is in the result's ``solve_ms``), ``merit`` (true
     merit at the iterate), ``model_value`` (model merit at the candidate), ``predicted,
     actual, rho, objective`` (true objective at the candidate), ``slack`` (sum of model
     slacks), ``violation`` (true, at the candidate), ``accepted, step`` (‖Δu‖∞).
@@ -529,18 +541,28 @@ def solve_scp(
                     status = "converged"
                     break
         model.set_radius(eta)
-        # Try each solver in turn; the first usable answer wins.
+        # Try each solver in turn; the first usable answer wins. The attempts before it
+        # are recorded, so a failure that a fallback solver recovered is never lost.
+        failed: list[str] = []
+        n_failed = 0  # attempts without a usable answer, the fast re-solves included
         for solver in solvers:
             sol = _solve_once(model, solver, settings.fast_resolve)
             total_ms += sol.ms
+            n_failed += bool(sol.fast_failure) + (not sol.usable)
             if sol.usable:
                 break
+            fast = f" (fast: {sol.fast_failure})" if sol.fast_failure else ""
+            failed.append(f"{solver}: {sol.status}{fast}")
+        if not sol.usable:
+            failed.pop()  # the last attempt's failure is this record's own status
         rec: dict[str, Any] = {
             "iteration": k,
             "radius": eta,
             "solver": solver,
             "solver_status": sol.status,
             "fast_failure": sol.fast_failure,
+            "failed_solvers": "; ".join(failed),
+            "failed_attempts": n_failed,
             "solve_ms": sol.ms,
             "merit": merit,
         }

@@ -111,8 +111,9 @@ def _zone_risk(scenario: Scenario, x: np.ndarray) -> list[tuple]:
 _ROBOT_COLS = ("step", "robot", "x", "y", "ux", "uy")
 _TARGET_COLS = ("step", "target", "x", "y", "x_hat", "y_hat", "P_xx", "P_xy", "P_yy")
 _RISK_COLS = ("step", "robot", "zone", "kind", "probability", "eps", "margin")
-_STEP_COLS = ("objective", "iterations", "solve_ms", "status", "violation", "solver", "error")
-_INITIAL = (math.nan, 0, math.nan, "initial", math.nan, "", "")
+_STEP_COLS = ("objective", "iterations", "solve_ms", "status", "violation", "solver",
+              "failed_solves", "error")  # fmt: skip
+_INITIAL = (math.nan, 0, math.nan, "initial", math.nan, "", 0, "")
 
 
 def _cols(names, values) -> dict[str, Any]:
@@ -150,8 +151,9 @@ class _Recorder:
         row = _INITIAL  # the initial state: nothing was planned
         if step is not None:
             solver, error = ",".join(step.solvers), str(step.info.get("error", ""))
+            failed = 0 if step.scp is None else step.scp.failed_solves
             row = (float(step.objective), int(step.iterations), float(step.solve_ms),
-                   step.status, float(step.violation), solver, error)  # fmt: skip
+                   step.status, float(step.violation), solver, failed, error)  # fmt: skip
         trace = float(np.trace(P, axis1=1, axis2=2).sum())
         self.steps.append({"step": k, "trace": trace, **_cols(_STEP_COLS, row)})
 

@@ -59,6 +59,8 @@ def test_failed_fast_resolve_is_retried_with_plain_clarabel(status, exc, recorde
     assert step.solvers == ["CLARABEL"]  # never SCS: the plain retry answered
     assert (h.solver == "CLARABEL").all()
     assert (h.fast_failure == recorded).all()
+    assert h.failed_solvers.eq("").all() and (h.failed_attempts == 1).all()
+    assert step.scp.failed_solves == len(h)
     assert h.solver_status.isin(["optimal", "optimal_inaccurate"]).all()
     assert step.status == reference.status == "optimal"
     # Both paths are Clarabel at its default tolerances on the same data, so the solves agree
@@ -85,9 +87,20 @@ def test_fast_and_plain_clarabel_both_failing_moves_to_the_next_solver(monkeypat
     step = planner.plan(*_args(sc))
     assert step.solvers == ["SCS"]
     assert (step.history.solver == "SCS").all()
-    # The record of each solve is the one that answered (SCS), the Clarabel tries are counted
-    # in its time; the fast failure is not reported as SCS's.
-    assert step.history.fast_failure.eq("").all()
+    # The record of each solve is the one that answered (SCS); the Clarabel tries before
+    # it are named in failed_solvers and counted (fast and plain), not reported as SCS's.
+    h = step.history
+    assert h.fast_failure.eq("").all()
+    expected = "CLARABEL: error: SolverError (fast: clarabel: NumericalError)"
+    assert (h.failed_solvers == expected).all() and (h.failed_attempts == 2).all()
+    assert step.scp.failed_solves == 2 * len(h)
+    # ... and a closed loop keeps the count per step.
+    run = sd.simulate(sc, steps=2, planner=planner)
+    assert run.steps["failed_solves"].iloc[0] == 0  # the initial state: nothing solved
+    assert (run.steps["failed_solves"].iloc[1:] >= 2).all()
+    assert (run.steps["solver"].iloc[1:] == "SCS").all()
+    assert run.summary()["failed_solves"] == run.steps["failed_solves"].sum() >= 4
+    assert f"failed convex solve attempts: {run.failed_solves}" in run.summary_text()
 
 
 def test_an_interrupt_is_not_taken_for_a_solver_failure():
