@@ -10,6 +10,7 @@ solves when every fallback has failed.
 from __future__ import annotations
 
 __all__ = [
+    "MISSING",
     "MissingExtraError",
     "ScenarioError",
     "ScpDzoneError",
@@ -41,7 +42,7 @@ class ScenarioError(ScpDzoneError, ValueError):
     def __init__(self, field: str, value: object, rule: str, source: str | None = None):
         self.field, self.value, self.rule, self.source = field, value, rule, source
         where = f"{source}: " if source else ""
-        shown = "missing" if value is _MISSING else f"= {value!r}"
+        shown = "missing" if value is MISSING else f"= {value!r}"
         super().__init__(f"{where}{field} {shown}: {rule}")
 
 
@@ -82,5 +83,6 @@ class _Missing:
         return "missing"
 
 
-#: Sentinel for :class:`ScenarioError` when a required entry is absent.
-_MISSING = _Missing()
+#: Sentinel value for :class:`ScenarioError` when a required entry is absent (shown as
+#: ``field missing`` instead of ``field = …``).
+MISSING = _Missing()

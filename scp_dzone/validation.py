@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import _MISSING, ScenarioError
+from .errors import MISSING, ScenarioError
 
 __all__ = ["Table", "read_config_file"]
 
@@ -64,7 +64,7 @@ class Table:
             if required:
                 typo = difflib.get_close_matches(key, list(self.data), n=1)
                 hint = f" (found unknown key {typo[0]!r}: a typo?)" if typo else ""
-                self.fail(key, _MISSING, "required" + hint)
+                self.fail(key, MISSING, "required" + hint)
             return None
         return self.data.pop(key)
 
