@@ -90,6 +90,14 @@ class SCPSettings:
         stop without a convex solve when the model's Newton decrement at the new iterate
         (:mod:`scp_dzone.decrement`) passes the ``tol_decrease`` test; ``False`` always
         confirms convergence by a solve.
+    backtracks : int
+        When a step from a feasible iterate is rejected (ρ < ``rho0``), try up to this many
+        shorter steps α·Δu along it, α = ``shrink``, ``shrink``², …, before solving again
+        with a smaller radius; accept the first whose actual decrease is at least
+        ``rho1``·α·predicted. Each such point is a convex combination of the iterate and the
+        rejected candidate, both in the convex restriction, so it is in the restriction too
+        and satisfies the true constraints; it costs an evaluation instead of a solve.
+        0 disables it.
     """
 
     rho0: float = 0.0
@@ -101,7 +109,7 @@ class SCPSettings:
     radius_min: float = 1e-6
     radius_max: float | None = None
     max_iterations: int = 30
-    tol_decrease: float = 1e-7
+    tol_decrease: float = 1e-5
     tol_step: float = 1e-7
     slack_penalty: float = 1e3
     solver: str = "auto"
@@ -109,6 +117,7 @@ class SCPSettings:
     infeasible: str = "elastic"
     fast_resolve: bool = True
     newton_test: bool = True
+    backtracks: int = 2
 
     def __post_init__(self) -> None:
         if not (self.rho0 <= self.rho1 <= self.rho2 < 1):
@@ -127,6 +136,10 @@ class SCPSettings:
             raise SettingsError("radius_min", self.radius_min, "must be > 0")
         if not (isinstance(self.max_iterations, int) and self.max_iterations >= 1):
             raise SettingsError("max_iterations", self.max_iterations, "must be an integer >= 1")
+        if isinstance(self.backtracks, bool) or not (
+            isinstance(self.backtracks, int) and self.backtracks >= 0
+        ):
+            raise SettingsError("backtracks", self.backtracks, "must be an integer >= 0")
         if not self.slack_penalty > 0:
             raise SettingsError("slack_penalty", self.slack_penalty, "must be > 0")
         if self.infeasible not in ("elastic", "escape"):
@@ -306,6 +319,7 @@ _HISTORY_COLUMNS = [
     "slack",
     "violation",
     "accepted",
+    "backtrack",
     "step",
 ]
 
@@ -472,6 +486,24 @@ def _solve_once(model: ConvexModel, solver: str, fast: bool = True) -> ConvexSol
         )
 
 
+def _backtrack(formulation, state, lin, u, du, merit, predicted, W, settings):
+    """Shorter steps along a rejected Δu (``SCPSettings.backtracks``).
+
+    The model is convex and, at a feasible iterate, exact at Δu = 0, so its decrease at
+    α·Δu is at least α·predicted; the first α with an actual decrease of at least
+    ``rho1``·α·predicted is taken. Returns ``(candidate, evaluation, merit, α)`` or None.
+    """
+    alpha = 1.0
+    for _ in range(settings.backtracks):
+        alpha *= settings.shrink
+        cand = u + alpha * du
+        ev_c = formulation.evaluate(state, cand, lin)
+        merit_c = ev_c.merit(W)
+        if math.isfinite(merit_c) and merit - merit_c >= settings.rho1 * alpha * predicted:
+            return cand, ev_c, merit_c, alpha
+    return None
+
+
 def solve_scp(
     formulation: FormulationProtocol,
     model: ConvexModel,
@@ -599,6 +631,18 @@ def solve_scp(
             violation=ev_c.total_violation,
             accepted=accepted,
         )
+        if not accepted and settings.backtracks and ev.total_violation == 0:
+            back = _backtrack(formulation, state, lin, u, du, merit, predicted, W, settings)
+            if back is not None:
+                cand, ev_c, merit_c, alpha = back
+                actual = merit - merit_c
+                # The ratio against α·predicted, the model's least decrease at α·Δu.
+                rho = actual / (alpha * predicted)
+                step *= alpha
+                accepted = True
+                rec.update(backtrack=alpha, actual=actual, rho=rho, objective=ev_c.objective,
+                           violation=ev_c.total_violation, accepted=True, step=step)  # fmt: skip
+                eta = step  # the length that worked, grown or shrunk below by its ratio
         records.append(rec)
         if not accepted:
             eta *= settings.shrink

@@ -26,12 +26,13 @@ from scp_dzone.problem import StepState
 
 from .instances import (
     bench_scenario,
+    exact_risk_excess,
     feasible_states,
     identity_covariances,
     make_scenario,
     random_instance,
 )
-from .tolerances import scp_value_tol, value_bound
+from .tolerances import scp_value_tol, tightened_scp, value_bound
 
 
 def _quadratic_model(n_u: int, u_max: float):
@@ -162,9 +163,74 @@ def test_guard_rows_keep_the_newton_test_and_its_answer():
         targets=[{"start": [1.5, 0.5], "motion": "constant-velocity", "velocity": [0.0, 0.0]}],
     )  # fmt: skip
     args = (sc.robots.start, sc.target_positions(0), identity_covariances(sc.N))
-    fast, slow = sd.Planner(sc), sd.Planner(sc, newton_test=False)
+    # At the default tol_decrease this plan stops on its step test before a confirming
+    # solve would come; 100 times tighter, the Newton test is what ends it.
+    tight = tightened_scp(100)
+    fast, slow = sd.Planner(sc, **tight), sd.Planner(sc, newton_test=False, **tight)
     assert any(type(b).__name__ == "GuardRows" for b in fast.model.blocks)
     a, b = fast.plan(*args), slow.plan(*args)
-    rtol, atol = scp_value_tol()
+    rtol, atol = scp_value_tol(fast.settings)
     assert a.objective <= b.objective + atol + rtol * abs(b.objective)
     assert a.iterations < b.iterations  # the confirming solve was skipped
+
+
+def _closed_loop_plans(name: str, steps: int, **settings):
+    """(state, plan step) of every step of a closed loop."""
+    sc = sd.load_scenario(name)
+    planner = sd.Planner(sc, **settings)
+    plans, plan = [], planner.plan
+
+    def recording(x, z_hat, P, **kw):
+        step = plan(x, z_hat, P, **kw)
+        plans.append((sd.StepState.from_arrays(sc, x, z_hat, P), step))
+        return step
+
+    planner.plan = recording
+    sd.simulate(sc, steps=steps, planner=planner)
+    return sc, planner, plans
+
+
+def test_backtracking_takes_a_sufficient_decrease_inside_the_restriction():
+    """A rejected step from a feasible iterate is shortened before re-solving: the point
+    α·Δu taken decreases the true merit by at least rho1·α·predicted, and it satisfies every
+    true chance constraint (it lies between two points of the convex restriction)."""
+    sc, planner, plans = _closed_loop_plans("paper-comm-1", 12)
+    form, s = planner.formulation, planner.settings
+    taken = 0
+    for state, step in plans:
+        h = step.history
+        for k in np.flatnonzero(h["backtrack"].notna().to_numpy()):
+            row = h.iloc[k]
+            assert row.accepted and row.backtrack in (s.shrink, s.shrink**2)
+            assert row.actual >= s.rho1 * row.backtrack * row.predicted
+            assert row.rho == pytest.approx(row.actual / (row.backtrack * row.predicted))
+            # The accepted iterates are the path; the backtracked one is the k-th accepted
+            # solve's (rejections without backtracking add none).
+            n_before = int(h["accepted"].iloc[:k].fillna(False).astype(bool).sum())
+            cand = step.scp.path[n_before + 1]
+            x1 = form.next_positions(state, cand)
+            assert exact_risk_excess(sc, x1) <= 1e-9
+            taken += 1
+    assert taken >= 2, "the closed loop should backtrack somewhere in 12 steps"
+
+
+def test_backtracking_saves_solves_and_keeps_the_plans():
+    """The closed loop's states planned with and without it: fewer convex solves in total,
+    and each plan's objective within the SCP's stopping bound of the other's."""
+    sc, _, on = _closed_loop_plans("paper-comm-1", 12)
+    off = sd.Planner(sc, backtracks=0)
+    rtol, atol = scp_value_tol()
+    solves_on = solves_off = 0
+    for state, step in on:
+        ref = off.plan(state.x, state.z_hat, state.P)
+        assert ref.history["backtrack"].isna().all()
+        assert step.objective == pytest.approx(ref.objective, rel=rtol, abs=atol)
+        solves_on += step.iterations
+        solves_off += ref.iterations
+    assert solves_on < solves_off
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True])
+def test_backtracks_setting_is_checked(bad):
+    with pytest.raises(sd.SettingsError, match="backtracks"):
+        sd.SCPSettings(backtracks=bad)

@@ -268,8 +268,10 @@ def test_reaches_the_optimum_of_the_horizon_problem(stage_cost, surrogate):
     )  # fmt: skip
     assert step.status == "optimal"
     own = form.evaluate(state, step.plan).objective
-    assert own == pytest.approx(ref.fun, rel=1e-6)
-    assert own <= ref.fun + 1e-6
+    # Within the SCP's own stopping bound of the optimum L-BFGS-B finds (tests/tolerances.py).
+    rtol, atol = scp_value_tol()
+    assert own == pytest.approx(ref.fun, rel=rtol, abs=atol)
+    assert own <= ref.fun + atol + rtol * abs(ref.fun)
     np.testing.assert_allclose(step.u, step.plan[0])
 
 

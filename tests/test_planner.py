@@ -151,7 +151,8 @@ def test_instances_exercise_active_constraints():
         if inst is None:
             continue
         sc, z_hat, P = inst
-        planner = sd.Planner(sc)
+        # Run to 1e-8 (tightened_scp) so that "ends on the boundary" means within 1e-6.
+        planner = sd.Planner(sc, **tightened_scp(1e3))
         step = planner.plan(sc.robots.start, z_hat, P)
         margin = step.scp.evaluation.rows.margin
         active += bool(margin.min() < 1e-6)
