@@ -527,7 +527,9 @@ def solve_scp(
     time of every attempt is in the result's ``solve_ms``), ``merit`` (true
     merit at the iterate), ``model_value`` (model merit at the candidate), ``predicted,
     actual, rho, objective`` (true objective at the candidate), ``slack`` (sum of model
-    slacks), ``violation`` (true, at the candidate), ``accepted, step`` (‖Δu‖∞).
+    slacks), ``violation`` (true, at the candidate), ``accepted``, ``backtrack`` (α when a
+    rejected candidate was shortened to α·Δu and taken, see ``SCPSettings.backtracks``;
+    ``rho`` is then against α·predicted) and ``step`` (‖Δu‖∞ of what was taken).
 
     Returns
     -------
