@@ -133,7 +133,9 @@ def _start_method() -> str:
     """``fork`` on Linux (no re-import per worker), else ``spawn``.
 
     macOS forbids forking a process that has used its system frameworks (and Python
-    defaults to spawn there); Windows cannot fork.
+    defaults to spawn there); Windows cannot fork. The workers are forked at the first
+    submit, before the pool's manager thread starts; the parent's other threads then
+    (tqdm's monitor, OpenBLAS's idle pool, which forks cleanly) hold no lock a worker uses.
     """
     return "fork" if sys.platform.startswith("linux") else "spawn"
 
