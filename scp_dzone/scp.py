@@ -21,10 +21,7 @@ never raises for it: it returns what it has, with the status and a record of eve
 
 from __future__ import annotations
 
-import functools
 import math
-import time
-import warnings
 from dataclasses import dataclass, field, fields
 from typing import Any, Protocol, runtime_checkable
 
@@ -32,6 +29,7 @@ import cvxpy as cp
 import numpy as np
 import pandas as pd
 
+from .convex import ConvexSolution, installed_solvers, solve_once, solver_order
 from .decrement import newton_decrement
 from .errors import SettingsError
 
@@ -46,9 +44,6 @@ __all__ = [
     "assign",
     "solve_scp",
 ]
-
-#: Solver statuses that give a usable point.
-_USABLE = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -365,127 +360,6 @@ def _sign_of(param: cp.Parameter) -> int:
     return 0
 
 
-@functools.cache
-def installed_solvers() -> frozenset[str]:
-    """cvxpy's installed solvers, asked once (cvxpy probes imports each time: ~20 ms)."""
-    return frozenset(cp.installed_solvers())
-
-
-def _solver_order(model: ConvexModel, settings: SCPSettings) -> list[str]:
-    first = list(model.solvers) if settings.solver == "auto" else [settings.solver.upper()]
-    order = []
-    for s in (*first, *settings.fallback_solvers):
-        s = s.upper()
-        if s in installed_solvers() and s not in order:
-            order.append(s)
-    return order
-
-
-@dataclass(frozen=True)
-class ConvexSolution:
-    """One convex solve: cvxpy status, wall milliseconds, and (if usable) the step Δu, the
-    model value and the sum of the elastic slacks."""
-
-    status: str
-    ms: float
-    du: np.ndarray | None = None
-    value: float = float("nan")
-    slack: float = 0.0
-    #: Status of a failed fast Clarabel re-solve that this answer (from ``Problem.solve``)
-    #: replaced; empty when the fast path was not tried or succeeded.
-    fast_failure: str = ""
-
-    @property
-    def usable(self) -> bool:
-        return self.status in _USABLE and self.du is not None
-
-
-def _resolver(model: ConvexModel):
-    """The model's fast Clarabel re-solver, made on first use (None if unavailable).
-
-    Building it compiles the problem; if that raises (cvxpy internals the resolver does
-    not know), the model is marked as having none and every solve goes through
-    ``Problem.solve``.
-    """
-    if "resolver" not in model.data:
-        from .fastsolve import make_resolver
-
-        wanted = [model.du] + ([model.slack] if model.slack is not None else [])
-        try:
-            model.data["resolver"] = make_resolver(model.problem, wanted)
-        except Exception:  # Problem.solve reports its own errors
-            model.data["resolver"] = None
-    return model.data["resolver"]
-
-
-#: Exceptions a convex solve may raise that mean "this solve failed", not "the code is wrong".
-_SOLVE_ERRORS = (cp.error.SolverError, ArithmeticError, ValueError, np.linalg.LinAlgError)
-
-
-def _is_solver_panic(exc: BaseException) -> bool:
-    """A Rust panic inside Clarabel reaches Python as pyo3's ``PanicException``, which
-    derives from ``BaseException`` (not importable by name): a failed solve, not an exit."""
-    return type(exc).__name__ == "PanicException"
-
-
-def _solve_once(model: ConvexModel, solver: str, fast: bool = True) -> ConvexSolution:
-    """Solve the model once; exceptions become a status string, never an exception.
-
-    With ``fast`` and Clarabel, the fast re-solve (:mod:`scp_dzone.fastsolve`) goes first;
-    if it fails at solve time (a non-usable status or an exception), plain Clarabel is
-    retried through ``Problem.solve`` before the caller moves to the next solver: the two
-    paths hand Clarabel the same data, but ``Problem.solve`` is the supported one.
-    ``ConvexSolution.fast_failure`` then records the fast path's status, and ``ms`` covers
-    both attempts.
-    """
-    t0 = time.perf_counter()
-    fast_failure = ""
-    if fast and solver == "CLARABEL":
-        try:
-            res = _resolver(model)
-            if res is not None:
-                out = res.solve()
-                if out.status in _USABLE:
-                    slack = (
-                        float(np.sum(out.values[model.slack.id]))
-                        if model.slack is not None
-                        else 0.0
-                    )
-                    ms = 1e3 * (time.perf_counter() - t0)
-                    return ConvexSolution(out.status, ms, out.values[model.du.id], out.value, slack)
-                fast_failure = out.status
-        except BaseException as exc:  # any fast-path failure falls back to cvxpy
-            if not (isinstance(exc, Exception) or _is_solver_panic(exc)):
-                raise
-            fast_failure = f"error: {type(exc).__name__}"
-    try:
-        with warnings.catch_warnings():
-            # "Solution may be inaccurate" is reported through the status we record.
-            warnings.simplefilter("ignore", UserWarning)
-            model.problem.solve(solver=solver, warm_start=True)
-        ms = 1e3 * (time.perf_counter() - t0)
-        status = model.problem.status
-        if status not in _USABLE or model.du.value is None:
-            return ConvexSolution(status, ms, fast_failure=fast_failure)
-        slack = float(np.sum(model.slack.value)) if model.slack is not None else 0.0
-        return ConvexSolution(
-            status,
-            ms,
-            np.array(model.du.value),
-            float(model.problem.value),
-            slack,
-            fast_failure=fast_failure,
-        )
-    except BaseException as exc:
-        if not (isinstance(exc, _SOLVE_ERRORS) or _is_solver_panic(exc)):
-            raise
-        return ConvexSolution(
-            f"error: {type(exc).__name__}",
-            1e3 * (time.perf_counter() - t0),
-            fast_failure=fast_failure,
-        )
-
-
 def _backtrack(formulation, state, lin, u, du, merit, predicted, W, settings):
     """Shorter steps along a rejected Δu (``SCPSettings.backtracks``).
 
@@ -543,7 +417,7 @@ def solve_scp(
     eta_max = settings.radius_max if settings.radius_max is not None else 2.0 * u_max
     eta = min(settings.radius_init if settings.radius_init is not None else u_max, eta_max)
     model.penalty.value = W
-    solvers = _solver_order(model, settings)
+    solvers = solver_order(model, settings)
 
     u = np.array(iterate0, dtype=float)
     ev = initial = formulation.evaluate(state, u)
@@ -580,7 +454,7 @@ def solve_scp(
         failed: list[str] = []
         n_failed = 0  # attempts without a usable answer, the fast re-solves included
         for solver in solvers:
-            sol = _solve_once(model, solver, settings.fast_resolve)
+            sol = solve_once(model, solver, settings.fast_resolve)
             total_ms += sol.ms
             n_failed += bool(sol.fast_failure) + (not sol.usable)
             if sol.usable:

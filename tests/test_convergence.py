@@ -61,7 +61,7 @@ def test_newton_decrement_is_the_predicted_decrease_of_a_quadratic_model(seed):
     model.load(lin)
     model.set_radius(2 * u_max)
     model.penalty.value = 1e3
-    sol = scp._solve_once(model, "CLARABEL")
+    sol = scp.solve_once(model, "CLARABEL")
     assert sol.usable
     merit0 = 1.0 + 0.05 * float(np.sum(u_k**2))
     predicted = merit0 - sol.value
@@ -126,7 +126,7 @@ def test_a_plan_stopped_by_the_newton_test_would_be_confirmed_by_a_solve(seed):
         lin = form.linearize(state, a.scp.iterate, ev)
         model.load(lin)
         model.set_radius(a.scp.records[-1]["radius"])
-        sol = scp._solve_once(model, "CLARABEL")
+        sol = scp.solve_once(model, "CLARABEL")
         merit = ev.merit(fast.settings.slack_penalty)
         assert merit - sol.value <= tol * max(1.0, abs(merit)) + value_bound(merit)
 

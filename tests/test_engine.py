@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import scp_dzone as sd
-from scp_dzone import scp
+from scp_dzone import convex, scp
 from scp_dzone.fastsolve import Resolved
 from scp_dzone.restriction import DangerRows
 
@@ -51,7 +51,7 @@ def test_failed_fast_resolve_is_retried_with_plain_clarabel(status, exc, recorde
     assert reference.history.fast_failure.eq("").all()  # the fast path answered itself
 
     planner = sd.Planner(sc)
-    resolver = scp._resolver(planner.model)
+    resolver = convex.resolver(planner.model)
     assert resolver is not None
     resolver.solve = _failing(status, exc)
     step = planner.plan(*_args(sc))
@@ -75,7 +75,7 @@ def test_failed_fast_resolve_is_retried_with_plain_clarabel(status, exc, recorde
 def test_fast_and_plain_clarabel_both_failing_moves_to_the_next_solver(monkeypatch):
     sc = sd.load_scenario("paper-sensing-1")
     planner = sd.Planner(sc)
-    scp._resolver(planner.model).solve = _failing("clarabel: NumericalError")
+    convex.resolver(planner.model).solve = _failing("clarabel: NumericalError")
     real_solve = cp.Problem.solve
 
     def no_clarabel(self, *args, **kwargs):
@@ -106,7 +106,7 @@ def test_fast_and_plain_clarabel_both_failing_moves_to_the_next_solver(monkeypat
 def test_an_interrupt_is_not_taken_for_a_solver_failure():
     sc = sd.load_scenario("paper-sensing-1")
     planner = sd.Planner(sc)
-    scp._resolver(planner.model).solve = _failing(exc=KeyboardInterrupt())
+    convex.resolver(planner.model).solve = _failing(exc=KeyboardInterrupt())
     with pytest.raises(KeyboardInterrupt):
         planner.plan(*_args(sc))
 

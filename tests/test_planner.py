@@ -228,7 +228,7 @@ def test_injected_solver_failure_is_recovered(monkeypatch):
     sc = make_scenario(robots={"start": [[0.3, 0.1]]}, sensing_zones=[ZONE])
     monkeypatch.setattr(
         scp,
-        "_solve_once",
+        "solve_once",
         lambda model, solver, fast=True: scp.ConvexSolution("error: injected", 0.0),
     )
     step = sd.Planner(sc).plan(sc.robots.start, sc.target_positions(0), identity_covariances(1))
@@ -241,19 +241,19 @@ def test_injected_solver_failure_is_recovered(monkeypatch):
 
 
 def test_first_solver_failing_falls_back_to_the_next(monkeypatch):
-    real = scp._solve_once
+    real = scp.solve_once
 
     def flaky(model, solver, fast=True):
         if solver == "CLARABEL":
             return scp.ConvexSolution("error: injected", 0.0)
         return real(model, solver, fast)
 
-    monkeypatch.setattr(scp, "_solve_once", flaky)
+    monkeypatch.setattr(scp, "solve_once", flaky)
     sc = sd.load_scenario("paper-sensing-1")
     args = (sc.robots.start, sc.target_positions(0), identity_covariances(sc.N))
     step = sd.Planner(sc).plan(*args)
     assert step.solvers == ["SCS"]
-    monkeypatch.setattr(scp, "_solve_once", real)
+    monkeypatch.setattr(scp, "solve_once", real)
     ref = sd.Planner(sc).plan(*args)
     rtol, atol = scs_value_tol()  # SCS at cvxpy's default eps (tests/tolerances.py)
     assert step.objective == pytest.approx(ref.objective, rel=rtol, abs=atol)

@@ -290,7 +290,7 @@ INSIDE = {
 def test_injected_solver_failure_is_recovered_and_recorded(monkeypatch):
     monkeypatch.setattr(
         scp_dzone.scp,
-        "_solve_once",
+        "solve_once",
         lambda model, solver, fast=True: scp_dzone.scp.ConvexSolution("error: injected", 0.0),
     )
     r = simulate(sd.parse_scenario(INSIDE), steps=6, seed=0)
