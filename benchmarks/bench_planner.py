@@ -1,7 +1,7 @@
 """Planner timing: paper-baseline (SCP, cvxpy + Clarabel) against reference-nlp (CasADi +
 IPOPT), in the same run, on the same states, both from u = 0.
 
-First the near-zone table of issue 11 with its goals (states where the danger constraints
+First the near-zone table with its goals (states where the danger constraints
 bind, :mod:`near_zone`): time ratio to IPOPT, objective gap to IPOPT's best of 8 starts,
 convex solves per plan (a confirming solve included), 12×12 against the peer and against
 3×3, multi-step H = 5 against one-step at 6×6, and the median solves per closed-loop step
@@ -121,7 +121,7 @@ def _row(measure: str, value: str, goal: str, met: bool) -> None:
 
 
 def near_zone_table(n_states: int, repeat: int, have_ref: bool) -> None:
-    """The issue-11 table (module docstring); ratios are medians of per-state ratios."""
+    """The near-zone table (module docstring); ratios are medians of per-state ratios."""
     print("\n## Near-zone states (2 sensing + 1 comm zone, anisotropic; from u = 0)\n")
     print("| measure | now | goal | |\n|---|---|---|---|")
     small = near_zone_cases(3, 3, n_states)

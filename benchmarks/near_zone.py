@@ -1,6 +1,6 @@
 """The near-zone benchmark: planner against IPOPT where the danger constraints bind.
 
-State distribution (issue 11): 2 anisotropic sensing zones and 1 comm zone per state
+State distribution: 2 anisotropic sensing zones and 1 comm zone per state
 (eigen-variances 0.01–0.4, random orientation; radii 0.3–1.0; ε ∈ {0.05, 0.1, 0.2, 0.3};
 comm range 1.5, δ₂ 0.3–0.8); every robot 0.3–1.5 beyond a sensing zone's clearance radius
 r + Φ⁻¹(1−ε)·√(aᵀΣa) along its direction, resampled until its own rows hold with the worst

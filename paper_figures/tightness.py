@@ -1,6 +1,6 @@
 """Figure ``tightness``: how conservative the tangent half-space is, from the ``tightness`` study.
 
-Reads the study's ``results.parquet`` (issue contract: one row per case with the columns
+Reads the study's ``results.parquet`` (the study's contract: one row per case with the columns
 ``kind, distance, angle, radius, cov_xx, cov_xy, cov_yy, eps, p_exact, p_halfspace,
 p_mc1000, clearance_exact, clearance_halfspace``; the robot sits at
 ``mean + distance·(cos angle, sin angle)``, and the clearances are the distances along that

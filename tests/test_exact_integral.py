@@ -41,7 +41,7 @@ def _args(sc):
     return sc.robots.start, sc.target_positions(0), identity_covariances(sc.N)
 
 
-# -- (1) exact risk ≤ ε after every plan (the conservativeness property of the SCP issue) --
+# -- (1) exact risk ≤ ε after every plan (the conservativeness property of the SCP) --
 @pytest.mark.parametrize("start", ["baseline", "iterate"])
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(inst=feasible_instances())

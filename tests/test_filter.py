@@ -240,7 +240,7 @@ SLOW_SCENARIOS = (ONE, *BUILTINS)
 def test_consistency_on_every_scenario(scenario):
     """10 seeds × 60 steps of paper-baseline on every built-in and on one robot tracking one
     target (about 2 minutes for all on 2 cores). Targets that follow the filter's random walk:
-    the issue's bounds, mean NEES in [1.6, 2.6] and share above 5.99 ≤ 0.08. Targets on the
+    the consistency bounds, mean NEES in [1.6, 2.6] and share above 5.99 ≤ 0.08. Targets on the
     scenario's own paths, which the random walk Q = 0.05 overstates: never overconfident
     (mean NEES ≤ 2.6, share above 5.99 ≤ 0.08), and conservative within the bound below."""
     seeds, steps = range(10), 60

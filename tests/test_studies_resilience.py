@@ -30,7 +30,7 @@ def study(tmp_path_factory):
     return run
 
 
-def test_full_grid_is_the_issues_grid_and_bad_cells_are_refused():
+def test_full_grid_has_the_documented_axes_and_bad_cells_are_refused():
     axes = resilience.STUDY.axes(False)  # the full grid's 10 000 cells are not expanded here
     assert set(axes["formulation"]) == {"paper-baseline", "exact-integral", "multi-step",
                                         "risk-neutral", "deterministic"}  # fmt: skip

@@ -13,7 +13,7 @@ from scp_dzone.studies.tightness import STUDY, covariance, tightness_rows
 
 #: brentq's xtol in the study; the probabilities it inverts are accurate to 1e-10.
 CLEARANCE_TOL = 1e-8
-#: Columns the issue asks of results.parquet.
+#: Columns results.parquet must have (documented in studies/tightness.py).
 REQUIRED = ["kind", "distance", "angle", "radius", "cov_xx", "cov_xy", "cov_yy", "eps",
             "p_exact", "p_halfspace", "p_mc1000",
             "clearance_exact", "clearance_halfspace"]  # fmt: skip
