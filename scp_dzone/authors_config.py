@@ -22,8 +22,9 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -123,6 +124,18 @@ class ConfigReader:
     def fail(self, key: str, value: Any, rule: str) -> None:
         raise ScenarioError(key, value, rule, self.source)
 
+    @staticmethod
+    def finite_array(value: Any, fail: Callable[[Any, str], None], shape_rule: str) -> np.ndarray:
+        """``value`` as a float array; ``fail(value, rule)`` when it is not numbers
+        (``shape_rule``) or a number is not finite."""
+        try:
+            a = np.array(value, dtype=float)
+        except (TypeError, ValueError):
+            fail(value, shape_rule)
+        if not np.all(np.isfinite(a)):
+            fail(value, "every number must be finite")
+        return a
+
 
 class _Reader(ConfigReader):
     """Reads their keys through a :class:`Table` (one-line errors, "did you mean" hints)."""
@@ -133,14 +146,8 @@ class _Reader(ConfigReader):
 
     def numbers(self, key: str) -> np.ndarray:
         """A number or (nested) list of numbers, as MATLAB's jsondecode gives an array."""
-        v = self.t.raw(key)
-        try:
-            a = np.array(v, dtype=float)
-        except (TypeError, ValueError):
-            self.fail(key, v, "must be a number or a (3 x n) array of numbers")
-        if not np.all(np.isfinite(a)):
-            self.fail(key, v, "every number must be finite")
-        return a
+        rule = "must be a number or a (3 x n) array of numbers"
+        return self.finite_array(self.t.raw(key), partial(self.fail, key), rule)
 
     def columns(self, key: str, n: int, *, exact: bool) -> np.ndarray:
         """Entities as columns (3, n) of a 3 × k array; ``exact``: k = n, and a flat list of

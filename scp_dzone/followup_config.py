@@ -25,6 +25,7 @@ per line), and a key their loader does not know is refused with a hint.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -69,13 +70,7 @@ class _Reader(ConfigReader):
         v = t.raw(key, required=required)
         if v is None:
             return None
-        try:
-            a = np.array(v, dtype=float)
-        except (TypeError, ValueError):
-            t.fail(key, v, "must be a number or a list of numbers")
-        if not np.all(np.isfinite(a)):
-            t.fail(key, v, "every number must be finite")
-        return a
+        return self.finite_array(v, partial(t.fail, key), "must be a number or a list of numbers")
 
     def rows(self, t: Table, key: str, n: int, width: int = 2) -> np.ndarray:
         """The first n rows [x, y] of a list (their code indexes the first n)."""
