@@ -92,6 +92,12 @@ class ModelBuilder:
         self.blocks: list[Any] = []
         self.slack: cp.Variable | None = None
         self.slacks: list[cp.Variable] = []  # of every elastic block, in order
+        # Elastic blocks give their rows twice: with slacks (and the slacks' price) for the
+        # model, and without for its strict twin (ConvexModel.strict).
+        self.elastic: list[Any] = []
+        self.elastic_constraints: list[cp.Constraint] = []
+        self.elastic_terms: list[cp.Expression] = []
+        self.strict_constraints: list[cp.Constraint] = []
         self.trust: TrustRegion | None = None
 
     def add(self, block):
@@ -105,14 +111,21 @@ class ModelBuilder:
         """The DPP problem min Σ terms s.t. every block's constraints.
 
         The solver preference is OSQP then Clarabel when every block is a QP piece
-        (``block.qp``), else Clarabel.
+        (``block.qp``), else Clarabel. With elastic blocks the model also gets its strict
+        twin, the same problem without their slacks (``ConvexModel.strict``).
         """
         if self.trust is None:
             raise ValueError("a convex model needs a TrustRegion block")
-        objective = self.terms[0]
-        for term in self.terms[1:]:
+        objective = cp.Constant(0.0)
+        for term in self.terms:
             objective = objective + term
         constraints, slack = list(self.constraints), self.slack
+        strict = None
+        if self.elastic:
+            strict = cp.Problem(cp.Minimize(objective), constraints + self.strict_constraints)
+            for term in self.elastic_terms:
+                objective = objective + term
+            constraints += self.elastic_constraints
         if len(self.slacks) > 1:
             # One variable for the record of the model's slacks (the engine sums it).
             slack = cp.Variable(sum(v.size for v in self.slacks), name="slack_all")
@@ -127,6 +140,8 @@ class ModelBuilder:
             solvers=("OSQP", "CLARABEL") if qp else ("CLARABEL",),
             blocks=tuple(self.blocks),
             trust=self.trust,
+            strict=strict,
+            elastic=tuple(self.elastic),
         )
 
 

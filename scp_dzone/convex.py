@@ -72,22 +72,27 @@ class ConvexSolution:
         return self.status in USABLE and self.du is not None
 
 
-def resolver(model: ConvexModel):
-    """The model's fast Clarabel re-solver, made on first use (None if unavailable).
+def resolver(model: ConvexModel, problem: cp.Problem | None = None):
+    """The fast Clarabel re-solver of ``problem`` (default: the model's elastic problem),
+    made on first use (None if unavailable).
 
     Building it compiles the problem; if that raises (cvxpy internals the resolver does
-    not know), the model is marked as having none and every solve goes through
+    not know), the problem is marked as having none and its solves go through
     ``Problem.solve``.
     """
-    if "resolver" not in model.data:
+    problem = model.problem if problem is None else problem
+    elastic = problem is model.problem
+    key = "resolver" if elastic else "resolver_strict"
+    if key not in model.data:
         from .fastsolve import make_resolver
 
-        wanted = [model.du] + ([model.slack] if model.slack is not None else [])
+        slack = model.slack if elastic else None
+        wanted = [model.du] + ([slack] if slack is not None else [])
         try:
-            model.data["resolver"] = make_resolver(model.problem, wanted)
+            model.data[key] = make_resolver(problem, wanted)
         except Exception:  # Problem.solve reports its own errors
-            model.data["resolver"] = None
-    return model.data["resolver"]
+            model.data[key] = None
+    return model.data[key]
 
 
 #: Exceptions a convex solve may raise that mean "this solve failed", not "the code is wrong".
@@ -112,16 +117,15 @@ def solve_once(model: ConvexModel, solver: str, fast: bool = True) -> ConvexSolu
     """
     t0 = time.perf_counter()
     fast_failure = ""
+    problem, slack_var = model.active()
     if fast and solver == "CLARABEL":
         try:
-            res = resolver(model)
+            res = resolver(model, problem)
             if res is not None:
                 out = res.solve()
                 if out.status in USABLE:
                     slack = (
-                        float(np.sum(out.values[model.slack.id]))
-                        if model.slack is not None
-                        else 0.0
+                        float(np.sum(out.values[slack_var.id])) if slack_var is not None else 0.0
                     )
                     ms = 1e3 * (time.perf_counter() - t0)
                     return ConvexSolution(out.status, ms, out.values[model.du.id], out.value, slack)
@@ -134,17 +138,17 @@ def solve_once(model: ConvexModel, solver: str, fast: bool = True) -> ConvexSolu
         with warnings.catch_warnings():
             # "Solution may be inaccurate" is reported through the status we record.
             warnings.simplefilter("ignore", UserWarning)
-            model.problem.solve(solver=solver, warm_start=True)
+            problem.solve(solver=solver, warm_start=True)
         ms = 1e3 * (time.perf_counter() - t0)
-        status = model.problem.status
+        status = problem.status
         if status not in USABLE or model.du.value is None:
             return ConvexSolution(status, ms, fast_failure=fast_failure)
-        slack = float(np.sum(model.slack.value)) if model.slack is not None else 0.0
+        slack = float(np.sum(slack_var.value)) if slack_var is not None else 0.0
         return ConvexSolution(
             status,
             ms,
             np.array(model.du.value),
-            float(model.problem.value),
+            float(problem.value),
             slack,
             fast_failure=fast_failure,
         )

@@ -111,6 +111,11 @@ class ClarabelResolver:
         self.columns = {v.id: (pp.var_id_to_col[v.id], v.size, v.shape) for v in variables}
         self.settings = clarabel.DefaultSettings()
         self.settings.verbose = False
+        # Iterative refinement of the KKT solves is a fifth of a 12-robot solve and changed
+        # no plan on the benchmark's states (benchmarks/NOTES.md); a solve it would have
+        # rescued fails here and is retried through Problem.solve at Clarabel's defaults
+        # (scp_dzone.convex.solve_once).
+        self.settings.iterative_refinement_enable = False
         self._P_empty = sp.csc_matrix((self.n, self.n))
 
     def theta(self) -> np.ndarray:

@@ -190,7 +190,7 @@ def linearize_rows(layout: RowLayout, X: np.ndarray, keep: np.ndarray | None = N
     a = kernels.unit_or_e1(layout.mu - X[layout.robot])
     dist = np.linalg.norm(X[layout.robot] - X[layout.mate], axis=1)
     b, sel, margin = _rows_for(layout, X, a, dist)
-    if keep is not None:
+    if keep is not None and np.any(margin < 0):  # else no row could take the kept one
         kb, ksel, kmargin = _rows_for(layout, X, keep, dist)
         use = (margin < 0) & (kmargin >= 0)
         if use.any():
@@ -218,7 +218,9 @@ class ElasticRows:
     weight W of ``mb``; the other rows get s ≤ 0 and are nudged by their margin when it lies
     within FEASIBILITY_TOL, so the iterate is feasible for the model and the model's
     penalty at Δu = 0 equals W times the true violation. The model records the slacks of
-    all its elastic blocks (:meth:`~scp_dzone.blocks.ModelBuilder.build`).
+    all its elastic blocks (:meth:`~scp_dzone.blocks.ModelBuilder.build`), and has a strict
+    twin with the rows ``lhs ≤ b`` and no slacks, which the engine solves while no row is
+    violated (:attr:`active` False after :meth:`load`; :class:`~scp_dzone.scp.ConvexModel`).
 
     Parameters
     ----------
@@ -237,9 +239,16 @@ class ElasticRows:
         # A plain variable with explicit bounds, not nonneg=True: cvxpy would substitute
         # that one away, and the fast re-solve reads variables by their columns.
         self.slack = cp.Variable(n, name=f"{prefix}slack")
-        mb.constraints += [lhs <= self.b + self.slack, self.slack >= 0, self.slack <= self.slack_ub]
-        mb.terms.append(mb.penalty * cp.sum(self.slack))
+        mb.elastic_constraints += [
+            lhs <= self.b + self.slack,
+            self.slack >= 0,
+            self.slack <= self.slack_ub,
+        ]
+        mb.strict_constraints.append(lhs <= self.b)
+        mb.elastic_terms.append(mb.penalty * cp.sum(self.slack))
         mb.slacks.append(self.slack)
+        mb.elastic.append(self)
+        self.active = True
         if mb.slack is None:
             mb.slack = self.slack
 
@@ -248,6 +257,7 @@ class ElasticRows:
         violated = margin < -FEASIBILITY_TOL
         assign(self.b, np.where(violated, b, b + np.maximum(0.0, -margin)))
         assign(self.slack_ub, np.where(violated, SLACK_CAP, 0.0))
+        self.active = bool(violated.any())
 
 
 class DangerRows:

@@ -182,8 +182,17 @@ class ConvexModel:
         The building blocks (:mod:`scp_dzone.blocks`); each loads its own parameters.
     trust : TrustRegion
         The block that owns the trust region (:meth:`set_radius`).
+    strict : cvxpy.Problem or None
+        The same problem without the elastic slacks (None when the model has no elastic
+        block). Where the iterate violates no row every slack is bounded by 0, so both
+        problems have the same solutions, and the strict one is smaller: at 12 robots it
+        has half the variables and 40 % fewer rows, and Clarabel solves it in about half
+        the time (the zero-width slack boxes also slow an interior-point method down).
+    elastic : tuple
+        The elastic blocks (:class:`~scp_dzone.restriction.ElasticRows`); each knows after
+        :meth:`load` whether the iterate violates one of its rows.
     data : dict
-        The engine's cache for this model (the fast re-solver).
+        The engine's cache for this model (the fast re-solvers of both problems).
     """
 
     problem: cp.Problem
@@ -193,7 +202,22 @@ class ConvexModel:
     solvers: tuple[str, ...] = ("CLARABEL",)
     blocks: tuple[Any, ...] = ()
     trust: Any = None
+    strict: cp.Problem | None = None
+    elastic: tuple[Any, ...] = ()
     data: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def needs_slacks(self) -> bool:
+        """Whether the loaded iterate violates a row of an elastic block, so that only the
+        problem with slacks admits it (:meth:`active`)."""
+        return any(b.active for b in self.elastic)
+
+    def active(self) -> tuple[cp.Problem, cp.Variable | None]:
+        """The problem to solve at the loaded iterate and its slack variable: the strict
+        twin when no row is violated, else the problem with slacks."""
+        if self.strict is None or self.needs_slacks:
+            return self.problem, self.slack
+        return self.strict, None
 
     def block(self, kind: type) -> Any:
         """The first block of type ``kind`` (None if the model has none)."""
@@ -304,6 +328,7 @@ _HISTORY_COLUMNS = [
     "fast_failure",
     "failed_solvers",
     "failed_attempts",
+    "elastic",
     "solve_ms",
     "merit",
     "model_value",
@@ -397,7 +422,9 @@ def solve_scp(
     solver_status, fast_failure`` (see :class:`ConvexSolution`), ``failed_solvers`` (the
     solvers tried before ``solver`` in this iteration, each ``"NAME: status"``, with the
     failed fast re-solve in parentheses), ``failed_attempts`` (how many attempts gave no
-    usable answer, fast re-solves counted), ``solve_ms`` (of ``solver``'s attempt; the
+    usable answer, fast re-solves counted), ``elastic`` (whether the iterate violated a
+    row, so that the model with slacks was solved, not its strict twin:
+    :meth:`ConvexModel.active`), ``solve_ms`` (of ``solver``'s attempt; the
     time of every attempt is in the result's ``solve_ms``), ``merit`` (true
     merit at the iterate), ``model_value`` (model merit at the candidate), ``predicted,
     actual, rho, objective`` (true objective at the candidate), ``slack`` (sum of model
@@ -416,7 +443,8 @@ def solve_scp(
     W = settings.slack_penalty
     eta_max = settings.radius_max if settings.radius_max is not None else 2.0 * u_max
     eta = min(settings.radius_init if settings.radius_init is not None else u_max, eta_max)
-    model.penalty.value = W
+    if model.penalty.value != W:  # cvxpy's checked assignment costs a tenth of a 3x3 plan
+        model.penalty.value = W
     solvers = solver_order(model, settings)
 
     u = np.array(iterate0, dtype=float)
@@ -471,6 +499,7 @@ def solve_scp(
             "fast_failure": sol.fast_failure,
             "failed_solvers": "; ".join(failed),
             "failed_attempts": n_failed,
+            "elastic": model.needs_slacks,
             "solve_ms": sol.ms,
             "merit": merit,
         }

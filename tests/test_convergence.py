@@ -164,8 +164,9 @@ def test_guard_rows_keep_the_newton_test_and_its_answer():
     )  # fmt: skip
     args = (sc.robots.start, sc.target_positions(0), identity_covariances(sc.N))
     # At the default tol_decrease this plan stops on its step test before a confirming
-    # solve would come; 100 times tighter, the Newton test is what ends it.
-    tight = tightened_scp(100)
+    # solve would come; 1000 times tighter, the Newton test is what ends it (from about
+    # 300 times on: 100 times, the second solve's prediction already meets the tolerance).
+    tight = tightened_scp(1000)
     fast, slow = sd.Planner(sc, **tight), sd.Planner(sc, newton_test=False, **tight)
     assert any(type(b).__name__ == "GuardRows" for b in fast.model.blocks)
     a, b = fast.plan(*args), slow.plan(*args)

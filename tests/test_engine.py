@@ -24,6 +24,16 @@ class PanicException(BaseException):
     """Stands in for pyo3's ``PanicException`` (a Rust panic inside Clarabel)."""
 
 
+def _break_fast_path(model, solve):
+    """Replace the fast re-solve of both of the model's problems (the elastic one and its
+    strict twin, whichever the iterates need) by ``solve``."""
+    for problem in (model.problem, model.strict):
+        if problem is not None:
+            resolver = convex.resolver(model, problem)
+            assert resolver is not None
+            resolver.solve = solve
+
+
 def _failing(status=None, exc=None):
     def solve():
         if exc is not None:
@@ -51,9 +61,7 @@ def test_failed_fast_resolve_is_retried_with_plain_clarabel(status, exc, recorde
     assert reference.history.fast_failure.eq("").all()  # the fast path answered itself
 
     planner = sd.Planner(sc)
-    resolver = convex.resolver(planner.model)
-    assert resolver is not None
-    resolver.solve = _failing(status, exc)
+    _break_fast_path(planner.model, _failing(status, exc))
     step = planner.plan(*_args(sc))
     h = step.history
     assert step.solvers == ["CLARABEL"]  # never SCS: the plain retry answered
@@ -75,7 +83,7 @@ def test_failed_fast_resolve_is_retried_with_plain_clarabel(status, exc, recorde
 def test_fast_and_plain_clarabel_both_failing_moves_to_the_next_solver(monkeypatch):
     sc = sd.load_scenario("paper-sensing-1")
     planner = sd.Planner(sc)
-    convex.resolver(planner.model).solve = _failing("clarabel: NumericalError")
+    _break_fast_path(planner.model, _failing("clarabel: NumericalError"))
     real_solve = cp.Problem.solve
 
     def no_clarabel(self, *args, **kwargs):
@@ -106,9 +114,37 @@ def test_fast_and_plain_clarabel_both_failing_moves_to_the_next_solver(monkeypat
 def test_an_interrupt_is_not_taken_for_a_solver_failure():
     sc = sd.load_scenario("paper-sensing-1")
     planner = sd.Planner(sc)
-    convex.resolver(planner.model).solve = _failing(exc=KeyboardInterrupt())
+    _break_fast_path(planner.model, _failing(exc=KeyboardInterrupt()))
     with pytest.raises(KeyboardInterrupt):
         planner.plan(*_args(sc))
+
+
+@pytest.mark.parametrize("name", ["paper-mixed", "paper-comm-1"])
+def test_strict_twin_is_the_elastic_problem_where_no_row_is_violated(name):
+    """Loaded at a feasible iterate, the model's strict twin (no slacks) and the problem with
+    slacks have the same optimal value, the twin is the one solved, and it is smaller."""
+    sc = sd.load_scenario(name)
+    planner = sd.Planner(sc)
+    step = planner.plan(*_args(sc))  # leaves the model loaded at its last, feasible iterate
+    model = planner.model
+    assert step.violation == 0 and not model.needs_slacks
+    problem, slack = model.active()
+    assert problem is model.strict and slack is None
+    values = {}
+    for p in (model.problem, model.strict):
+        p.solve(solver=cp.CLARABEL)
+        assert p.status == cp.OPTIMAL
+        values[p is model.strict] = p.value
+    # two Clarabel solves of one optimum (tests/tolerances.py); the slacks are all bounded
+    # by 0, so they add nothing to the elastic value
+    rtol, atol = clarabel_value_tol()
+    assert values[True] == pytest.approx(values[False], rel=rtol, abs=atol)
+    assert np.sum(np.abs(model.slack.value)) <= atol
+    # the twin has every variable but the slacks
+    only_elastic = {v.name() for v in model.problem.variables()} - {
+        v.name() for v in model.strict.variables()
+    }
+    assert model.slack.name() in only_elastic and all("slack" in n for n in only_elastic)
 
 
 def test_resolver_that_cannot_be_built_falls_back_to_problem_solve(monkeypatch):
@@ -121,7 +157,7 @@ def test_resolver_that_cannot_be_built_falls_back_to_problem_solve(monkeypatch):
     sc = sd.load_scenario("paper-sensing-1")
     planner = sd.Planner(sc)
     step = planner.plan(*_args(sc))
-    assert planner.model.data["resolver"] is None
+    assert planner.model.data["resolver_strict"] is None  # the iterates violate no row
     assert step.status == "optimal" and step.solvers == ["CLARABEL"]
 
 

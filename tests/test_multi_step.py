@@ -392,7 +392,7 @@ def test_fast_resolve_matches_problem_solve(surrogate):
         a, b = fast.plan(x, z, P), slow.plan(x, z, P)
         rtol, atol = scp_value_tol()  # one SCP on two solve paths (tests/tolerances.py)
         assert a.objective == pytest.approx(b.objective, rel=rtol, abs=atol)
-    assert fast.model.data["resolver"] is not None  # the fast path ran, not a fallback
+    assert fast.model.data["resolver_strict"] is not None  # the fast path ran, not a fallback
 
 
 @pytest.mark.parametrize(

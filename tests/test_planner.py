@@ -197,21 +197,24 @@ def test_robot_starting_inside_a_zone_leaves_it_elastically():
     )
     planner = sd.Planner(sc)
     x, P = sc.robots.start.copy(), identity_covariances(1)
-    statuses = []
+    statuses, first = [], None
     for _ in range(15):
         step = planner.plan(x, sc.target_positions(0), P)
         statuses.append(step.status)
+        first = step if first is None else first
         # it heads away from the zone mean at full speed on some axis
         assert np.dot(step.u[0], x[0] - ZONE["mean"]) > 0 or step.violation == 0
         x = step.x_next
         if step.violation == 0:
             break
     assert statuses[0] == "elastic"
+    assert first.history.elastic.iloc[0]  # the start violates its row: the slacks are needed
     margin = risk.sensing_margin(x, ZONE["mean"], ZONE["cov"], 1.0, 0.2)
     assert margin[0] >= -1e-9
-    # one more step from outside is a regular, feasible plan
+    # one more step from outside is a regular, feasible plan, on the strict twin throughout
     step = planner.plan(x, sc.target_positions(0), P)
     assert step.status == "optimal" and step.violation == 0
+    assert not step.history.elastic.any()
 
 
 def test_escape_setting_uses_the_papers_escape_control():
@@ -290,8 +293,9 @@ def test_fast_resolve_gives_the_same_plan_as_problem_solve(name):
     fast = sd.Planner(sc)
     slow = sd.Planner(sc, fast_resolve=False)
     a, b = fast.plan(*args), slow.plan(*args)
-    assert fast.model.data["resolver"] is not None  # the fast path was really taken
-    assert "resolver" not in slow.model.data
+    # the fast path was really taken (on the strict twin: the iterates violate no row)
+    assert fast.model.data["resolver_strict"] is not None
+    assert not {"resolver", "resolver_strict"} & set(slow.model.data)
     # Equal up to Clarabel's own tolerances (the cvxpy path updates a cached solver): each
     # convex solve's value to the stopping rule's bound (tests/tolerances.py), hence the same
     # accept/reject decisions and the same plan up to a step the model cannot resolve.

@@ -174,9 +174,10 @@ def test_fast_resolve_matches_problem_solve_for_the_cone_program(cone):
         assert first == pytest.approx(b.history.model_value[0], rel=rtol, abs=atol)
         rtol, atol = scp_value_tol()
         assert a.objective == pytest.approx(b.objective, rel=rtol, abs=atol)
-    assert fast.model.data["resolver"] is not None  # Clarabel's PSD cones on the fast path
+    resolver = fast.model.data["resolver_strict"]  # feasible states: the strict twin
+    assert resolver is not None  # Clarabel's PSD cones on the fast path
     if cone == "psd":
-        assert fast.model.data["resolver"].cones[-1].__class__.__name__ == "PSDTriangleConeT"
+        assert resolver.cones[-1].__class__.__name__ == "PSDTriangleConeT"
 
 
 def test_information_surrogate_is_dpp_built_once_and_a_cone_program():

@@ -12,7 +12,9 @@ import clarabel
 
 import scp_dzone as sd
 
-#: Clarabel's settings as cvxpy and :mod:`scp_dzone.fastsolve` use them (no overrides).
+#: Clarabel's settings as cvxpy and :mod:`scp_dzone.fastsolve` use them: its tolerances are
+#: the defaults (the fast path turns iterative refinement off, which changes the work per
+#: iteration, not the termination test on the residuals).
 CLARABEL = clarabel.DefaultSettings()
 
 #: Clarabel declares "Solved" when the duality gap is at most ``tol_gap_abs`` or at most
