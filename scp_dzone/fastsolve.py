@@ -111,7 +111,7 @@ class ClarabelResolver:
         self.columns = {v.id: (pp.var_id_to_col[v.id], v.size, v.shape) for v in variables}
         self.settings = clarabel.DefaultSettings()
         self.settings.verbose = False
-        # Iterative refinement of the KKT solves is a fifth of a 12-robot solve and changed
+        # Iterative refinement of the KKT solves is a third of a 12-robot solve and changed
         # no plan on the benchmark's states (benchmarks/NOTES.md); a solve it would have
         # rescued fails here and is retried through Problem.solve at Clarabel's defaults
         # (scp_dzone.convex.solve_once).
