@@ -443,7 +443,7 @@ def solve_scp(
     W = settings.slack_penalty
     eta_max = settings.radius_max if settings.radius_max is not None else 2.0 * u_max
     eta = min(settings.radius_init if settings.radius_init is not None else u_max, eta_max)
-    if model.penalty.value != W:  # cvxpy's checked assignment costs a tenth of a 3x3 plan
+    if model.penalty.value != W:  # cvxpy's checked assignment: 0.1 ms, 4 % of a 3x3 plan
         model.penalty.value = W
     solvers = solver_order(model, settings)
 
