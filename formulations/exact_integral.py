@@ -28,7 +28,7 @@ the merit's, max(0, q − Φ⁻¹(ε)).
 
 These rows are not restrictions: the ratio test of the engine runs on the true merit (objective
 + W·Σ max(0, Φ⁻¹(P) − Φ⁻¹(ε))), and the certificate :meth:`ExactIntegral.exact_feasible`
-checks exact P ≤ ε + 1e-9 at the final iterate; a step that fails falls back to
+checks exact P ≤ ε + EXACT_TOL (4e-8) at the final iterate; a step that fails falls back to
 paper-baseline's (status ``"fallback-baseline"``). Both phases and the fallback are the
 engine wrapper :class:`scp_dzone.certify.CertifyOrFallback`; this module only supplies the
 rows, the certificate and when the baseline's result is already settled.
@@ -68,7 +68,7 @@ from scp_dzone.certify import CertifyOrFallback
 from scp_dzone.errors import SettingsError
 from scp_dzone.formulation import Engine
 from scp_dzone.problem import StepState
-from scp_dzone.restriction import RowLayout, Rows, linearize_rows, violation
+from scp_dzone.restriction import FEASIBILITY_TOL, RowLayout, Rows, linearize_rows, violation
 from scp_dzone.scenario import Scenario
 from scp_dzone.scp import SCPResult
 
@@ -85,8 +85,13 @@ __all__ = [
     "exact_rows",
 ]
 
-#: An executed step must satisfy exact P ≤ ε + EXACT_TOL on every row.
-EXACT_TOL = 1e-9
+#: An executed step must satisfy exact P ≤ ε + EXACT_TOL on every row. The engine counts a
+#: row violated by less than FEASIBILITY_TOL as satisfied (solver noise); on these probit
+#: rows that is a probability excess of at most FEASIBILITY_TOL·φ(0) < 0.4·FEASIBILITY_TOL,
+#: so the certificate admits what the engine does. A tighter one (it was 1e-9) rejected the
+#: interior-point solutions that land on P = ε: 1.3e-9 to 4.6e-9 above it in 13 of 480
+#: steps of `paper-sensing-1` with σ² ∈ {0.2, 0.5}, whose executed step then fell back.
+EXACT_TOL = 0.4 * FEASIBILITY_TOL
 #: Rows whose half-space margin exceeds this many tangent standard deviations are screened.
 SCREEN = 8.0
 #: Below this P the probit linearisation is not used (Φ⁻¹(1e-250) ≈ −33.8).

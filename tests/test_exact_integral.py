@@ -34,7 +34,7 @@ def _exact_risk(sc, x):
 
 def _assert_within_eps(sc, x):
     for P, eps in _exact_risk(sc, x):
-        assert np.all(P <= eps + 1e-9), (P, eps)
+        assert np.all(P <= eps + exact_integral.EXACT_TOL), (P, eps)
 
 
 def _args(sc):
@@ -253,3 +253,18 @@ def test_void_comm_row_for_a_lone_robot():
 def test_bad_start_setting_is_a_one_line_error():
     with pytest.raises(sd.SettingsError, match="start"):
         sd.Planner(sd.load_scenario("paper-mixed"), formulation="exact-integral", start="zero")
+
+
+def test_steps_that_land_on_p_eps_are_executed_not_fallen_back():
+    """Its solves land on P = ε only to the solver's accuracy; the certificate admits what
+    the engine counts as feasible, so such a step is executed. With a certificate at 1e-9
+    (tighter than the engine's FEASIBILITY_TOL on these rows) step 37 of this run fell back
+    to the baseline's step: its final iterate was 2.5e-9 above ε."""
+    from scp_dzone.studies.metrics import with_zone_uncertainty
+
+    sc = with_zone_uncertainty(sd.load_scenario("paper-sensing-1"), eps=0.2, sigma2=0.5)
+    run = sd.simulate(sc, "exact-integral", steps=40, seed=0)
+    assert not (run.steps.status == "fallback-baseline").any()
+    for k in range(1, 41):
+        x = run.robots[run.robots.step == k].sort_values("robot")[["x", "y"]].to_numpy()
+        _assert_within_eps(sc, x)

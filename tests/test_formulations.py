@@ -25,7 +25,7 @@ from .instances import (
     identity_covariances,
     make_scenario,
 )
-from .tolerances import CLARABEL_ROW_VIOLATION, active_margin_bound, tightened_scp
+from .tolerances import CLARABEL_ROW_VIOLATION, RISK_TOL, active_margin_bound, tightened_scp
 
 NAMES = sd.formulation_names()
 SCP_NAMES = [n for n in NAMES if not issubclass(formulation_class(n), sd.Planner)]
@@ -83,14 +83,14 @@ def test_risk_aware_keeps_exact_risk_below_eps(name, inst):
     planner = sd.Planner(sc, formulation=name)
     step = planner.plan(sc.robots.start, z_hat, P)
     assert step.status in (*OK, "fallback-baseline")
-    assert exact_risk_excess(sc, step.x_next) <= 1e-9
+    assert exact_risk_excess(sc, step.x_next) <= RISK_TOL
     state = sd.StepState.from_arrays(sc, sc.robots.start, z_hat, P)
     form = planner.formulation
     restriction = name in ("paper-baseline", "multi-step")
     for it in step.scp.path:
         if restriction or form.evaluate(state, it).total_violation == 0:
             for x in form.path(state, it):
-                assert exact_risk_excess(sc, x) <= 1e-9
+                assert exact_risk_excess(sc, x) <= RISK_TOL
 
 
 EQUIVALENT = [

@@ -11,6 +11,7 @@ from __future__ import annotations
 import clarabel
 
 import scp_dzone as sd
+from scp_dzone.formulations.exact_integral import EXACT_TOL
 
 #: Clarabel's settings as cvxpy and :mod:`scp_dzone.fastsolve` use them: its tolerances are
 #: the defaults (the fast path turns iterative refinement off, which changes the work per
@@ -74,6 +75,13 @@ def step_bound(value: float, curvature: float, settings=CLARABEL) -> float:
 
 #: The SCP engine's settings in force when a test does not override them.
 SCP = sd.SCPSettings()
+
+#: Exact risk of a step a risk-aware formulation reports feasible is at most ε plus this. The
+#: engine counts a row within FEASIBILITY_TOL of its bound as satisfied (the convex solves
+#: meet their rows only to their tolerance); on exact-integral's probit rows that allows a
+#: probability excess of 0.4·FEASIBILITY_TOL, the certificate's EXACT_TOL (the restrictions'
+#: half-space rows keep the exact risk below ε by more).
+RISK_TOL = EXACT_TOL
 
 #: An SCP run stops when one step's predicted decrease of the merit is below
 #: ``tol_decrease · max(1, |merit|)``. Near a local optimum the accepted steps shrink the
