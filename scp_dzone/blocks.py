@@ -90,10 +90,9 @@ class ModelBuilder:
         self.terms: list[cp.Expression] = []
         self.constraints: list[cp.Constraint] = []
         self.blocks: list[Any] = []
-        self.slack: cp.Variable | None = None
-        self.slacks: list[cp.Variable] = []  # of every elastic block, in order
-        # Elastic blocks give their rows twice: with slacks (and the slacks' price) for the
-        # model, and without for its strict twin (ConvexModel.strict).
+        # Elastic blocks (in order; each owns its ``slack``) give their rows twice: with
+        # slacks (and the slacks' price) for the model, and without for its strict twin
+        # (ConvexModel.strict).
         self.elastic: list[Any] = []
         self.elastic_constraints: list[cp.Constraint] = []
         self.elastic_terms: list[cp.Expression] = []
@@ -119,17 +118,19 @@ class ModelBuilder:
         objective = cp.Constant(0.0)
         for term in self.terms:
             objective = objective + term
-        constraints, slack = list(self.constraints), self.slack
+        constraints = list(self.constraints)
+        slacks = [block.slack for block in self.elastic]
+        slack = slacks[0] if slacks else None
         strict = None
         if self.elastic:
             strict = cp.Problem(cp.Minimize(objective), constraints + self.strict_constraints)
             for term in self.elastic_terms:
                 objective = objective + term
             constraints += self.elastic_constraints
-        if len(self.slacks) > 1:
+        if len(slacks) > 1:
             # One variable for the record of the model's slacks (the engine sums it).
-            slack = cp.Variable(sum(v.size for v in self.slacks), name="slack_all")
-            constraints.append(slack == cp.hstack(self.slacks))
+            slack = cp.Variable(sum(v.size for v in slacks), name="slack_all")
+            constraints.append(slack == cp.hstack(slacks))
         problem = cp.Problem(cp.Minimize(objective), constraints)
         qp = all(getattr(b, "qp", True) for b in self.blocks)
         return ConvexModel(

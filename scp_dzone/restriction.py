@@ -246,18 +246,20 @@ class ElasticRows:
         ]
         mb.strict_constraints.append(lhs <= self.b)
         mb.elastic_terms.append(mb.penalty * cp.sum(self.slack))
-        mb.slacks.append(self.slack)
         mb.elastic.append(self)
-        self.active = True
-        if mb.slack is None:
-            mb.slack = self.slack
+
+    @property
+    def active(self) -> bool:
+        """Whether the loaded iterate violates a row (a slack may be positive); before the
+        first :meth:`load`, True."""
+        ub = self.slack_ub.value
+        return ub is None or bool(np.any(ub > 0.0))
 
     def load(self, b: np.ndarray, margin: np.ndarray) -> None:
         """Right-hand sides ``b`` and the rows' margins b − lhs at the iterate."""
         violated = margin < -FEASIBILITY_TOL
         assign(self.b, np.where(violated, b, b + np.maximum(0.0, -margin)))
         assign(self.slack_ub, np.where(violated, SLACK_CAP, 0.0))
-        self.active = bool(violated.any())
 
 
 class DangerRows:
