@@ -44,7 +44,7 @@ import scp_dzone as sd
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.near_zone import (
     best_ipopt_objective,
-    closed_loop_iterations,
+    closed_loop_medians,
     near_zone_cases,
     time_plans,
 )
@@ -184,13 +184,24 @@ def near_zone_table(n_states: int, repeat: int, have_ref: bool) -> None:
         "<= 5x",
         r5 <= 5,
     )
-    loop = closed_loop_iterations()
+    medians = closed_loop_medians()
+    loop = {k: v[0] for k, v in medians.items()}
     worst = max(loop.values())
     _row(
         "closed loop: median SCP solves per step, built-ins",
         ", ".join(f"{k} {v:g}" for k, v in loop.items()),
         "<= 4 on every one",
         worst <= 4,
+    )
+    # Not a goal of the table: where a horizon is used, its plans start from the shifted
+    # previous plan, which the cold states above cannot show.
+    h5_loop = closed_loop_medians("multi-step", horizon=5)
+    per = np.array([h5_loop[k][1] / medians[k][1] for k in medians])
+    print(
+        f"|  closed loop, multi-step H=5 / one-step, median ms per step on the built-ins "
+        f"(3 robots; shifted-plan warm start) | {np.median(per):.1f}x "
+        f"(range {per.min():.1f}-{per.max():.1f}x) | information | |",
+        flush=True,
     )
 
 

@@ -24,7 +24,13 @@ import scp_dzone as sd
 from scp_dzone.problem import StepState, paper_objective
 from scp_dzone.risk import risk_quantile
 
-__all__ = ["Case", "PlanTimes", "closed_loop_iterations", "near_zone_cases", "time_plans"]
+__all__ = [
+    "Case",
+    "PlanTimes",
+    "closed_loop_medians",
+    "near_zone_cases",
+    "time_plans",
+]
 
 EPS_CHOICES = (0.05, 0.1, 0.2, 0.3)
 
@@ -175,10 +181,16 @@ def best_ipopt_objective(cases: list[Case], starts: int = 8, seed: int = 5) -> n
     return np.array(best)
 
 
-def closed_loop_iterations(formulation: str = "paper-baseline", **settings) -> dict[str, float]:
-    """Median convex solves per step of the closed loop on every built-in scenario."""
+def closed_loop_medians(
+    formulation: str = "paper-baseline", **settings
+) -> dict[str, tuple[float, float]]:
+    """(median convex solves, median wall ms) per step of the closed loop on every built-in
+    scenario, the first step left out (it includes the planner's compilation)."""
     out = {}
     for name in sd.builtin_scenarios():
-        run = sd.simulate(name, formulation, **settings)
-        out[name] = float(np.median(run.steps["iterations"].to_numpy()[1:]))
+        steps = sd.simulate(name, formulation, **settings).steps
+        out[name] = (
+            float(np.median(steps["iterations"].to_numpy()[1:])),
+            float(np.median(steps["solve_ms"].to_numpy()[1:])),
+        )
     return out

@@ -16,19 +16,30 @@ __all__ = ["gradient_and_hessian", "psd_factor", "split_psd_factor"]
 
 
 def gradient_and_hessian(
-    grad: Callable[[np.ndarray], np.ndarray], x: np.ndarray, h: float = 1e-5
+    grad: Callable[[np.ndarray], np.ndarray],
+    x: np.ndarray,
+    h: float = 1e-5,
+    *,
+    central: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The gradient at ``x`` and the Hessian (n, n), n = x.size, by central differences of
-    an analytic gradient, in one batched call.
+    """The gradient at ``x`` and the Hessian (n, n), n = x.size, by differences of an
+    analytic gradient, in one batched call.
 
     ``grad`` maps a batch (B, *x.shape) to the gradients (B, *x.shape); coordinates in C
-    order. The Hessian is symmetrised; exact up to O(h²) truncation and O(ε/h) rounding.
+    order. The Hessian is symmetrised. Central differences (2n + 1 gradients) are exact up
+    to O(h²) truncation and O(ε/h) rounding; forward ones (``central=False``, n + 1
+    gradients) up to O(h).
     """
     n = x.size
     E = np.eye(n).reshape(n, *x.shape) * h
-    G = grad(np.concatenate([x[None], x[None] + E, x[None] - E]))
-    Gf = G.reshape(2 * n + 1, n)
-    Hm = (Gf[1 : n + 1] - Gf[n + 1 :]) / (2 * h)
+    if central:
+        G = grad(np.concatenate([x[None], x[None] + E, x[None] - E]))
+        Gf = G.reshape(2 * n + 1, n)
+        Hm = (Gf[1 : n + 1] - Gf[n + 1 :]) / (2 * h)
+    else:
+        G = grad(np.concatenate([x[None], x[None] + E]))
+        Gf = G.reshape(n + 1, n)
+        Hm = (Gf[1:] - Gf[0]) / h
     return G[0], 0.5 * (Hm + Hm.T)
 
 

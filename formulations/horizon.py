@@ -195,14 +195,14 @@ def information_jacobian(hz: Horizon, z_hat: np.ndarray, sensor: SensorModel) ->
 
 
 def information_linearization(
-    hz: Horizon, z_hat: np.ndarray, sensor: SensorModel, B: np.ndarray
+    hz: Horizon, z_hat: np.ndarray, sensor: SensorModel, B: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Entries of Y_h at one path and their Jacobian w.r.t. the controls.
 
     Parameters
     ----------
-    B : ndarray (2HM, 2HM)
-        :func:`control_map`.
+    B : ndarray (2HM, 2HM) or None
+        :func:`control_map`; None gives the Jacobian w.r.t. the positions (H, M, 2) instead.
 
     Returns
     -------
@@ -218,7 +218,7 @@ def information_linearization(
     dE = np.stack([D[..., 0, 0, :], D[..., 0, 1, :], D[..., 1, 1, :]], axis=-2)
     # (h, s, i, j, e, k) -> (h, j, e, s, i, k): rows (target, entry), columns C order.
     J = dE.transpose(0, 3, 4, 1, 2, 5).reshape(H, 3 * N, -1)
-    return Yk.reshape(H, 3 * N), J @ B
+    return Yk.reshape(H, 3 * N), J if B is None else J @ B
 
 
 def information_model_hessian(hz: Horizon, G: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -230,7 +230,8 @@ def information_model_hessian(hz: Horizon, G: np.ndarray, c: np.ndarray) -> np.n
     Parameters
     ----------
     G : ndarray (H, 3N, n)
-        From :func:`information_linearization`.
+        From :func:`information_linearization` (w.r.t. the controls or the positions: the
+        Hessian is w.r.t. the same coordinates).
     """
     H, N = hz.H, hz.P.shape[-3]
     Ge = G.reshape(H, N, 3, -1)

@@ -12,8 +12,11 @@ c_h = 1 for every stage (``stage_cost="sum"``) or only for the last
 
 The convex model is :class:`~formulations.paper_baseline.PaperBaseline`'s over all stages:
 the trace model is taken w.r.t. every stage's position through the recursion, and each
-stage's danger rows are the frozen-direction restriction at that stage's iterate. With
-H = 1 it is ``paper-baseline``.
+stage's danger rows are the frozen-direction restriction at that stage's iterate. Its
+curvature term is by default per stage, on the positions (``curvature="stage"``,
+:class:`~scp_dzone.blocks.StageCurvature`): the dense factor over all controls made the
+cone program's constraint matrix 70 % curvature at H = 5 and cost more solves, not fewer
+(benchmarks/NOTES.md). With H = 1 it is ``paper-baseline``.
 
 Receding horizon: the first control is executed; the next step starts from the previous
 plan shifted by one stage (zeros appended) when that is feasible in the new state, else
@@ -54,8 +57,13 @@ class MultiStepSettings(TrackingSettings):
         Trace term at every stage, or only at the last one (the authors' code).
     discount : float
         γ in (0, 1]: stage h's cost (trace and effort) is weighted by γ^{h−1}.
+    curvature : {"stage", "hessian", "none"}
+        As for ``paper-baseline``, with ``"stage"`` the default here: per-stage blocks of
+        the trace Hessian w.r.t. the positions, sparse in the cone program; ``"hessian"``
+        is the dense (2HM)² factor w.r.t. the controls (benchmarks/NOTES.md has both).
     """
 
+    curvature: str = "stage"
     horizon: int = 3
     stage_cost: str = "sum"
     discount: float = 1.0

@@ -16,7 +16,11 @@ convex model at iterate u^k (step Δu = u − u^k, DESIGN §3):
   information model. The true Hessian is a central difference of the analytic gradient.
   Any PSD term keeps the model convex and the ratio test honest; this one makes SCP take
   Newton-like steps where the trace is convex and trust-region steps where it is not.
-  ``curvature="none"`` leaves it out;
+  ``curvature="stage"`` takes, over a horizon, the PSD part of each stage's diagonal block
+  of that Hessian w.r.t. the positions, Σ_h ½‖L_h Δx_h‖² (:class:`scp_dzone.blocks.StageCurvature`):
+  the stages' cross terms, which come only through the covariance recursion, are left out,
+  so the cone program holds H blocks of (2M)² instead of a dense (2HM)² one (one stage: it
+  is ``"hessian"``). ``curvature="none"`` leaves it out;
 * effort kept exact (second-order cone), or squared (``effort="squared"``), which makes the
   subproblem a QP that OSQP takes when no other block needs a cone.
 
@@ -39,6 +43,7 @@ from scp_dzone.blocks import (
     InformationTrace,
     LinearTrace,
     ModelBuilder,
+    StageCurvature,
     TraceLinearization,
     TrustRegion,
 )
@@ -70,6 +75,10 @@ __all__ = [
 ]
 
 
+#: Values of ``TrackingSettings.curvature``.
+CURVATURES = ("hessian", "stage", "none")
+
+
 @dataclass(frozen=True, kw_only=True)
 class TrackingSettings:
     """Settings of the paper's objective model (every SCP formulation here has them).
@@ -81,8 +90,10 @@ class TrackingSettings:
     surrogate : {"linear", "information"}
         Trace model: first-order Taylor of Tr(P), or the linearised information matrices
         inside an exact Tr(Y⁻¹) (SDP).
-    curvature : {"hessian", "none"}
-        Proximal term with the PSD part of the curvature the trace model lacks, or none.
+    curvature : {"hessian", "stage", "none"}
+        Proximal term with the PSD part of the curvature the trace model lacks, the same
+        per stage of a horizon w.r.t. the positions (sparse; one stage: ``"hessian"``), or
+        none.
     information_cone : {"psd", "soc"}
         How the information model's Tr(Y⁻¹) enters the cone program: cvxpy ``tr_inv``
         (PSD cones) or the exact second-order-cone form; the same model.
@@ -103,8 +114,8 @@ class TrackingSettings:
             raise SettingsError("surrogate", self.surrogate, "must be 'linear' or 'information'")
         if self.information_cone not in ("psd", "soc"):
             raise SettingsError("information_cone", self.information_cone, "must be 'psd' or 'soc'")
-        if self.curvature not in ("hessian", "none"):
-            raise SettingsError("curvature", self.curvature, "must be 'hessian' or 'none'")
+        if self.curvature not in CURVATURES:
+            raise SettingsError("curvature", self.curvature, "must be 'hessian', 'stage' or 'none'")
         if not (isinstance(self.fd_step, float) and 0 < self.fd_step < 1e-2):
             raise SettingsError("fd_step", self.fd_step, "must be a float in (0, 0.01)")
 
@@ -155,15 +166,10 @@ class TrackingLinearization(Linearization):
 
 def stage_rows(layout: RowLayout, X: np.ndarray, keep: np.ndarray | None) -> Rows | None:
     """The half-space restriction of every stage's rows at X (H, M, 2), stage-major."""
-    n = layout.n
-    if not n:
+    if not layout.n:
         return None
-    return Rows.stack(
-        [
-            linearize_rows(layout, X[h], None if keep is None else keep[h * n : (h + 1) * n])
-            for h in range(X.shape[0])
-        ]
-    )
+    H, M = X.shape[0], X.shape[1]
+    return linearize_rows(layout.stages(H, M), X.reshape(H * M, 2), keep)
 
 
 def evaluate_objective(
@@ -198,39 +204,60 @@ def linearize_trace(
 
     With ``iterate`` (u^k, (H·M, 2)) the linear model's curvature is split between the
     controls on the box |u| ≤ u_max and the free ones
-    (:func:`~formulations.curvature.split_psd_factor`)."""
+    (:func:`~formulations.curvature.split_psd_factor`); per stage (``curvature="stage"``,
+    H > 1) it is not, since every position of a stage moves with the controls of every
+    stage before it."""
     sc, s, w1 = form.scenario, form.settings, form.scenario.weights.trace
     n_u = B.shape[0] // 2
-    gX = hess = None
-    if s.curvature == "hessian":
+    per_stage = s.curvature == "stage" and hz.H > 1
+    gX = Hx = None
+    if s.curvature != "none":
         gX, Hx = gradient_and_hessian(
             lambda X: path_gradient(
                 X, state.z_hat, state.P_prior, sc.estimator.process_noise, sc.sensor, c_trace
             ),
             hz.X,
             s.fd_step,
+            # Per stage the factor leaves out the stages' cross terms, an O(1) change of
+            # the model; the O(h) error of forward differences is far below that, and they
+            # take half the gradients (benchmarks/NOTES.md).
+            central=not per_stage,
         )
-        hess = w1 * (B.T @ Hx @ B)
 
-    def factor(hess):
-        if hess is None:
-            return None
+    def factors(own=None):
+        """(L, L_stages) for the Hessian the model lacks (``own``: the model's own, a
+        function of the coordinates, "x" for the positions or "u" for the controls)."""
+        if Hx is None:
+            return None, None
+        if per_stage:
+            hx = w1 * Hx if own is None else w1 * Hx - own("x")
+            k = 2 * sc.M
+            blocks = [hx[h * k : (h + 1) * k, h * k : (h + 1) * k] for h in range(hz.H)]
+            return None, np.stack([psd_factor(b) for b in blocks])
+        hess = w1 * (B.T @ Hx @ B)
+        if own is not None:
+            hess = hess - own("u")
         if iterate is None or s.surrogate != "linear":
             # measured on the linear model only (benchmarks/NOTES.md); the information
             # model's missing curvature keeps the whole-matrix PSD part
-            return psd_factor(hess)
+            return psd_factor(hess), None
         on_box = np.abs(np.asarray(iterate).reshape(-1)) >= sc.robots.u_max - BOX_TOL
-        return split_psd_factor(hess, ~on_box)
+        return split_psd_factor(hess, ~on_box), None
 
     if s.surrogate == "linear":
         if gX is None:
             gX = trace_gradient(hz, state.z_hat, sc.sensor, c_trace)
         f, g = w1 * float(c_trace @ hz.trace), w1 * (gX.reshape(-1) @ B).reshape(n_u, 2)
-        return TraceLinearization(f=f, g=g, L=factor(hess))
-    Yk, G = information_linearization(hz, state.z_hat, sc.sensor, B)
-    if hess is not None:  # only the curvature the model lacks
-        hess = hess - w1 * information_model_hessian(hz, G, c_trace)
-    return TraceLinearization(Yk=Yk, G=G, L=factor(hess))
+        L, L_stages = factors()
+        return TraceLinearization(f=f, g=g, L=L, L_stages=L_stages)
+    Yk, Gx = information_linearization(hz, state.z_hat, sc.sensor, None)
+    G = Gx @ B
+
+    def own(coords):  # the information model's own Hessian (only what it lacks is added)
+        return w1 * information_model_hessian(hz, Gx if coords == "x" else G, c_trace)
+
+    L, L_stages = factors(own)
+    return TraceLinearization(Yk=Yk, G=G, L=L, L_stages=L_stages)
 
 
 def add_tracking_blocks(mb: ModelBuilder, form, c_trace, c_effort) -> Dynamics:
@@ -248,7 +275,9 @@ def add_tracking_blocks(mb: ModelBuilder, form, c_trace, c_effort) -> Dynamics:
             mb, H=H, M=M, N=sc.N, c=c_trace, w1=sc.weights.trace, cone=s.information_cone
         )
     Effort(mb, dyn.u, w2=sc.weights.effort, c=c_effort, M=M, kind=s.effort)
-    if s.curvature == "hessian":
+    if s.curvature == "stage" and H > 1:
+        StageCurvature(mb, dyn.x, H=H, M=M, B=form.B)
+    elif s.curvature != "none":
         Curvature(mb)
     guards = guard_layout(sc)  # the scenario's, whatever the formulation
     if guards is not None:

@@ -20,6 +20,9 @@ stage for the one-step problem). Blocks:
 * :class:`InformationTrace`: w1·Σ_h c_h Σ_j Tr(Y_hj(Δu)⁻¹) with Y affine in Δu; reads
   ``lin.trace``;
 * :class:`Curvature`: ½‖L vec(Δu)‖², a PSD proximal term; reads ``lin.trace.L``;
+* :class:`StageCurvature`: Σ_h ½‖L_h vec(x_h − x_h^k)‖², the same kind of term with one
+  factor per stage on the planned positions (sparse over a horizon); reads
+  ``lin.trace.L_stages`` and ``lin.positions``;
 * the danger rows with their elastic slacks: :class:`scp_dzone.restriction.DangerRows`.
 
 Every block also reports its objective's gradient and Hessian at Δu = 0,
@@ -44,6 +47,7 @@ __all__ = [
     "InformationTrace",
     "LinearTrace",
     "ModelBuilder",
+    "StageCurvature",
     "TraceLinearization",
     "TrustRegion",
 ]
@@ -65,6 +69,9 @@ class TraceLinearization:
         Their Jacobian w.r.t. the controls (:class:`InformationTrace`).
     L : ndarray (2HM, 2HM) or None
         Factor of the PSD curvature (:class:`Curvature`).
+    L_stages : ndarray (H, 2M, 2M) or None
+        Per-stage factors of the PSD curvature in position coordinates, (robot,
+        coordinate) in C order (:class:`StageCurvature`).
     """
 
     f: float = 0.0
@@ -72,6 +79,7 @@ class TraceLinearization:
     Yk: np.ndarray | None = None
     G: np.ndarray | None = None
     L: np.ndarray | None = None
+    L_stages: np.ndarray | None = None
 
 
 class ModelBuilder:
@@ -347,3 +355,47 @@ class Curvature:
 
     def local(self, lin):
         return 0.0, lin.trace.L.T @ lin.trace.L
+
+
+class StageCurvature:
+    """Σ_h ½‖L_h vec(x_h − x_h^k)‖²: a PSD proximal term with one factor per stage, on the
+    planned positions ``x`` of :class:`Dynamics` (reads ``lin.trace.L_stages`` and
+    ``lin.positions``).
+
+    Over a horizon the factor of :class:`Curvature` is a dense (2HM)² block in the cone
+    program, because every control moves every later position; per-stage factors on the
+    positions are H blocks of (2M)² (written L_h x_h − L_h x_h^k, the offset folded into one
+    parameter to keep the model DPP). ``B`` is the control-to-position map
+    (:func:`formulations.horizon.control_map`), for :meth:`local`.
+    """
+
+    qp = True
+
+    def __init__(self, mb: ModelBuilder, x: cp.Variable, *, H: int, M: int, B: np.ndarray):
+        k = 2 * M
+        self.H, self.M, self.B = H, M, np.asarray(B, dtype=float)
+        self.L = [cp.Parameter((k, k), name=f"L_stage{h}") for h in range(H)]
+        self.offset = cp.Parameter((H, k), name="L_stage_x_k")
+        terms = [
+            cp.sum_squares(self.L[h] @ cp.vec(x[h * M : (h + 1) * M], order="C") - self.offset[h])
+            for h in range(H)
+        ]
+        self.term = 0.5 * (cp.sum(cp.hstack(terms)) if H > 1 else terms[0])
+        mb.terms.append(self.term)
+        mb.add(self)
+
+    def load(self, lin) -> None:
+        Ls = lin.trace.L_stages
+        for h, param in enumerate(self.L):
+            assign(param, Ls[h])
+        xk = np.asarray(lin.positions, dtype=float).reshape(self.H, 2 * self.M)
+        assign(self.offset, np.einsum("hab,hb->ha", Ls, xk))
+
+    def local(self, lin):
+        """Bᵀ diag_h(L_hᵀ L_h) B: the term's Hessian w.r.t. the controls."""
+        Ls = lin.trace.L_stages
+        k = 2 * self.M
+        Hx = np.zeros((self.H * k, self.H * k))
+        for h in range(self.H):
+            Hx[h * k : (h + 1) * k, h * k : (h + 1) * k] = Ls[h].T @ Ls[h]
+        return 0.0, self.B.T @ Hx @ self.B

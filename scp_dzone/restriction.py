@@ -83,6 +83,29 @@ class RowLayout:
     def n(self) -> int:
         return self.robot.shape[0]
 
+    def stages(self, H: int, M: int) -> RowLayout:
+        """The rows of H stages of M robots as one layout over the stacked positions
+        (H·M, 2), stage-major: stage h's rows are these rows for robots h·M + i. One
+        :func:`linearize_rows` call then linearises a whole horizon (a quarter of the time of
+        H calls at H = 5, identical rows). Its ``n_sensing`` counts the sensing rows of all
+        stages; they are not the first rows (each stage's come before that stage's comm
+        rows)."""
+        if H == 1:
+            return self
+        shift = np.repeat(np.arange(H) * M, self.n)
+        return replace(
+            self,
+            robot=np.tile(self.robot, H) + shift,
+            mate=np.tile(self.mate, H) + shift,
+            mu=np.tile(self.mu, (H, 1)),
+            Sigma=np.tile(self.Sigma, (H, 1, 1)),
+            quantile=np.tile(self.quantile, H),
+            offset=np.tile(self.offset, H),
+            delta=np.tile(self.delta, H),
+            is_comm=np.tile(self.is_comm, H),
+            n_sensing=H * self.n_sensing,
+        )
+
     def nominal(self) -> RowLayout:
         """The same rows with γ = 0: the nominal zones (the source and jammer at their
         means), ignoring Σ."""

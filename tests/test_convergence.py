@@ -20,7 +20,7 @@ from scp_dzone.blocks import (
     TrustRegion,
 )
 from scp_dzone.decrement import newton_decrement
-from scp_dzone.formulations.curvature import psd_factor, split_psd_factor
+from scp_dzone.formulations.curvature import gradient_and_hessian, psd_factor, split_psd_factor
 from scp_dzone.formulations.tracking import TrackingLinearization
 from scp_dzone.problem import StepState
 
@@ -235,3 +235,28 @@ def test_backtracking_saves_solves_and_keeps_the_plans():
 def test_backtracks_setting_is_checked(bad):
     with pytest.raises(sd.SettingsError, match="backtracks"):
         sd.SCPSettings(backtracks=bad)
+
+
+@pytest.mark.parametrize("central", [True, False])
+def test_hessian_by_differences_of_the_gradient_converges_at_its_order(central):
+    """f(x) = Σ exp(a·x) + (b·x)⁴ (analytic gradient and Hessian): the difference Hessian's
+    error falls as h² (central) or h (forward), and is at the rounding floor's side of it."""
+    rng = np.random.default_rng(4)
+    A, b = rng.normal(0, 1, (5, 6)), rng.normal(0, 1, 6)
+    x = rng.normal(0, 0.3, (3, 2))
+
+    def grad(X):  # batch (B, 3, 2) -> (B, 3, 2)
+        v = X.reshape(len(X), -1)
+        g = np.exp(v @ A.T) @ A + 4 * ((v @ b) ** 3)[:, None] * b
+        return g.reshape(X.shape)
+
+    v = x.ravel()
+    exact = (A.T * np.exp(A @ v)) @ A + 12 * (b @ v) ** 2 * np.outer(b, b)
+    errors = []
+    for h in (1e-3, 5e-4):
+        g, H = gradient_and_hessian(grad, x, h, central=central)
+        np.testing.assert_allclose(g, grad(x[None])[0], rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(H, H.T, rtol=0, atol=0)
+        errors.append(np.abs(H - exact).max())
+    order = np.log2(errors[0] / errors[1])
+    assert order == pytest.approx(2.0 if central else 1.0, abs=0.15)

@@ -12,7 +12,8 @@ from hypothesis import HealthCheck, given, settings
 
 import scp_dzone as sd
 from scp_dzone import risk, sensing
-from scp_dzone.blocks import Dynamics, InformationTrace
+from scp_dzone.blocks import Dynamics, InformationTrace, StageCurvature
+from scp_dzone.formulations.curvature import gradient_and_hessian
 from scp_dzone.formulations.horizon import (
     control_map,
     information_jacobian,
@@ -234,9 +235,10 @@ def test_stage_weights_and_true_objective():
         assert form.evaluate(state, U).objective == pytest.approx(expected, rel=1e-12)
 
 
+@pytest.mark.parametrize("curvature", ["stage", "hessian"])
 @pytest.mark.parametrize("stage_cost", ["sum", "terminal"])
 @pytest.mark.parametrize("surrogate", ["linear", "information"])
-def test_reaches_the_optimum_of_the_horizon_problem(stage_cost, surrogate):
+def test_reaches_the_optimum_of_the_horizon_problem(stage_cost, surrogate, curvature):
     """No zones and a smooth (squared) effort: the SCP plan is a minimiser of the true
     horizon objective, as L-BFGS-B with the analytic gradient finds it."""
     sc = make_scenario(
@@ -249,7 +251,12 @@ def test_reaches_the_optimum_of_the_horizon_problem(stage_cost, surrogate):
     )
     P = identity_covariances(2, 0.6)
     planner = sd.Planner(
-        sc, formulation="multi-step", effort="squared", stage_cost=stage_cost, surrogate=surrogate
+        sc,
+        formulation="multi-step",
+        effort="squared",
+        stage_cost=stage_cost,
+        surrogate=surrogate,
+        curvature=curvature,
     )
     step = planner.plan(sc.robots.start, sc.target_positions(0), P)
     form = planner.formulation
@@ -412,3 +419,73 @@ def test_fast_resolve_matches_problem_solve(surrogate):
 def test_bad_settings_are_one_line_errors(key, value):
     with pytest.raises(sd.SettingsError, match=key):
         sd.Planner("paper-mixed", formulation="multi-step", **{key: value})
+
+
+def _linearised_horizon(H=3, seed=0, **kw):
+    """A multi-step planner with its model loaded at a random iterate of a bench state."""
+    sc = bench_scenario()
+    x, z, P = feasible_states(sc, 1, seed=seed)[0]
+    planner = sd.Planner(sc, formulation="multi-step", horizon=H, **kw)
+    form = planner.formulation
+    state = sd.StepState.from_arrays(sc, x, z, P)
+    u = np.random.default_rng(seed).uniform(-0.2, 0.2, (H * sc.M, 2))
+    ev = form.evaluate(state, u)
+    lin = form.linearize(state, u, ev)
+    planner.model.load(lin)
+    return planner, state, u, ev, lin
+
+
+def _stage_hessian(planner, state, ev):
+    """w1 · the trace term's Hessian w.r.t. the positions, by the forward differences of its
+    gradient that ``curvature="stage"`` takes (their accuracy: tests/test_convergence.py)."""
+    sc, c = planner.scenario, planner.formulation.stage_weights()[0]
+    Hx = gradient_and_hessian(
+        lambda X: path_gradient(X, state.z_hat, state.P_prior, Q, sc.sensor, c),
+        ev.horizon.X,
+        central=False,
+    )[1]
+    return sc.weights.trace * Hx
+
+
+def test_stage_curvature_is_the_psd_part_of_every_stage_block():
+    """curvature="stage": L_hᵀL_h is the PSD part of stage h's diagonal block of the trace
+    Hessian w.r.t. the positions (negative eigenvalues clipped, the rest kept)."""
+    planner, state, _u, ev, _lin = _linearised_horizon(H=3, seed=2)
+    block = planner.model.block(StageCurvature)
+    Hx = _stage_hessian(planner, state, ev)
+    k = 2 * planner.scenario.M
+    clipped = 0
+    for h, Lh in enumerate(block.L):
+        lam, V = np.linalg.eigh(Hx[h * k : (h + 1) * k, h * k : (h + 1) * k])
+        clipped += int(np.sum(lam < -1e-6))
+        expected = (V * np.clip(lam, 0, None)) @ V.T
+        np.testing.assert_allclose(Lh.value.T @ Lh.value, expected, atol=1e-9 * np.abs(lam).max())
+    assert clipped  # the trace is not convex here, so the clipping is exercised
+
+
+def test_stage_curvature_term_is_the_hessian_the_decrement_reads():
+    """The cone program's term at a step Δu (positions moved by the dynamics) equals
+    ½ Δuᵀ H Δu with H what the block reports to the Newton decrement (``local``)."""
+    planner, _state, u, _ev, lin = _linearised_horizon(H=4, seed=3)
+    model, form = planner.model, planner.formulation
+    block = model.block(StageCurvature)
+    Hu = block.local(lin)[1]
+    assert np.linalg.eigvalsh(Hu).min() >= -1e-10 * np.abs(Hu).max()
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        du = rng.normal(0, 0.1, u.shape)
+        model.du.value = du
+        model.block(Dynamics).x.value = lin.positions + (form.B @ du.ravel()).reshape(du.shape)
+        assert block.term.value == pytest.approx(0.5 * du.ravel() @ Hu @ du.ravel(), rel=1e-10)
+
+
+def test_stage_curvature_makes_a_sparser_cone_program_than_the_dense_factor():
+    """H = 4, 3 robots: the per-stage factors are H blocks of (2M)² in the constraint matrix,
+    the dense factor one (2HM)² block; every other block of the model is the same."""
+    nnz = {}
+    for curvature in ("stage", "hessian"):
+        planner, *_ = _linearised_horizon(H=4, seed=3, curvature=curvature)
+        data = planner.model.strict.get_problem_data("CLARABEL")[0]
+        nnz[curvature] = data["A"].nnz
+    H, k = 4, 2 * 3
+    assert nnz["hessian"] - nnz["stage"] == (H * k) ** 2 - H * k * k

@@ -146,6 +146,45 @@ def test_rows_stack_stage_major():
     assert Rows.stack(parts[:1]) is parts[0]
 
 
+def _stacked_equals_per_stage(lay, X, keep):
+    H, M, n = X.shape[0], X.shape[1], lay.n
+    parts = [
+        linearize_rows(lay, X[h], None if keep is None else keep[h * n : (h + 1) * n])
+        for h in range(H)
+    ]
+    one = linearize_rows(lay.stages(H, M), X.reshape(H * M, 2), keep)
+    for field in ("a", "b", "sel", "margin"):
+        np.testing.assert_array_equal(getattr(one, field), getattr(Rows.stack(parts), field))
+    return parts
+
+
+def test_stacked_stage_layout_gives_every_stage_its_own_rows():
+    """One linearize_rows call on ``layout.stages(H, M)`` over the stacked positions is, row
+    for row, the H per-stage calls stacked stage-major (3 robots, sensing and comm rows)."""
+    sc = bench_scenario()
+    lay = row_layout(sc)
+    X = np.random.default_rng(5).uniform(-3, 3, (4, sc.M, 2))
+    _stacked_equals_per_stage(lay, X, None)
+    assert lay.stages(1, sc.M) is lay
+
+
+def test_stacked_stage_layout_keeps_directions_stage_by_stage():
+    """With kept directions: one stage where the paper's direction holds, one where only
+    the kept one certifies, one where both fail; each takes what its own call takes."""
+    sc = make_scenario(robots={"start": [[0.9, 0.4]]}, sensing_zones=[ANISO])
+    lay = row_layout(sc)
+    keep = linearize_rows(lay, sc.robots.start).a
+    found = {}
+    for Y in sc.robots.start + np.random.default_rng(3).uniform(-0.6, 0.6, (4000, 1, 2)):
+        own, with_keep = linearize_rows(lay, Y), linearize_rows(lay, Y, keep)
+        kind = "paper" if own.margin[0] >= 0 else "kept" if with_keep.margin[0] >= 0 else "none"
+        found.setdefault(kind, Y)
+    X = np.stack([found["paper"], found["kept"], found["none"]])
+    parts = _stacked_equals_per_stage(lay, X, np.tile(keep, (3, 1)))
+    np.testing.assert_array_equal(parts[1].a, keep)  # the middle stage took the kept one
+    assert parts[1].margin[0] >= 0 > parts[2].margin[0]
+
+
 def test_danger_block_loads_slacks_only_on_violated_rows():
     """Rows violated at the iterate get a slack up to SLACK_CAP; rows within
     FEASIBILITY_TOL are nudged so the iterate is feasible; the slack is a plain variable

@@ -10,9 +10,13 @@ from hypothesis import HealthCheck, given, settings
 
 import scp_dzone as sd
 from scp_dzone import risk
-from scp_dzone.blocks import Curvature, InformationTrace, LinearTrace
+from scp_dzone.blocks import Curvature, InformationTrace, LinearTrace, StageCurvature
 from scp_dzone.formulations.curvature import gradient_and_hessian
-from scp_dzone.formulations.horizon import information_model_hessian, path_gradient
+from scp_dzone.formulations.horizon import (
+    information_linearization,
+    information_model_hessian,
+    path_gradient,
+)
 
 from .instances import bench_scenario as _bench_like
 from .instances import feasible_instances, identity_covariances, make_scenario
@@ -40,6 +44,22 @@ def _linearised(formulation="paper-baseline", seed=0, **kw):
     ev = form.evaluate(state, u)
     model.load(form.linearize(state, u, ev))
     return planner, state, u, ev
+
+
+def _curvature_hessian(planner):
+    """The curvature term's Hessian w.r.t. Δu, from the loaded parameters: LᵀL for
+    ``Curvature``, Bᵀ diag_h(L_hᵀL_h) B for ``StageCurvature`` (positions x = x^k + BΔu)."""
+    model = planner.model
+    dense = model.block(Curvature)
+    if dense is not None:
+        return dense.L.value.T @ dense.L.value
+    Ls = [L.value for L in model.block(StageCurvature).L]
+    k = Ls[0].shape[0]
+    Hx = np.zeros((k * len(Ls), k * len(Ls)))
+    for h, Lh in enumerate(Ls):
+        Hx[h * k : (h + 1) * k, h * k : (h + 1) * k] = Lh.T @ Lh
+    B = planner.formulation.B
+    return B.T @ Hx @ B
 
 
 def _trace_model(model, c, w1):
@@ -100,7 +120,9 @@ def test_information_model_hessian_matches_finite_differences():
 
 def test_curvature_correction_makes_the_model_at_least_as_curved_as_the_trace():
     """curvature="hessian" adds the PSD part of (true − model) Hessian: model + LᵀL ⪰ true."""
-    planner, state, u, ev = _linearised("multi-step", horizon=2, surrogate="information")
+    planner, state, u, ev = _linearised(
+        "multi-step", horizon=2, surrogate="information", curvature="hessian"
+    )
     sc, model = planner.scenario, planner.model
     info = model.block(InformationTrace)
     c = planner.formulation.stage_weights()[0]
@@ -118,6 +140,46 @@ def test_curvature_correction_makes_the_model_at_least_as_curved_as_the_trace():
     L = model.block(Curvature).L.value
     assert np.linalg.eigvalsh(model_h + L.T @ L - true_h).min() >= -1e-7
     assert np.linalg.eigvalsh(model_h).min() >= -1e-9  # convex by itself (tr_inv)
+
+
+def test_stage_curvature_correction_makes_each_stage_at_least_as_curved_as_the_trace():
+    """curvature="stage" with the information model: per stage, w.r.t. the positions, the
+    model's own Hessian plus L_hᵀL_h ⪰ the trace's (the PSD part of what the model lacks)."""
+    H = 3
+    planner, state, u, ev = _linearised("multi-step", horizon=H, surrogate="information")
+    sc, model = planner.scenario, planner.model
+    c = planner.formulation.stage_weights()[0]
+    Gx = information_linearization(ev.horizon, state.z_hat, sc.sensor, None)[1]
+    model_h = sc.weights.trace * information_model_hessian(ev.horizon, Gx, c)
+    Hx = (
+        sc.weights.trace
+        * gradient_and_hessian(
+            lambda X: path_gradient(X, state.z_hat, state.P_prior, 0.05, sc.sensor, c),
+            ev.horizon.X,
+            central=False,  # as the stage factors take it (accuracy: tests/test_convergence.py)
+        )[1]
+    )
+    # The model's Hessian w.r.t. the positions is its Hessian w.r.t. the controls through B.
+    B = planner.formulation.B
+    info = model.block(InformationTrace)
+    G = np.zeros((H, info.Yk.shape[1], u.size))
+    for h, Gh in info.G:
+        G[h, :, : Gh.shape[1]] = Gh.value
+    np.testing.assert_allclose(
+        B.T @ model_h @ B,
+        sc.weights.trace * information_model_hessian(ev.horizon, G, c),
+        rtol=1e-9,
+        atol=1e-12,
+    )
+    k = 2 * sc.M
+    worst, clipped = np.inf, np.inf
+    for h, Lh in enumerate(model.block(StageCurvature).L):
+        s = slice(h * k, (h + 1) * k)
+        gap = model_h[s, s] + Lh.value.T @ Lh.value - Hx[s, s]
+        worst = min(worst, np.linalg.eigvalsh(gap).min())
+        clipped = min(clipped, np.linalg.eigvalsh(Hx[s, s] - model_h[s, s]).min())
+    assert worst >= -1e-7
+    assert clipped < -1e-3  # some stage's correction was clipped
 
 
 @pytest.mark.parametrize("horizon", [1, 3])
@@ -154,8 +216,7 @@ def test_psd_and_soc_forms_are_the_same_model(horizon):
             for a in E
         ]
     )  # fmt: skip
-    L = planner.model.block(Curvature).L.value
-    mu = np.linalg.eigvalsh(H + L.T @ L).min()
+    mu = np.linalg.eigvalsh(H + _curvature_hessian(planner)).min()
     assert mu > 0
     np.testing.assert_allclose(du_psd, du_soc, atol=step_bound(v_psd, mu, tight))
 
