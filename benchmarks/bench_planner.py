@@ -5,7 +5,10 @@ First the near-zone table with its goals (states where the danger constraints
 bind, :mod:`near_zone`): time ratio to IPOPT, objective gap to IPOPT's best of 8 starts,
 convex solves per plan (a confirming solve included), 12×12 against the peer and against
 3×3, multi-step H = 5 against one-step at 6×6, and the median solves per closed-loop step
-on every built-in scenario.
+on every built-in scenario. Its planners are timed in interleaved rounds (every state of
+every planner once per round, best of ``--repeat`` rounds per state,
+:func:`near_zone.time_interleaved`), so that load on a shared machine falls on both sides
+of every ratio.
 
 Then the random states (the robots mostly away from the zones): for each size (M, N)
 with 2 sensing zones and 1 comm zone, a fixed set of random states is planned by both;
@@ -46,7 +49,7 @@ from benchmarks.near_zone import (
     best_ipopt_objective,
     closed_loop_medians,
     near_zone_cases,
-    time_plans,
+    time_interleaved,
 )
 from tests.instances import bench_scenario as make_scenario
 from tests.instances import feasible_states
@@ -125,7 +128,19 @@ def near_zone_table(n_states: int, repeat: int, have_ref: bool) -> None:
     print("\n## Near-zone states (2 sensing + 1 comm zone, anisotropic; from u = 0)\n")
     print("| measure | now | goal | |\n|---|---|---|---|")
     small = near_zone_cases(3, 3, n_states)
-    scp = time_plans(small, "paper-baseline", repeat)
+    big = near_zone_cases(12, 12, 3)
+    # 12 states at least: with 4 the median ratio moved 7.6-12.3x between runs
+    mid = near_zone_cases(6, 6, max(12, n_states // 2))
+    groups = {
+        "scp": (small, "paper-baseline", {}),
+        "scp12": (big, "paper-baseline", {}),
+        "one": (mid, "paper-baseline", {}),
+        "h5": (mid, "multi-step", {"horizon": 5}),
+    }
+    if have_ref:
+        groups |= {"ref": (small, "reference-nlp", {}), "ref12": (big, "reference-nlp", {})}
+    t = time_interleaved(groups, repeat)
+    scp = t["scp"]
     its = scp.iterations
     _row(
         "3x3 SCP solves per plan (median / mean / max, incl. confirmation)",
@@ -135,7 +150,7 @@ def near_zone_table(n_states: int, repeat: int, have_ref: bool) -> None:
     )
     print(f"|  control components on the box | {100 * scp.on_box:.0f} % | about 60 % | |")
     if have_ref:
-        ref = time_plans(small, "reference-nlp", repeat)
+        ref = t["ref"]
         ratio = float(np.median(scp.ms / ref.ms))
         _row(
             "3x3 median time per plan, planner / IPOPT",
@@ -153,8 +168,7 @@ def near_zone_table(n_states: int, repeat: int, have_ref: bool) -> None:
             ">= 98 %, none worse than 0.5 %",
             share >= 0.98 and gap.max() <= 5e-3,
         )
-    big = near_zone_cases(12, 12, 3)
-    scp12 = time_plans(big, "paper-baseline", repeat)
+    scp12 = t["scp12"]
     growth = scp12.median_ms / scp.median_ms
     _row(
         "12x12 plan time / 3x3 plan time",
@@ -163,7 +177,7 @@ def near_zone_table(n_states: int, repeat: int, have_ref: bool) -> None:
         growth <= 4,
     )
     if have_ref:
-        ref12 = time_plans(big, "reference-nlp", 1)
+        ref12 = t["ref12"]
         best12 = best_ipopt_objective(big)
         gap12 = (scp12.objective - best12) / np.abs(best12)
         r12 = float(np.median(scp12.ms / ref12.ms))
@@ -173,9 +187,7 @@ def near_zone_table(n_states: int, repeat: int, have_ref: bool) -> None:
             "<= 0.25x, no optimum worse by > 0.1 %",
             r12 <= 0.25 and gap12.max() <= 1e-3,
         )
-    mid = near_zone_cases(6, 6, max(4, n_states // 4))
-    one = time_plans(mid, "paper-baseline", repeat)
-    h5 = time_plans(mid, "multi-step", repeat, horizon=5)
+    one, h5 = t["one"], t["h5"]
     r5 = float(np.median(h5.ms / one.ms))
     _row(
         "multi-step H=5 / one-step, 6x6",

@@ -29,7 +29,7 @@ __all__ = [
     "PlanTimes",
     "closed_loop_medians",
     "near_zone_cases",
-    "time_plans",
+    "time_interleaved",
 ]
 
 EPS_CHOICES = (0.05, 0.1, 0.2, 0.3)
@@ -138,25 +138,43 @@ class PlanTimes:
         return float(statistics.median(self.ms))
 
 
-def time_plans(cases: list[Case], formulation: str, repeat: int, **settings) -> PlanTimes:
-    """Plan every case from u = 0 ``repeat`` times (best time), with a planner built and
-    warmed per case outside the timing."""
-    ms, its, obj, st, box = [], [], [], [], []
-    for c in cases:
-        planner = sd.Planner(c.scenario, formulation=formulation, **settings)
-        planner.plan(c.x, c.z_hat, c.P, warm_start=False)
-        best = np.inf
-        for _ in range(repeat):
-            planner.reset()
-            t0 = time.perf_counter()
-            step = planner.plan(c.x, c.z_hat, c.P, warm_start=False)
-            best = min(best, 1e3 * (time.perf_counter() - t0))
-        ms.append(best)
-        its.append(step.iterations)
-        obj.append(step.objective)
-        st.append(step.status)
-        box.append(np.mean(np.abs(step.u) >= c.scenario.robots.u_max - 1e-6))
-    return PlanTimes(np.array(ms), np.array(its), np.array(obj), st, float(np.mean(box)))
+def time_interleaved(groups: dict[str, tuple], repeat: int) -> dict[str, PlanTimes]:
+    """Plan every case of every group from u = 0 ``repeat`` times (best time per case), the
+    groups interleaved: each round plans every case of every group once, so that a burst of
+    load on a shared machine falls on every group of the round, not on one whole group.
+
+    ``groups`` maps a label to ``(cases, formulation, settings)``; the planners are built and
+    warmed per case outside the timing.
+    """
+    planners = {}
+    for label, (cases, formulation, settings) in groups.items():
+        planners[label] = []
+        for c in cases:
+            planner = sd.Planner(c.scenario, formulation=formulation, **settings)
+            planner.plan(c.x, c.z_hat, c.P, warm_start=False)
+            planners[label].append(planner)
+    best = {label: np.full(len(ps), np.inf) for label, ps in planners.items()}
+    steps: dict[str, list] = {label: [None] * len(ps) for label, ps in planners.items()}
+    for _ in range(repeat):
+        for label, ps in planners.items():
+            for k, (planner, c) in enumerate(zip(ps, groups[label][0], strict=True)):
+                planner.reset()
+                t0 = time.perf_counter()
+                steps[label][k] = planner.plan(c.x, c.z_hat, c.P, warm_start=False)
+                best[label][k] = min(best[label][k], 1e3 * (time.perf_counter() - t0))
+    out = {}
+    for label, st in steps.items():
+        cases = groups[label][0]
+        u_max = [c.scenario.robots.u_max for c in cases]
+        box = [np.mean(np.abs(s.u) >= u - 1e-6) for s, u in zip(st, u_max, strict=True)]
+        out[label] = PlanTimes(
+            best[label],
+            np.array([s.iterations for s in st]),
+            np.array([s.objective for s in st]),
+            [s.status for s in st],
+            float(np.mean(box)),
+        )
+    return out
 
 
 def best_ipopt_objective(cases: list[Case], starts: int = 8, seed: int = 5) -> np.ndarray:
