@@ -25,7 +25,7 @@ e.g. probit rows of the exact probability.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import cvxpy as cp
 import numpy as np
@@ -78,6 +78,9 @@ class RowLayout:
     is_comm: np.ndarray  # bool
     c_max: float
     n_sensing: int
+    # The stacked layouts of :meth:`stages`, built once per (H, M) (the SCP loop asks at
+    # every evaluation); not an init field, so ``replace`` gives a copy a cache of its own.
+    _stacked: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def n(self) -> int:
@@ -92,8 +95,10 @@ class RowLayout:
         rows)."""
         if H == 1:
             return self
+        if (H, M) in self._stacked:
+            return self._stacked[H, M]
         shift = np.repeat(np.arange(H) * M, self.n)
-        return replace(
+        stacked = replace(
             self,
             robot=np.tile(self.robot, H) + shift,
             mate=np.tile(self.mate, H) + shift,
@@ -105,6 +110,8 @@ class RowLayout:
             is_comm=np.tile(self.is_comm, H),
             n_sensing=H * self.n_sensing,
         )
+        self._stacked[H, M] = stacked
+        return stacked
 
     def nominal(self) -> RowLayout:
         """The same rows with γ = 0: the nominal zones (the source and jammer at their

@@ -166,6 +166,11 @@ def test_stacked_stage_layout_gives_every_stage_its_own_rows():
     X = np.random.default_rng(5).uniform(-3, 3, (4, sc.M, 2))
     _stacked_equals_per_stage(lay, X, None)
     assert lay.stages(1, sc.M) is lay
+    # Built once per shape; a copy (the nominal layout) stacks its own rows, not the cache's.
+    assert lay.stages(4, sc.M) is lay.stages(4, sc.M)
+    nominal = lay.nominal().stages(4, sc.M)
+    np.testing.assert_array_equal(nominal.quantile, 0.0)
+    assert np.any(lay.stages(4, sc.M).quantile != 0.0)
 
 
 def test_stacked_stage_layout_keeps_directions_stage_by_stage():
