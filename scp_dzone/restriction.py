@@ -172,15 +172,6 @@ class Rows:
     sel: np.ndarray
     margin: np.ndarray
 
-    @staticmethod
-    def stack(parts: list[Rows]) -> Rows:
-        """The rows of several stages, stage-major."""
-        if len(parts) == 1:
-            return parts[0]
-        return Rows(
-            **{k: np.concatenate([getattr(p, k) for p in parts]) for k in "a b sel margin".split()}
-        )
-
 
 def _rows_for(layout: RowLayout, X: np.ndarray, a: np.ndarray, dist: np.ndarray):
     gamma = kernels.tangent_gamma(a, layout.Sigma, layout.quantile)

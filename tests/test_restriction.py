@@ -138,14 +138,6 @@ def test_nominal_layout_drops_gamma_only():
     np.testing.assert_allclose(row_margins(nom, X) - row_margins(lay, X), gamma, atol=1e-14)
 
 
-def test_rows_stack_stage_major():
-    parts = [Rows(a=np.full((2, 2), h), b=np.full(2, h), sel=np.zeros(2), margin=np.ones(2))
-             for h in range(3)]  # fmt: skip
-    both = Rows.stack(parts)
-    np.testing.assert_array_equal(both.b, [0, 0, 1, 1, 2, 2])
-    assert Rows.stack(parts[:1]) is parts[0]
-
-
 def _stacked_equals_per_stage(lay, X, keep):
     H, M, n = X.shape[0], X.shape[1], lay.n
     parts = [
@@ -154,7 +146,8 @@ def _stacked_equals_per_stage(lay, X, keep):
     ]
     one = linearize_rows(lay.stages(H, M), X.reshape(H * M, 2), keep)
     for field in ("a", "b", "sel", "margin"):
-        np.testing.assert_array_equal(getattr(one, field), getattr(Rows.stack(parts), field))
+        stacked = np.concatenate([getattr(p, field) for p in parts])  # stage-major
+        np.testing.assert_array_equal(getattr(one, field), stacked)
     return parts
 
 
