@@ -37,6 +37,7 @@ from typing import Any
 
 import cvxpy as cp
 import numpy as np
+from scipy.linalg import block_diag
 
 from .scp import ConvexModel, assign
 
@@ -393,9 +394,5 @@ class StageCurvature:
 
     def local(self, lin):
         """Bᵀ diag_h(L_hᵀ L_h) B: the term's Hessian w.r.t. the controls."""
-        Ls = lin.trace.L_stages
-        k = 2 * self.M
-        Hx = np.zeros((self.H * k, self.H * k))
-        for h in range(self.H):
-            Hx[h * k : (h + 1) * k, h * k : (h + 1) * k] = Ls[h].T @ Ls[h]
+        Hx = block_diag(*(L.T @ L for L in lin.trace.L_stages))
         return 0.0, self.B.T @ Hx @ self.B

@@ -240,7 +240,8 @@ def test_backtracks_setting_is_checked(bad):
 @pytest.mark.parametrize("central", [True, False])
 def test_hessian_by_differences_of_the_gradient_converges_at_its_order(central):
     """f(x) = Σ exp(a·x) + (b·x)⁴ (analytic gradient and Hessian): the difference Hessian's
-    error falls as h² (central) or h (forward), and is at the rounding floor's side of it."""
+    error falls as h² (central) or h (forward), at steps well above the rounding floor; the
+    gradient returned is the one at x, and the Hessian is symmetric."""
     rng = np.random.default_rng(4)
     A, b = rng.normal(0, 1, (5, 6)), rng.normal(0, 1, 6)
     x = rng.normal(0, 0.3, (3, 2))
