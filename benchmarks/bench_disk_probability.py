@@ -1,4 +1,4 @@
-"""Timing and accuracy of scp_dzone.risk.disk_probability (plain script, no pytest).
+"""Timing and accuracy of scp_dzone.maths.risk.disk_probability (plain script, no pytest).
 
 Goals (task brief): a single scalar evaluation <= 100 µs, a batched call >= 20,000
 evaluations/s, on a 2-core machine. Run: ``python benchmarks/bench_disk_probability.py``.
@@ -15,7 +15,7 @@ import numpy as np
 import scipy
 from scipy.stats import ncx2
 
-from scp_dzone.risk import disk_probability
+from scp_dzone.maths.risk import disk_probability
 
 SINGLE_GOAL_US = 100.0
 BATCH_GOAL_PER_S = 20_000.0

@@ -51,8 +51,8 @@ from benchmarks.near_zone import (
     near_zone_cases,
     time_interleaved,
 )
-from tests.instances import bench_scenario as make_scenario
-from tests.instances import feasible_states
+from scp_dzone.testing.instances import bench_scenario as make_scenario
+from scp_dzone.testing.instances import feasible_states
 
 SIZES = [(2, 2), (3, 3), (4, 2), (6, 6), (10, 10)]
 #: The formulation table: (label, formulation, settings).

@@ -21,8 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 
 import scp_dzone as sd
-from scp_dzone.problem import StepState, paper_objective
-from scp_dzone.risk import risk_quantile
+from scp_dzone.loop import planner
+from scp_dzone.maths.risk import risk_quantile
+from scp_dzone.problem.step import StepState, paper_objective
 
 __all__ = [
     "Case",
@@ -114,7 +115,7 @@ def near_zone_case(M: int, N: int, rng: np.random.Generator) -> Case:
         "comm_zones": comm,
     }
     sc = sd.parse_scenario(d)
-    assert not sd.planner.escape_control(sc, x)[1].any()
+    assert not planner.escape_control(sc, x)[1].any()
     return Case(sc, x, z_hat, P)
 
 

@@ -1,16 +1,16 @@
 """Pluggable problem formulations, registered by name.
 
-``REGISTRY`` maps a name to its class; it is published to :mod:`scp_dzone.registry` as the
+``REGISTRY`` maps a name to its class; it is published to :mod:`scp_dzone.problem.registry` as the
 entry point ``scp_dzone.formulations: builtin`` (pyproject), so that
 ``scp_dzone.Planner(scenario, formulation=NAME)`` finds it without the core importing this
-layer. Add a formulation by deriving from :class:`scp_dzone.formulation.Formulation` and
+layer. Add a formulation by deriving from :class:`scp_dzone.problem.formulation.Formulation` and
 calling :func:`register` (also at run time: the registry is read on every lookup).
 ``reference-nlp`` is registered too: a peer planner, not a formulation.
 """
 
 from __future__ import annotations
 
-from scp_dzone.formulation import Formulation
+from scp_dzone.problem.formulation import Formulation
 
 __all__ = ["REGISTRY", "Formulation", "register"]
 

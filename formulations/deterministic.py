@@ -5,11 +5,11 @@
            ‖μ_k − x_{i,t+1}‖ ≥ δ₂·c*_i        (comm zone k: the jammer at its mean)
 
 Σ and ε are ignored: these are eqs. type_I_determin and type_II_determin with γ = 0
-(:meth:`~scp_dzone.restriction.RowLayout.nominal`). The frozen-direction half-space
+(:meth:`~scp_dzone.problem.restriction.RowLayout.nominal`). The frozen-direction half-space
 aᵀ(μ − x) ≥ r with a = (μ − x^k)/‖μ − x^k‖ is a conservative restriction of the nominal
 constraint (aᵀ(μ − x) ≤ ‖μ − x‖), so SCP keeps every iterate outside the nominal disks;
 the chance constraints are not guaranteed. Not risk-aware. The separation and workspace
-rows (:mod:`scp_dzone.guards`) are kept when the scenario has them.
+rows (:mod:`scp_dzone.problem.guards`) are kept when the scenario has them.
 
 It is :class:`~formulations.paper_baseline.PaperBaseline` with the nominal row layout: the
 same objective model, blocks and SCP, only the rows' right-hand sides differ.

@@ -6,14 +6,16 @@ comm_prob_integrate), not the tangent half-spaces of eq. type_I_determin / type_
     P(‖x_S,l − x_i‖ ≤ r_l) ≤ ε₁            (sensing zone l, robot i)
     P(‖x_C,k − x_i‖ < δ_k·c*_i) ≤ ε₂       (comm zone k, robot i, eq. max_dist)
 
-evaluated by :func:`scp_dzone.risk.disk_probability` (DESIGN §2). The rows are those of
-:func:`scp_dzone.restriction.row_layout`; a comm constraint is one row per teammate j with radius
+evaluated by :func:`scp_dzone.maths.risk.disk_probability` (``docs/maths/disk.md``). The rows are
+those of
+:func:`scp_dzone.problem.restriction.row_layout`; a comm constraint is one row per teammate j with
+radius
 ρ_ij = δ·min(‖x_i − x_j‖, c_max): P is increasing in the radius, so P(jammed) with c*_i is the
 largest pair probability, and "every pair row ≤ ε" is the constraint. For M = 1, c* = 0 and the
 row is void (P = 0); it is kept inert.
 
 What is linearised. Each row is written in probit units, q(x) = Φ⁻¹(P(x)) ≤ Φ⁻¹(ε), and q is
-linearised at the iterate with the gradients of :func:`~scp_dzone.risk.disk_probability`
+linearised at the iterate with the gradients of :func:`~scp_dzone.maths.risk.disk_probability`
 (∇q = ∇P / φ(q); through the mean m = μ − x_i, so ∂/∂x_i = −∂/∂m, and for comm pairs through the
 radius). Why probit rather than P or log P: outside a zone P decays like a Gaussian tail, so P
 and log P are strongly curved in x (log P ~ −d²/2σ²) while Φ⁻¹(P) is close to affine,
@@ -30,7 +32,7 @@ These rows are not restrictions: the ratio test of the engine runs on the true m
 + W·Σ max(0, Φ⁻¹(P) − Φ⁻¹(ε))), and the certificate :meth:`ExactIntegral.exact_feasible`
 checks exact P ≤ ε + EXACT_TOL (4e-8) at the final iterate; a step that fails falls back to
 paper-baseline's (status ``"fallback-baseline"``). Both phases and the fallback are the
-engine wrapper :class:`scp_dzone.certify.CertifyOrFallback`; this module only supplies the
+engine wrapper :class:`scp_dzone.problem.certify.CertifyOrFallback`; this module only supplies the
 rows, the certificate and when the baseline's result is already settled.
 
 Three cases keep the tangent half-space (the baseline's row, in probit units) instead:
@@ -63,14 +65,21 @@ from dataclasses import dataclass, fields
 import numpy as np
 from scipy.special import ndtr, ndtri
 
-from scp_dzone import kernels, risk
-from scp_dzone.certify import CertifyOrFallback
+from scp_dzone import risk
+from scp_dzone.engine.iterate import SCPResult
 from scp_dzone.errors import SettingsError
-from scp_dzone.formulation import Engine
-from scp_dzone.problem import StepState
-from scp_dzone.restriction import FEASIBILITY_TOL, RowLayout, Rows, linearize_rows, violation
+from scp_dzone.maths import kernels
+from scp_dzone.problem.certify import CertifyOrFallback
+from scp_dzone.problem.formulation import Engine
+from scp_dzone.problem.restriction import (
+    FEASIBILITY_TOL,
+    RowLayout,
+    Rows,
+    linearize_rows,
+    violation,
+)
+from scp_dzone.problem.step import StepState
 from scp_dzone.scenario import Scenario
-from scp_dzone.scp import SCPResult
 
 from .paper_baseline import PaperBaseline
 from .tracking import TrackingEvaluation, TrackingLinearization, TrackingSettings
@@ -162,7 +171,7 @@ def exact_rows(layout: RowLayout, X: np.ndarray, halfspace: Rows):
     X : ndarray (M, 2)
         Positions x_{t+1} at the iterate.
     halfspace : Rows
-        :func:`~scp_dzone.restriction.linearize_rows` at ``X`` (the screening and the
+        :func:`~scp_dzone.problem.restriction.linearize_rows` at ``X`` (the screening and the
         fallback rows).
 
     Returns

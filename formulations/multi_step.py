@@ -14,7 +14,7 @@ The convex model is :class:`~formulations.paper_baseline.PaperBaseline`'s over a
 the trace model is taken w.r.t. every stage's position through the recursion, and each
 stage's danger rows are the frozen-direction restriction at that stage's iterate. Its
 curvature term is by default per stage, on the positions (``curvature="stage"``,
-:class:`~scp_dzone.blocks.StageCurvature`): the dense factor over all controls made the
+:class:`~scp_dzone.engine.blocks.StageCurvature`): the dense factor over all controls made the
 cone program's constraint matrix 70 % curvature at H = 5 and cost more solves, not fewer
 (benchmarks/NOTES.md). With H = 1 it is ``paper-baseline``.
 
@@ -23,7 +23,7 @@ plan shifted by one stage (zeros appended) when that is feasible in the new stat
 from u = 0 (which keeps the robots where they are: feasible whenever the start is, with
 Φ = I). The engine steps the stage-major stack of the controls, shape (H·M, 2) (a 3-D cvxpy
 variable would switch cvxpy to its slower SciPy canonicalisation); the plan in
-:attr:`~scp_dzone.planner.PlanStep.plan` is (H, M, 2).
+:attr:`~scp_dzone.loop.planner.PlanStep.plan` is (H, M, 2).
 """
 
 from __future__ import annotations
@@ -35,9 +35,9 @@ from typing import Any
 import numpy as np
 
 from scp_dzone.errors import SettingsError
-from scp_dzone.guards import guard_violation
-from scp_dzone.problem import StepState
-from scp_dzone.restriction import FEASIBILITY_TOL
+from scp_dzone.problem.guards import guard_violation
+from scp_dzone.problem.restriction import FEASIBILITY_TOL
+from scp_dzone.problem.step import StepState
 
 from .paper_baseline import PaperBaseline
 from .tracking import TrackingSettings, stage_rows

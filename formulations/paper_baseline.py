@@ -4,11 +4,12 @@
     s.t.   x_{t+1} = Φ x_t + Λ u_t,  |u|∞ ≤ u_max,
            g_{S_l}(x_{i,t+1}) ≥ 0 (eq. type_I_determin),
            h_{C_k}(x_{i,t+1}) ≥ 0 (eq. type_II_determin),
-           ‖x_i − x_j‖ ≥ d, x in the workspace (when the scenario asks: scp_dzone.guards).
+           ‖x_i − x_j‖ ≥ d, x in the workspace (when the scenario asks: scp_dzone.problem.guards).
 
 The objective model is the tracking kit's (:mod:`formulations.tracking`: trace surrogate,
 curvature, effort); the danger constraints are the frozen-direction restriction of
-:mod:`scp_dzone.restriction` with elastic slacks (:class:`~scp_dzone.restriction.DangerRows`).
+:mod:`scp_dzone.problem.restriction` with elastic slacks
+(:class:`~scp_dzone.problem.restriction.DangerRows`).
 Every point the restriction admits satisfies the chance constraints: risk-aware.
 
 The class is written for a horizon of H stages (:mod:`formulations.multi_step` sets H and
@@ -19,13 +20,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from scp_dzone.blocks import ModelBuilder
-from scp_dzone.formulation import Formulation
-from scp_dzone.guards import guard_layout, guard_violation
-from scp_dzone.problem import StepState
-from scp_dzone.restriction import DangerRows, row_layout, violation
+from scp_dzone.engine.blocks import ModelBuilder
+from scp_dzone.engine.model import ConvexModel
+from scp_dzone.problem.formulation import Formulation
+from scp_dzone.problem.guards import guard_layout, guard_violation
+from scp_dzone.problem.restriction import DangerRows, row_layout, violation
+from scp_dzone.problem.step import StepState
 from scp_dzone.scenario import Scenario
-from scp_dzone.scp import ConvexModel
 
 from .horizon import control_map
 from .tracking import (

@@ -1,6 +1,6 @@
 """``reference-nlp``: the original one-step NLP (eq. opt_approx) handed to CasADi + IPOPT.
 
-The peer every SCP formulation is compared against (DESIGN §3, §4): the same problem as
+The peer every SCP formulation is compared against (``docs/maths/scp.md``): the same problem as
 ``paper-baseline``, but with nothing convexified,
 
     min_u  w1·Σ_j Tr(Y_j(x_{t+1})⁻¹) + w2·Σ_i ‖u_i‖₂
@@ -11,14 +11,15 @@ The peer every SCP formulation is compared against (DESIGN §3, §4): the same p
            ‖x_i − x_j‖ ≥ d (i < j), x_{t+1} in the workspace        (when the scenario asks)
 
 with a(x) = (μ − x)/‖μ − x‖ evaluated at the *candidate* (not frozen), so aᵀ(μ − x) = ‖μ − x‖.
-The rows follow :func:`scp_dzone.restriction.row_layout` (for M = 1 the single comm row has
-j = i, c* = 0), so :meth:`NLPProblem.evaluate` reuses :func:`~scp_dzone.restriction.row_margins`.
+The rows follow :func:`scp_dzone.problem.restriction.row_layout` (for M = 1 the single comm row has
+j = i, c* = 0), so :meth:`NLPProblem.evaluate` reuses
+:func:`~scp_dzone.problem.restriction.row_margins`.
 
 Details that keep the NLP the paper's problem:
 
-* Tr(Y_j⁻¹) = Tr(Y_j)/det(Y_j) (2×2), with the information of :mod:`scp_dzone.sensing`
+* Tr(Y_j⁻¹) = Tr(Y_j)/det(Y_j) (2×2), with the information of :mod:`scp_dzone.maths.sensing`
   written out symbolically, min-range guard d = √(‖p‖² + m²) included: it agrees with
-  :func:`scp_dzone.sensing.posterior_trace` to rounding.
+  :func:`scp_dzone.maths.sensing.posterior_trace` to rounding.
 * The effort norm is non-smooth at u_i = 0, so it enters through its exact epigraph
   (t_i ≥ 0, t_i² ≥ ‖u_i‖², minimise w2·Σ t_i): same optimum, no smoothing. With
   ``effort="squared"`` the term is w2·Σ‖u_i‖² and there are no t. Where an optimal u_i is 0
@@ -36,7 +37,7 @@ Details that keep the NLP the paper's problem:
   vᵀΣv, so γ stays smooth on the mean too.
 
 It is a peer of the SCP planner, not a formulation: :class:`ReferenceNLP` is a
-:class:`~scp_dzone.planner.Planner` (same ``plan``/``PlanStep``/``settings_in_force``,
+:class:`~scp_dzone.loop.planner.Planner` (same ``plan``/``PlanStep``/``settings_in_force``,
 same recovery: a failed IPOPT solve falls back to the escape or zero control) whose engine
 is :func:`ipopt_engine` on the problem :class:`NLPProblem` (true values and the decision's
 shape; no convex model). ``Planner(scenario, formulation="reference-nlp")`` returns one.
@@ -55,14 +56,15 @@ from typing import Any
 import numpy as np
 
 from scp_dzone import sensing
+from scp_dzone.engine.iterate import Evaluation, SCPResult
+from scp_dzone.engine.settings import SCPSettings
 from scp_dzone.errors import MissingExtraError, SettingsError
-from scp_dzone.formulation import Decision, unknown_setting
-from scp_dzone.guards import GuardLayout, guard_layout, guard_violation
-from scp_dzone.planner import Planner, planner_defaults, split_settings
-from scp_dzone.problem import StepState, paper_objective
-from scp_dzone.restriction import RowLayout, row_layout, row_margins, violation
+from scp_dzone.loop.planner import Planner, planner_defaults, split_settings
+from scp_dzone.problem.formulation import Decision, unknown_setting
+from scp_dzone.problem.guards import GuardLayout, guard_layout, guard_violation
+from scp_dzone.problem.restriction import RowLayout, row_layout, row_margins, violation
+from scp_dzone.problem.step import StepState, paper_objective
 from scp_dzone.scenario import Scenario, load_scenario
-from scp_dzone.scp import Evaluation, SCPResult, SCPSettings
 
 __all__ = [
     "DISTANCE_GUARD",
@@ -143,7 +145,7 @@ class NLPModel:
     Decision ``w = [u (C order: u_1x, u_1y, u_2x, …), t (M, norm effort only)]``; parameter
     ``p = [x (C order), ẑ (C order), P⁻ entries (00, 01, 11) per target]``; constraints
     ``g = [danger-row margins (row_layout order), separation ‖x_i − x_j‖² − d² and workspace
-    margins (:mod:`scp_dzone.guards` order), t_i² − ‖u_i‖² (norm effort only)]``, all ≥ 0.
+    margins (:mod:`scp_dzone.problem.guards` order), t_i² − ‖u_i‖² (norm effort only)]``, all ≥ 0.
 
     Attributes
     ----------
@@ -178,7 +180,8 @@ def _casadi():
 
 
 def _trace_expr(ca, x1: list, z_hat, P_entries, sensor: sensing.SensorModel):
-    """Σ_j Tr(Y_j(x1)⁻¹) symbolically, term by term as :mod:`scp_dzone.sensing` computes it."""
+    """Σ_j Tr(Y_j(x1)⁻¹) symbolically, term by term as :mod:`scp_dzone.maths.sensing` computes
+    it."""
     m2 = sensor.min_range**2
     total = 0
     for j in range(z_hat.shape[0] // 2):
@@ -215,7 +218,7 @@ def _row_exprs(ca, x1: list, lay: RowLayout) -> list:
             dx, dy = x1[i][0] - x1[j][0], x1[i][1] - x1[j][1]
             dist = ca.sqrt(dx * dx + dy * dy + eps2)
             # The authors' cap c* = min(‖x_i − x_j‖, c_max), non-smooth at c_max: the
-            # symbolic twin of scp_dzone.kernels.capped_distance.
+            # symbolic twin of scp_dzone.maths.kernels.capped_distance.
             margin = margin - lay.delta[r] * ca.fmin(dist, lay.c_max)
         rows.append(margin)
     return rows
@@ -223,7 +226,7 @@ def _row_exprs(ca, x1: list, lay: RowLayout) -> list:
 
 def _guard_exprs(x1: list, guards: GuardLayout | None) -> list:
     """Separation ‖x_i − x_j‖² − d² ≥ 0 (unfrozen, smooth: the same set as ‖x_i − x_j‖ ≥ d)
-    and the workspace margins ≥ 0 at x1 (:mod:`scp_dzone.guards`)."""
+    and the workspace margins ≥ 0 at x1 (:mod:`scp_dzone.problem.guards`)."""
     if guards is None:
         return []
     rows = []
@@ -240,7 +243,7 @@ def _guard_exprs(x1: list, guards: GuardLayout | None) -> list:
 class NLPProblem(Decision):
     """The original one-step NLP of eq. opt_approx: its IPOPT model and its true values.
 
-    The decision is the controls u (M, 2) (the :class:`~scp_dzone.formulation.Decision`
+    The decision is the controls u (M, 2) (the :class:`~scp_dzone.problem.formulation.Decision`
     defaults with H = 1).
     """
 
@@ -434,7 +437,7 @@ class ReferenceNLP(Planner):
     name = "reference-nlp"
     Settings = ReferenceNLPSettings
     #: Every executed step satisfies the deterministic rows with a = a(x), which imply the
-    #: chance constraints (DESIGN §1).
+    #: chance constraints (``docs/maths/halfspace.md``).
     risk_aware = True
 
     def __init__(self, scenario: Scenario | str, formulation: Any = None, **settings: Any):

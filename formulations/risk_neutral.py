@@ -4,19 +4,19 @@
 
 The tracking optimum a risk-aware planner gives up: the gap between its trace and
 ``paper-baseline``'s is the price of safety. Not risk-aware (it ignores the zones); the
-separation and workspace rows (:mod:`scp_dzone.guards`) are kept when the scenario has them.
+separation and workspace rows (:mod:`scp_dzone.problem.guards`) are kept when the scenario has them.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from scp_dzone.blocks import ModelBuilder
-from scp_dzone.formulation import Formulation
-from scp_dzone.guards import guard_layout, guard_violation
-from scp_dzone.problem import StepState
+from scp_dzone.engine.blocks import ModelBuilder
+from scp_dzone.engine.model import ConvexModel
+from scp_dzone.problem.formulation import Formulation
+from scp_dzone.problem.guards import guard_layout, guard_violation
+from scp_dzone.problem.step import StepState
 from scp_dzone.scenario import Scenario
-from scp_dzone.scp import ConvexModel
 
 from .horizon import control_map
 from .tracking import (

@@ -3,11 +3,11 @@ by every SCP formulation of this package.
 
 The objective is eq. opt_approx_objective over H stages, Σ_h c_h·w1·Tr(P_{t+h}) +
 c'_h·w2·effort(u_h), with the information recursion of :mod:`formulations.horizon`. Its
-convex model at iterate u^k (step Δu = u − u^k, DESIGN §3):
+convex model at iterate u^k (step Δu = u − u^k, ``docs/maths/scp.md``):
 
 * trace, ``surrogate="linear"`` (default): first-order Taylor w1·(F^k + ∇Fᵀ B Δu);
 * trace, ``surrogate="information"``: the information matrices Y_h(x) linearised at the
-  iterate, Tr(Y_h⁻¹) kept exact (:class:`scp_dzone.blocks.InformationTrace`, an SDP, or
+  iterate, Tr(Y_h⁻¹) kept exact (:class:`scp_dzone.engine.blocks.InformationTrace`, an SDP, or
   its exact second-order-cone form); it has curvature of its own, 2·Tr(P G_a P G_b P)
   (a Gauss–Newton term: what it lacks is the curvature of Y(x) itself);
 * curvature (``curvature="hessian"``, default): the proximal term ½‖LΔu‖² with LᵀL the PSD
@@ -17,7 +17,8 @@ convex model at iterate u^k (step Δu = u − u^k, DESIGN §3):
   Any PSD term keeps the model convex and the ratio test honest; this one makes SCP take
   Newton-like steps where the trace is convex and trust-region steps where it is not.
   ``curvature="stage"`` takes, over a horizon, the PSD part of each stage's diagonal block
-  of that Hessian w.r.t. the positions, Σ_h ½‖L_h Δx_h‖² (:class:`scp_dzone.blocks.StageCurvature`):
+  of that Hessian w.r.t. the positions, Σ_h ½‖L_h Δx_h‖²
+  (:class:`scp_dzone.engine.blocks.StageCurvature`):
   the stages' cross terms, which come only through the covariance recursion, are left out,
   so the cone program holds H blocks of (2M)² instead of a dense (2HM)² one (one stage: it
   is ``"hessian"``). ``curvature="none"`` leaves it out;
@@ -36,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from scp_dzone.blocks import (
+from scp_dzone.engine.blocks import (
     Curvature,
     Dynamics,
     Effort,
@@ -47,12 +48,12 @@ from scp_dzone.blocks import (
     TraceLinearization,
     TrustRegion,
 )
-from scp_dzone.decrement import BOX_TOL
+from scp_dzone.engine.decrement import BOX_TOL
+from scp_dzone.engine.iterate import Evaluation, Linearization
 from scp_dzone.errors import SettingsError
-from scp_dzone.guards import GuardRows, GuardValues, guard_layout
-from scp_dzone.problem import EFFORTS, StepState, tracking_objective
-from scp_dzone.restriction import RowLayout, Rows, linearize_rows
-from scp_dzone.scp import Evaluation, Linearization
+from scp_dzone.problem.guards import GuardRows, GuardValues, guard_layout
+from scp_dzone.problem.restriction import RowLayout, Rows, linearize_rows
+from scp_dzone.problem.step import EFFORTS, StepState, tracking_objective
 
 from .curvature import gradient_and_hessian, psd_factor, split_psd_factor
 from .horizon import (
@@ -133,7 +134,7 @@ class TrackingEvaluation(Evaluation):
     rows : Rows or None
         The danger rows at X (stage-major), None without danger rows.
     guards : GuardValues or None
-        The separation and workspace rows at X (:mod:`scp_dzone.guards`), None without.
+        The separation and workspace rows at X (:mod:`scp_dzone.problem.guards`), None without.
     """
 
     X: np.ndarray
@@ -144,7 +145,7 @@ class TrackingEvaluation(Evaluation):
 
 @dataclass(frozen=True, kw_only=True)
 class TrackingLinearization(Linearization):
-    """What the tracking blocks and :class:`~scp_dzone.restriction.DangerRows` read.
+    """What the tracking blocks and :class:`~scp_dzone.problem.restriction.DangerRows` read.
 
     Attributes
     ----------
@@ -153,7 +154,7 @@ class TrackingLinearization(Linearization):
         Rows loaded into the danger block.
     directions : ndarray (H·n, 2) or None
         Half-space directions kept for the next evaluation (the kept-direction rule of
-        :func:`~scp_dzone.restriction.linearize_rows`).
+        :func:`~scp_dzone.problem.restriction.linearize_rows`).
     guards : GuardValues or None
         Rows loaded into the separation and workspace block.
     """
@@ -262,7 +263,7 @@ def linearize_trace(
 
 def add_tracking_blocks(mb: ModelBuilder, form, c_trace, c_effort) -> Dynamics:
     """Dynamics, trust region, trace model, effort, curvature and, when the scenario has
-    them, the separation and workspace rows (:mod:`scp_dzone.guards`; the linearisation
+    them, the separation and workspace rows (:mod:`scp_dzone.problem.guards`; the linearisation
     must then carry ``guards``) for ``form``'s settings and horizon; returns the dynamics
     block (its ``x`` are the planned positions)."""
     sc, s, H, M = form.scenario, form.settings, form.horizon, form.scenario.M

@@ -1,6 +1,6 @@
 """An animation of one run, from its run folder: ``scp-dzone animate RUN_DIR``.
 
-Each frame is :func:`scp_dzone.plotting.plot_trajectories` at one step, with fading
+Each frame is :func:`scp_dzone.results.plotting.plot_trajectories` at one step, with fading
 trails, over limits fixed for the whole run. Written as a GIF with matplotlib's
 ``PillowWriter`` (Pillow ships with matplotlib), or as an MP4 when ffmpeg is on PATH.
 """
@@ -11,8 +11,8 @@ import shutil
 from pathlib import Path
 
 from scp_dzone.errors import SettingsError
-from scp_dzone.runs import RUN_FILE
-from scp_dzone.simulate import SimulationResult
+from scp_dzone.loop.simulate import SimulationResult
+from scp_dzone.results.runs import RUN_FILE
 
 from . import style
 from .trajectories import view_limits
@@ -72,7 +72,7 @@ def animate(
     import matplotlib.pyplot as plt
     from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
 
-    from scp_dzone.plotting import legend_handles, plot_trajectories
+    from scp_dzone.results.plotting import legend_handles, plot_trajectories
 
     path = check_output(run_dir, out)
     res = SimulationResult.load(run_dir)

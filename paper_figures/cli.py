@@ -12,7 +12,7 @@ from pathlib import Path
 
 from scp_dzone.cli import int_option
 from scp_dzone.errors import SettingsError, UnknownNameError
-from scp_dzone.runs import RUN_FILE
+from scp_dzone.results.runs import RUN_FILE
 
 from . import FIGURES, RUN_FIGURES, STUDY_FIGURES, figure_module, make_figure, sources
 

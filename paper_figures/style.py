@@ -1,7 +1,7 @@
-"""The shared look of the paper figures, built on :mod:`scp_dzone.plotting`.
+"""The shared look of the paper figures, built on :mod:`scp_dzone.results.plotting`.
 
 The robot, target and zone colours, the density hues and the trace label come from the
-core (:mod:`scp_dzone.plotting`), so a run's own figures and the paper's agree. This module
+core (:mod:`scp_dzone.results.plotting`), so a run's own figures and the paper's agree. This module
 adds what only the multi-panel figures need: one colour per compared setting or
 formulation (Paul Tol's *bright* scheme, colour-blind safe), the rc settings of a
 publication figure (mathtext, font sizes, no top/right spines), the figure sizes, and
@@ -14,7 +14,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from scp_dzone.plotting import (
+from scp_dzone.results.plotting import (
     COMM_COLOR,
     DENSITY_CMAPS,
     ROBOT_COLORS,

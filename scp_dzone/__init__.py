@@ -11,8 +11,8 @@ The public API::
 
 from __future__ import annotations
 
-from . import risk, sensing
-from .errors import (
+from scp_dzone.engine.settings import SCPSettings
+from scp_dzone.errors import (
     MissingExtraError,
     ScenarioError,
     ScpDzoneError,
@@ -20,11 +20,11 @@ from .errors import (
     SolverError,
     UnknownNameError,
 )
-from .planner import Planner, PlanStep, StepState
-from .registry import formulation_names
-from .scenario import Scenario, builtin_scenarios, load_scenario, parse_scenario
-from .scp import SCPSettings
-from .simulate import SimulationResult, rerun, simulate
+from scp_dzone.loop.planner import Planner, PlanStep, StepState
+from scp_dzone.loop.simulate import SimulationResult, rerun, simulate
+from scp_dzone.maths import risk, sensing
+from scp_dzone.problem.registry import formulation_names
+from scp_dzone.scenario import Scenario, builtin_scenarios, load_scenario, parse_scenario
 
 __all__ = [
     "MissingExtraError",
@@ -50,3 +50,41 @@ __all__ = [
 ]
 
 __version__ = "0.1.0"
+
+# The core was one flat package until the subpackages above; the old module names stay
+# reachable as attributes (``sd.planner``), with a warning naming the new place.
+_MOVED = {
+    "authors_config": "scp_dzone.scenario.authors",
+    "blocks": "scp_dzone.engine.blocks",
+    "certify": "scp_dzone.problem.certify",
+    "checks": "scp_dzone.maths.checks",
+    "convex": "scp_dzone.engine.convex",
+    "danger": "scp_dzone.loop.danger",
+    "decrement": "scp_dzone.engine.decrement",
+    "disk": "scp_dzone.maths.disk",
+    "ekf": "scp_dzone.maths.ekf",
+    "fastsolve": "scp_dzone.engine.fastsolve",
+    "followup_config": "scp_dzone.scenario.followup",
+    "formulation": "scp_dzone.problem.formulation",
+    "guards": "scp_dzone.problem.guards",
+    "kernels": "scp_dzone.maths.kernels",
+    "planner": "scp_dzone.loop.planner",
+    "plotting": "scp_dzone.results.plotting",
+    "registry": "scp_dzone.problem.registry",
+    "restriction": "scp_dzone.problem.restriction",
+    "result": "scp_dzone.results.result",
+    "runs": "scp_dzone.results.runs",
+    "scenario_model": "scp_dzone.scenario.model",
+    "scp": "scp_dzone.engine.scp",
+    "validation": "scp_dzone.scenario.validation",
+}
+
+
+def __getattr__(name: str):
+    if name in _MOVED:
+        import importlib
+        import warnings
+
+        warnings.warn(f"scp_dzone.{name} is now {_MOVED[name]}", DeprecationWarning, stacklevel=2)
+        return importlib.import_module(_MOVED[name])
+    raise AttributeError(f"module 'scp_dzone' has no attribute {name!r}")

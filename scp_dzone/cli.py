@@ -8,7 +8,7 @@ follow-up's ``exp*.yaml`` by file type).
 
 A user error — bad scenario file, unknown name, bad setting, an output folder that would
 lose or clobber a result — prints one line ``scp-dzone: error: …`` and exits with code 2,
-before any simulation starts (the folder rules are in :mod:`scp_dzone.runs`).
+before any simulation starts (the folder rules are in :mod:`scp_dzone.results.runs`).
 """
 
 from __future__ import annotations
@@ -23,8 +23,13 @@ from typing import Any
 
 import numpy as np
 
-from .errors import MissingExtraError, ScpDzoneError, SettingsError
-from .runs import DEFAULT_RUNS_DIR, check_output_dir, default_run_dir, read_run_record
+from scp_dzone.errors import MissingExtraError, ScpDzoneError, SettingsError
+from scp_dzone.results.runs import (
+    DEFAULT_RUNS_DIR,
+    check_output_dir,
+    default_run_dir,
+    read_run_record,
+)
 
 DEFAULT_OUT = Path("out")
 DEMO_SCENARIO = "paper-mixed"
@@ -70,7 +75,7 @@ def int_option(name: str, minimum: int = 0):
 
 
 def _risk_lines(scenario) -> list[str]:
-    from . import risk
+    from scp_dzone.maths import risk
 
     def eps_text(eps: np.ndarray) -> str:  # one number when every robot shares it
         return f"{eps[0]:g}" if np.all(eps == eps[0]) else np.array2string(eps, precision=3)
@@ -93,7 +98,7 @@ def _risk_lines(scenario) -> list[str]:
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
-    from .scenario import builtin_scenarios, load_scenario
+    from scp_dzone.scenario import builtin_scenarios, load_scenario
 
     for name in builtin_scenarios():
         s = load_scenario(name)
@@ -103,7 +108,7 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def cmd_formulations(args: argparse.Namespace) -> int:
-    from .registry import formulation_class, formulation_names
+    from scp_dzone.problem.registry import formulation_class, formulation_names
 
     for name in formulation_names():
         doc = (formulation_class(name).__doc__ or "").strip().splitlines()
@@ -112,7 +117,7 @@ def cmd_formulations(args: argparse.Namespace) -> int:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
-    from .scenario import load_scenario
+    from scp_dzone.scenario import load_scenario
 
     s = load_scenario(args.scenario)
     print(s.to_toml(), end="")
@@ -135,8 +140,8 @@ def _output_file(path: str, force: bool) -> Path:
 
 
 def cmd_import_config(args: argparse.Namespace) -> int:
-    from .authors_config import import_authors_config
-    from .followup_config import import_followup_config
+    from scp_dzone.scenario.authors import import_authors_config
+    from scp_dzone.scenario.followup import import_followup_config
 
     out = _output_file(args.output, args.force) if args.output else None
     # By file type: the follow-up's YAML configs, else the first paper's config.json.
@@ -182,8 +187,8 @@ def _run_and_save(setup, out: Path, *, force: bool, figure: bool) -> Any:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .result import SimulationResult, frames_differ
-    from .simulate import prepare, prepare_rerun
+    from scp_dzone.loop.simulate import prepare, prepare_rerun
+    from scp_dzone.results.result import SimulationResult, frames_differ
 
     if args.from_dir is None:
         if args.scenario is None:
@@ -217,7 +222,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from .simulate import prepare
+    from scp_dzone.loop.simulate import prepare
 
     out = Path(args.out) if args.out else DEFAULT_OUT / "demo"
     setup = prepare(DEMO_SCENARIO, "paper-baseline")

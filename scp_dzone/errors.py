@@ -3,7 +3,7 @@
 A *user* error (bad scenario file, bad setting, unknown name) is one line that names the
 field, the offending value and the rule; the CLI prints it and exits with code 2. Solver
 trouble inside a simulation is never raised to the caller: the engine recovers and records
-it (see :mod:`scp_dzone.scp`), so :class:`SolverError` only escapes from explicit single
+it (see :mod:`scp_dzone.engine.scp`), so :class:`SolverError` only escapes from explicit single
 solves when every fallback has failed.
 """
 

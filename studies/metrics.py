@@ -16,8 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from scp_dzone import Scenario, SimulationResult, plotting, simulate
-from scp_dzone.result import BENIGN_STATUSES, RISK_TOL
+from scp_dzone import Scenario, SimulationResult, simulate
+from scp_dzone.results import plotting
+from scp_dzone.results.result import BENIGN_STATUSES, RISK_TOL
 
 __all__ = [
     "NOT_FALLBACK",
@@ -74,7 +75,7 @@ def _positions(run: SimulationResult) -> np.ndarray:
 def paper_risk_metric(run: SimulationResult, seed: int) -> dict[str, np.ndarray]:
     """The paper's risk estimate per executed step, averaged over robots, per zone: zone
     name (``sensing_l`` / ``comm_k``) → array (T,), from
-    :func:`scp_dzone.plotting.paper_risk_metric` (:data:`PAPER_SAMPLES` draws per step)."""
+    :func:`scp_dzone.results.plotting.paper_risk_metric` (:data:`PAPER_SAMPLES` draws per step)."""
     m = plotting.paper_risk_metric(run, samples=PAPER_SAMPLES, seed=seed)
     m = m[m["step"] > 0].sort_values("step")
     return {zone: g["p_paper"].to_numpy() for zone, g in m.groupby("zone", sort=False)}

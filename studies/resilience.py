@@ -1,7 +1,7 @@
 """Study ``resilience``: what risk-awareness buys when the danger is real.
 
 Each cell is one closed-loop run with ``[simulation] danger = "realised"``
-(:mod:`scp_dzone.danger`): the true sources are drawn from the cell's ``source_seed``, a
+(:mod:`scp_dzone.loop.danger`): the true sources are drawn from the cell's ``source_seed``, a
 robot inside the true sensing disk loses its sensor (permanently), a jammed robot's
 measurements do not reach the filter. The risk-aware formulations (``paper-baseline``,
 ``exact-integral``, ``multi-step``) run against the baselines ``risk-neutral`` (no danger
@@ -43,8 +43,8 @@ import pandas as pd
 from scipy.stats import beta
 
 from scp_dzone import Scenario, formulation_names, load_scenario, simulate
-from scp_dzone.danger import SOURCE_MODES
 from scp_dzone.errors import SettingsError, UnknownNameError
+from scp_dzone.scenario.model import SOURCE_MODES
 
 from .metrics import scenario_hash, with_zone_uncertainty
 from .study import Axes, Cell, Study

@@ -38,7 +38,7 @@ import tomli_w
 from tqdm.auto import tqdm
 
 from scp_dzone.errors import SettingsError
-from scp_dzone.runs import library_versions
+from scp_dzone.results.runs import library_versions
 
 from .backends import Backend, Executor, execute_cell
 from .study import Study, cell_key
@@ -52,7 +52,8 @@ META_COLUMNS = ("study", "cell", "version", "scenario_hash", "error", "elapsed_s
 
 
 def provenance() -> dict[str, str]:
-    """The versions a run records (:func:`scp_dzone.runs.library_versions`), and the platform."""
+    """The versions a run records (:func:`scp_dzone.results.runs.library_versions`), and the
+    platform."""
     return {**library_versions(), "platform": platform.platform()}
 
 

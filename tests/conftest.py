@@ -1,4 +1,4 @@
-"""pytest fixtures; the instance generators live in :mod:`tests.instances`."""
+"""pytest fixtures; the instance generators live in :mod:`scp_dzone.testing.instances`."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import os
 import pytest
 from hypothesis import settings
 
-from .instances import BASE, identity_covariances, make_scenario
+from scp_dzone.testing.instances import BASE, identity_covariances, make_scenario
 
 # Continuous integration runs the Hypothesis properties on a fixed sequence of examples, so a
 # submission is judged by the same examples on every run; a developer's run explores new

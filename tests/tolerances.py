@@ -13,7 +13,7 @@ import clarabel
 import scp_dzone as sd
 from scp_dzone.formulations.exact_integral import EXACT_TOL
 
-#: Clarabel's settings as cvxpy and :mod:`scp_dzone.fastsolve` use them: its tolerances are
+#: Clarabel's settings as cvxpy and :mod:`scp_dzone.engine.fastsolve` use them: its tolerances are
 #: the defaults (the fast path turns iterative refinement off, which changes the work per
 #: iteration, not the termination test on the residuals).
 CLARABEL = clarabel.DefaultSettings()

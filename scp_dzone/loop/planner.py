@@ -1,0 +1,337 @@
+"""The planner: one control step of eq. opt_approx, by SCP with a pluggable formulation.
+
+``Planner(scenario, formulation="paper-baseline", **settings).plan(x, z_hat, P)`` returns a
+:class:`PlanStep`. Keyword settings are routed by name: those of :class:`SCPSettings` go to
+the engine, the rest to the formulation's own settings dataclass (an unknown name is a
+:class:`~scp_dzone.errors.SettingsError`). The convex model is built once, on the first
+call, and reused for every later step (the scenario fixes the problem shape).
+
+Recovery, in order (``docs/maths/scp.md``): elastic slacks inside the SCP; other solvers; the
+paper's
+one-step escape control for robots that are inside a zone; zero control. Whichever acted
+is in :attr:`PlanStep.status`; no solver trouble raises out of :meth:`Planner.plan`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from scp_dzone.engine.iterate import Evaluation, SCPResult
+from scp_dzone.engine.settings import SCPSettings
+from scp_dzone.maths import kernels, risk
+from scp_dzone.problem.registry import resolve_formulation
+from scp_dzone.problem.step import StepState, next_positions, paper_objective
+from scp_dzone.scenario import Scenario, load_scenario
+
+__all__ = [
+    "DEFAULT_FORMULATION",
+    "PlanStep",
+    "Planner",
+    "StepState",
+    "escape_control",
+    "next_positions",
+    "paper_objective",
+    "plain_settings",
+    "planner_defaults",
+    "split_settings",
+]
+
+#: The formulation of a planner that names none (and whose scenario names none).
+DEFAULT_FORMULATION = "paper-baseline"
+
+
+@dataclass(kw_only=True)
+class PlanStep:
+    """The result of one :meth:`Planner.plan` call.
+
+    Attributes
+    ----------
+    u : ndarray (M, 2)
+        Controls to execute now.
+    objective : float
+        The paper's objective w1·Tr(P_{t+1}) + w2·Σ‖u_i‖₂ at ``u`` (true, non-convex; no
+        slack penalty), eq. opt_approx_objective.
+    x_next : ndarray (M, 2)
+        Positions after ``u`` under the nominal dynamics.
+    status : str
+        ``"optimal"`` (SCP converged, feasible), ``"max_iterations"`` / ``"radius_min"``
+        (stopped early, feasible), ``"elastic"`` (started infeasible; slacks moved it out or
+        as far as one step allows), ``"escape"`` (one-step escape control), ``"zero"``
+        (nothing usable; zero control).
+    iterations : int
+        Convex solves used.
+    violation : float
+        Sum of true constraint violations at ``x_next`` (0 when feasible).
+    solve_ms : float
+        Wall time of the whole plan call, milliseconds.
+    solvers : list of str
+        Solvers that produced accepted answers (a fallback shows here).
+    plan : ndarray (H, M, 2)
+        The controls of every planned stage (H = 1 for one-step formulations), for warm
+        starts; ``plan[0]`` is ``u``.
+    scp : SCPResult
+        The engine's record; :attr:`history` is its DataFrame.
+    """
+
+    u: np.ndarray
+    objective: float
+    x_next: np.ndarray
+    status: str
+    iterations: int
+    violation: float
+    solve_ms: float
+    solvers: list[str]
+    plan: np.ndarray
+    scp: SCPResult | None = None
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def history(self) -> pd.DataFrame:
+        """Per-iteration record of the SCP (empty when no SCP ran)."""
+        if self.scp is None:
+            return pd.DataFrame()
+        return self.scp.history
+
+
+def escape_control(scenario: Scenario, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's one-step escape: for every robot inside a zone (deterministic margin < 0),
+    full speed along the sum of unit vectors from each violated zone's mean to the robot.
+
+    Returns
+    -------
+    u : ndarray (M, 2)
+        Escape controls; zero for robots not in violation.
+    inside : ndarray of bool (M,)
+        Which robots were in violation.
+    """
+    M = scenario.M
+    direction = np.zeros((M, 2))
+    inside = np.zeros(M, dtype=bool)
+    c_star = risk.comm_radius(x, scenario.robots.comm_range) if scenario.comm_zones else None
+    for zone in scenario.sensing_zones:
+        g = risk.sensing_margin(x, zone.mean, zone.cov, zone.radius, zone.eps)
+        _push(direction, inside, x, zone.mean, g < 0)
+    for zone in scenario.comm_zones:
+        h = risk.comm_margin(x, c_star, zone.mean, zone.cov, zone.delta, zone.eps)
+        _push(direction, inside, x, zone.mean, h < 0)
+    u = np.zeros((M, 2))
+    norm = np.max(np.abs(direction), axis=1)
+    moving = inside & (norm > 0)
+    u[moving] = scenario.robots.u_max * direction[moving] / norm[moving, None]
+    return u, inside
+
+
+def _push(
+    direction: np.ndarray, inside: np.ndarray, x: np.ndarray, mu: np.ndarray, mask: np.ndarray
+) -> None:
+    # A robot exactly on the mean has no "away" direction; any fixed one is as good.
+    away = kernels.unit_or_e1(x - mu)
+    direction[mask] += away[mask]
+    inside |= mask
+
+
+def planner_defaults(scenario: Scenario, formulation: str | type | None):
+    """The formulation class to use and the scenario's default settings for it.
+
+    ``formulation=None`` takes the scenario's ``[planner] formulation``, else
+    :data:`DEFAULT_FORMULATION`. The table's settings are defaults for the formulation the
+    table names (``"paper-baseline"`` when it names none), all of them (an unknown one is
+    the usual error). Another formulation takes those of them that it accepts (engine
+    settings and its own): settings such as ``effort`` describe the scenario's objective
+    (an imported config's squared effort), so a study comparing formulations on it compares
+    them on the same problem; the rest do not apply to it. ``run.toml`` records what did.
+    """
+    table = getattr(scenario, "planner", None)
+    named = getattr(table, "formulation", None) or DEFAULT_FORMULATION
+    cls = resolve_formulation(named if formulation is None else formulation)
+    if table is None:
+        return cls, {}
+    if cls.name == named:
+        return cls, dict(table.settings)
+    accepted = SCPSettings.field_names() | {f.name for f in dataclasses.fields(cls.Settings)}
+    return cls, {k: v for k, v in table.settings.items() if k in accepted}
+
+
+def split_settings(cls: type, settings: Mapping[str, Any]) -> tuple[SCPSettings, dict[str, Any]]:
+    """Route keyword settings: fields of :class:`SCPSettings` to the engine (validated
+    here), the rest to the formulation ``cls`` (which reports an unknown key)."""
+    engine_keys = SCPSettings.field_names()
+    engine = {k: v for k, v in settings.items() if k in engine_keys}
+    own = {k: v for k, v in settings.items() if k not in engine_keys}
+    return SCPSettings(**engine), own
+
+
+def plain_settings(obj: Any) -> dict[str, Any]:
+    """A settings dataclass as plain TOML values: tuples become lists; a field left at
+    ``None`` (derived from the scenario, e.g. ``radius_init``) is omitted, since TOML has no
+    null and omitting it gives the same default back."""
+    values = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in values.items() if v is not None}
+
+
+class Planner:
+    """Plan one control step with a formulation, by SCP.
+
+    Parameters
+    ----------
+    scenario : Scenario, str or Path
+        The scenario (or what :func:`~scp_dzone.scenario.load_scenario` accepts).
+    formulation : str or class, optional
+        Registered name (see :func:`scp_dzone.problem.registry.formulation_names`) or a formulation
+        class; default the scenario's ``planner.formulation``, else ``"paper-baseline"``.
+        A name registered for a peer solver (``"reference-nlp"``) gives that planner, which
+        has the same interface.
+    **settings
+        Engine settings (fields of :class:`SCPSettings`) and formulation settings, by name;
+        they override the scenario's ``planner.settings``.
+
+    Examples
+    --------
+    >>> import scp_dzone as sd
+    >>> sc = sd.load_scenario("paper-mixed")
+    >>> step = sd.Planner(sc).plan(sc.robots.start, sc.target_positions(0),
+    ...                            np.repeat(np.eye(2)[None], sc.N, axis=0))
+    >>> step.u.shape
+    (3, 2)
+    """
+
+    def __new__(cls, scenario: Any = None, formulation: str | type | None = None, **settings):
+        if cls is Planner:
+            chosen, _ = planner_defaults(load_scenario(scenario), formulation)
+            if issubclass(chosen, Planner):  # a peer solver with the same interface
+                return super().__new__(chosen)  # Python then runs chosen.__init__
+        return super().__new__(cls)
+
+    def __init__(
+        self, scenario: Scenario | str, formulation: str | type | None = None, **settings: Any
+    ):
+        self.scenario = load_scenario(scenario)
+        cls, defaults = planner_defaults(self.scenario, formulation)
+        self.settings, own = split_settings(cls, {**defaults, **settings})
+        self.formulation = cls.from_settings(self.scenario, **own)
+        self.name = cls.name
+        self._engine = self.formulation.engine()
+        self._model = None
+        self._previous: PlanStep | None = None
+
+    def settings_in_force(self) -> dict[str, Any]:
+        """Every setting this planner runs with, defaults included, as plain TOML values.
+
+        Returns
+        -------
+        dict
+            ``{"formulation": name, "engine": {...}, "settings": {...}}``: the fields of
+            :class:`SCPSettings` and of the formulation's settings dataclass
+            (:func:`plain_settings`).
+        """
+        return {
+            "formulation": self.name,
+            "engine": plain_settings(self.settings),
+            "settings": plain_settings(self.formulation.settings),
+        }
+
+    @property
+    def model(self):
+        """The convex model, built on first use and then reused (one shape per planner)."""
+        if self._model is None:
+            self._model = self.formulation.build(self.scenario)
+        return self._model
+
+    def reset(self) -> None:
+        """Forget the warm start carried from the previous step."""
+        self._previous = None
+
+    def plan(self, x: Any, z_hat: Any, P: Any, *, warm_start: bool = True) -> PlanStep:
+        """Choose the controls for the current step.
+
+        Parameters
+        ----------
+        x : array (M, 2)
+            Robot positions.
+        z_hat : array (N, 2)
+            Target estimates.
+        P : array (N, 2, 2)
+            Target covariances (before the EKF prediction; the planner predicts).
+        warm_start : bool
+            Pass the previous step to the formulation's ``initial_iterate`` (a horizon
+            formulation shifts its plan; one-step formulations start from u = 0).
+
+        Returns
+        -------
+        PlanStep
+        """
+        t0 = time.perf_counter()
+        sc = self.scenario
+        state = StepState.from_arrays(sc, x, z_hat, P)
+        form = self.formulation
+        previous = self._previous if warm_start else None
+        if self.settings.infeasible == "escape":
+            u_esc, inside = escape_control(sc, state.x)
+            if inside.any():
+                return self._finish(self._fallback(state, u_esc, "escape", None), t0)
+        iterate0 = form.initial_iterate(state, previous)
+        error = None
+        try:
+            result = self._engine(form, self.model, state, iterate0, self.settings)
+        except (np.linalg.LinAlgError, FloatingPointError, ArithmeticError) as exc:
+            # Numerical trouble in a formulation's own code: recover, never lose the step.
+            result, error = None, f"{type(exc).__name__}: {exc}"
+        if result is None or result.status == "solver_failed":
+            u_esc, inside = escape_control(sc, state.x)
+            step = self._fallback(state, u_esc, "escape" if inside.any() else "zero", result)
+            if error is not None:
+                step.info["error"] = error
+            return self._finish(step, t0)
+        status = {"converged": "optimal"}.get(result.status, result.status)
+        if result.initial.total_violation > 0 and not status.startswith("fallback"):
+            status = "elastic"
+        u = form.control(result.iterate)
+        step = PlanStep(
+            u=u,
+            objective=paper_objective(sc, state, u),
+            x_next=form.next_positions(state, u),
+            status=status,
+            iterations=result.iterations,
+            violation=result.evaluation.total_violation,
+            solve_ms=0.0,
+            solvers=result.solvers_used,
+            plan=_plan(form, result.iterate),
+            scp=result,
+        )
+        return self._finish(step, t0)
+
+    def _fallback(
+        self, state: StepState, u: np.ndarray, kind: str, result: SCPResult | None
+    ) -> PlanStep:
+        form = self.formulation
+        iterate = form.iterate_from_control(u)
+        ev: Evaluation = form.evaluate(state, iterate)
+        return PlanStep(
+            u=u,
+            objective=paper_objective(self.scenario, state, u),
+            x_next=form.next_positions(state, u),
+            status=kind,
+            iterations=0 if result is None else result.iterations,
+            violation=ev.total_violation,
+            solve_ms=0.0,
+            solvers=[] if result is None else result.solvers_used,
+            plan=_plan(form, iterate),
+            scp=result,
+        )
+
+    def _finish(self, step: PlanStep, t0: float) -> PlanStep:
+        step.solve_ms = 1e3 * (time.perf_counter() - t0)
+        self._previous = step
+        return step
+
+
+def _plan(form: Any, iterate: np.ndarray) -> np.ndarray:
+    """The decision as the controls of every stage, (H, M, 2), for warm starts."""
+    return form.stages(iterate)

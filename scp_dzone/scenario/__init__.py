@@ -1,0 +1,44 @@
+"""Scenarios: the model, its TOML schema and validation, the built-ins, the two importers.
+
+:mod:`~scp_dzone.scenario.model` (the frozen dataclasses and the way back to TOML),
+:mod:`~scp_dzone.scenario.validation` (the schema reader), :mod:`~scp_dzone.scenario.load`
+(loading by path or built-in name), :mod:`~scp_dzone.scenario.authors` (the authors' MATLAB
+``config.json``) and :mod:`~scp_dzone.scenario.followup` (the follow-up's ``exp*.yaml``).
+The built-in TOML files live in ``scp_dzone/scenario/builtin``. Imports the mathematics.
+
+The names of :mod:`scp_dzone.scenario.load` are re-exported here.
+"""
+
+from scp_dzone.scenario.load import (
+    SCENARIO_MIN_RANGE,
+    CommZone,
+    Dynamics,
+    Estimator,
+    PlannerDefaults,
+    Robots,
+    Scenario,
+    SensingZone,
+    Simulation,
+    Target,
+    Weights,
+    builtin_scenarios,
+    load_scenario,
+    parse_scenario,
+)
+
+__all__ = [
+    "SCENARIO_MIN_RANGE",
+    "CommZone",
+    "Dynamics",
+    "Estimator",
+    "PlannerDefaults",
+    "Robots",
+    "Scenario",
+    "SensingZone",
+    "Simulation",
+    "Target",
+    "Weights",
+    "builtin_scenarios",
+    "load_scenario",
+    "parse_scenario",
+]
