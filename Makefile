@@ -3,8 +3,9 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+DOCS_STAMP := $(VENV)/.installed-docs
 
-.PHONY: demo test test-slow lint bench bench-study figures check-install clean
+.PHONY: demo test test-slow lint docs bench bench-study figures check-install clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -28,6 +29,17 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
+# The documentation site into out/docs (git-ignored), strict: any warning or unresolved
+# cross-reference fails, and every tutorial is executed (a failing cell fails the build).
+$(DOCS_STAMP): $(STAMP)
+	$(BIN)/python -m pip install --quiet -e ".[reference,dask,dev,docs]"
+	touch $(DOCS_STAMP)
+
+docs: $(DOCS_STAMP)
+	rm -rf docs/reference/generated out/docs
+	$(BIN)/sphinx-build -E -W --keep-going -n -q -b html docs out/docs
+	@echo "site: out/docs/index.html"
+
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_disk_probability.py
 	$(BIN)/python benchmarks/bench_planner.py
@@ -49,4 +61,4 @@ check-install:
 	cd build/check-run && ../check-venv/bin/scp-dzone demo --out out/demo
 
 clean:
-	rm -rf $(VENV) out build .pytest_cache .hypothesis
+	rm -rf $(VENV) out build .pytest_cache .hypothesis docs/reference/generated

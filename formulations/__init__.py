@@ -14,6 +14,7 @@ from scp_dzone.problem.formulation import Formulation
 
 __all__ = ["REGISTRY", "Formulation", "register"]
 
+#: The built-in formulations by name (published as the ``builtin`` entry point).
 REGISTRY: dict[str, type] = {}
 
 

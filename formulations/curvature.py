@@ -25,7 +25,7 @@ def gradient_and_hessian(
     """The gradient at ``x`` and the Hessian (n, n), n = x.size, by differences of an
     analytic gradient, in one batched call.
 
-    ``grad`` maps a batch (B, *x.shape) to the gradients (B, *x.shape); coordinates in C
+    ``grad`` maps a batch ``(B, *x.shape)`` to the gradients ``(B, *x.shape)``; coordinates in C
     order. The Hessian is symmetrised. Central differences (2n + 1 gradients) are exact up
     to O(h²) truncation and O(ε/h) rounding; forward ones (``central=False``, n + 1
     gradients) up to O(h).

@@ -1,5 +1,7 @@
 """``deterministic``: the nominal zones only (the "distance" baseline).
 
+::
+
     min_u  w1·Tr(P_{t+1}(x_{t+1})) + w2·Σ_i ‖u_i‖₂
     s.t.   ‖μ_l − x_{i,t+1}‖ ≥ r_l           (sensing zone l: the source at its mean)
            ‖μ_k − x_{i,t+1}‖ ≥ δ₂·c*_i        (comm zone k: the jammer at its mean)
@@ -11,7 +13,7 @@ constraint (aᵀ(μ − x) ≤ ‖μ − x‖), so SCP keeps every iterate outsi
 the chance constraints are not guaranteed. Not risk-aware. The separation and workspace
 rows (:mod:`scp_dzone.problem.guards`) are kept when the scenario has them.
 
-It is :class:`~formulations.paper_baseline.PaperBaseline` with the nominal row layout: the
+It is :class:`~scp_dzone.formulations.paper_baseline.PaperBaseline` with the nominal row layout: the
 same objective model, blocks and SCP, only the rows' right-hand sides differ.
 """
 

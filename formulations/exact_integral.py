@@ -6,7 +6,7 @@ comm_prob_integrate), not the tangent half-spaces of eq. type_I_determin / type_
     P(‖x_S,l − x_i‖ ≤ r_l) ≤ ε₁            (sensing zone l, robot i)
     P(‖x_C,k − x_i‖ < δ_k·c*_i) ≤ ε₂       (comm zone k, robot i, eq. max_dist)
 
-evaluated by :func:`scp_dzone.maths.risk.disk_probability` (``docs/maths/disk.md``). The rows are
+evaluated by :func:`~scp_dzone.maths.disk.disk_probability` (``docs/maths/disk.md``). The rows are
 those of
 :func:`scp_dzone.problem.restriction.row_layout`; a comm constraint is one row per teammate j with
 radius
@@ -15,18 +15,17 @@ largest pair probability, and "every pair row ≤ ε" is the constraint. For M =
 row is void (P = 0); it is kept inert.
 
 What is linearised. Each row is written in probit units, q(x) = Φ⁻¹(P(x)) ≤ Φ⁻¹(ε), and q is
-linearised at the iterate with the gradients of :func:`~scp_dzone.maths.risk.disk_probability`
-(∇q = ∇P / φ(q); through the mean m = μ − x_i, so ∂/∂x_i = −∂/∂m, and for comm pairs through the
-radius). Why probit rather than P or log P: outside a zone P decays like a Gaussian tail, so P
-and log P are strongly curved in x (log P ~ −d²/2σ²) while Φ⁻¹(P) is close to affine,
-≈ (r − d)/σ — it is exactly affine for the tangent bound the paper uses — so the first-order
-model stays accurate over a whole trust region, and every row is well scaled whatever ε or Σ
-(1 unit ≈ one standard deviation); Φ⁻¹(P) bends below its tangent (conservative). The
-measurements behind this choice are in ``benchmarks/NOTES.md``.
-The dependence of a comm pair on its radius enters as (∂q/∂ρ)·δ·‖x_i − x_j‖ with ∂q/∂ρ ≥ 0:
-the same second-order cone as the baseline, so the convex model IS :class:`PaperBaseline`'s
-(same cvxpy problem and blocks, other row values), and the violation at the iterate equals
-the merit's, max(0, q − Φ⁻¹(ε)).
+linearised at the iterate with the gradients of :func:`~scp_dzone.maths.disk.disk_probability` (∇q =
+∇P / φ(q); through the mean m = μ − x_i, so ∂/∂x_i = −∂/∂m, and for comm pairs through the radius).
+Why probit rather than P or log P: outside a zone P decays like a Gaussian tail, so P and log P are
+strongly curved in x (log P ~ −d²/2σ²) while Φ⁻¹(P) is close to affine, ≈ (r − d)/σ — it is exactly
+affine for the tangent bound the paper uses — so the first-order model stays accurate over a whole
+trust region, and every row is well scaled whatever ε or Σ (1 unit ≈ one standard deviation); Φ⁻¹(P)
+bends below its tangent (conservative). The measurements behind this choice are in
+``benchmarks/NOTES.md``. The dependence of a comm pair on its radius enters as (∂q/∂ρ)·δ·‖x_i − x_j‖
+with ∂q/∂ρ ≥ 0: the same second-order cone as the baseline, so the convex model IS
+:class:`~scp_dzone.formulations.paper_baseline.PaperBaseline`'s (same cvxpy problem and blocks,
+other row values), and the violation at the iterate equals the merit's, max(0, q − Φ⁻¹(ε)).
 
 These rows are not restrictions: the ratio test of the engine runs on the true merit (objective
 + W·Σ max(0, Φ⁻¹(P) − Φ⁻¹(ε))), and the certificate :meth:`ExactIntegral.exact_feasible`
@@ -120,8 +119,8 @@ class ExactIntegralSettings(TrackingSettings):
     Parameters
     ----------
     effort, curvature, fd_step, ...
-        Every setting of :class:`~formulations.tracking.TrackingSettings`, with its meaning
-        there (shared by the baseline phase and the fallback).
+        Every setting of :class:`~scp_dzone.formulations.tracking.TrackingSettings`, with its
+        meaning there (shared by the baseline phase and the fallback).
     start : {"baseline", "iterate"}
         Start the exact SCP from paper-baseline's solution (default; never worse than the
         baseline by construction), or from the planner's iterate (u = 0).

@@ -14,7 +14,7 @@ Derivatives w.r.t. the stage positions, by the chain rule through the recursion:
 
 * gradient (adjoint): with S_h = (P⁻_{h+1})⁻¹, Λ_H = c_H·I, Λ_h = c_h·I + S_h W_{h+1} S_h
   and W_h = P_h Λ_h P_h, ∂F/∂x_h = −Tr(W_h ∂I_h/∂x_h) (for H = 1, W = Y⁻², the gradient of
-  :func:`scp_dzone.maths.sensing.posterior_trace_and_grad`);
+  :func:`~scp_dzone.maths.sensing.trace.posterior_trace_and_grad`);
 * information Jacobian: D[h, s] = ∂Y_h/∂x_s is ∂I_h/∂x_h for s = h and
   T_{h−1} D[h−1, s] T_{h−1}ᵀ, T = S P, for s < h (zero for s > h).
 
@@ -102,10 +102,10 @@ def propagate(
 def trace_gradient(hz: Horizon, z_hat: np.ndarray, sensor: SensorModel, c: np.ndarray):
     """Gradient of F = Σ_h c_h·Tr(P_h) w.r.t. the stage positions, (..., H, M, 2).
 
-    Adjoint recursion of the module docstring in closed-form 2×2 entries (:func:`_adjoint`),
-    then one batched call of :func:`scp_dzone.maths.sensing.weighted_information_gradient` for
-    every stage and candidate: ∂F/∂x_h = −Σ_j Tr(W_hj ∂I_hj/∂x_h), without forming ∂I/∂x.
-    For one stage (W = c·Y⁻²) it is :func:`path_gradient`'s closed form, which is cheaper.
+    Adjoint recursion of the module docstring in closed-form 2×2 entries (``_adjoint``), then one
+    batched call of :func:`~scp_dzone.maths.sensing.trace.weighted_information_gradient` for every
+    stage and candidate: ∂F/∂x_h = −Σ_j Tr(W_hj ∂I_hj/∂x_h), without forming ∂I/∂x. For one stage (W
+    = c·Y⁻²) it is :func:`path_gradient`'s closed form, which is cheaper.
     """
     if hz.H == 1:
         return path_gradient(hz.X, z_hat, hz.prior[..., 0, :, :, :], 0.0, sensor, c)
@@ -167,7 +167,7 @@ def path_gradient(
     """∂F/∂X at the paths ``X`` (batched), from the positions alone (for finite differences).
 
     One stage needs no recursion: c times the closed-form gradient of
-    :func:`scp_dzone.maths.sensing.posterior_trace_and_grad` at the step's prior.
+    :func:`~scp_dzone.maths.sensing.trace.posterior_trace_and_grad` at the step's prior.
     """
     if X.shape[-3] == 1:
         grad = sensing.posterior_trace_and_grad(X[..., 0, :, :], z_hat, P_prior, sensor)[1]

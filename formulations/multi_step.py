@@ -1,16 +1,18 @@
 """``multi-step``: receding-horizon planning over H control steps, solved by SCP.
 
+::
+
     min_{u_t … u_{t+H−1}}  Σ_h γ^{h−1}·(c_h·w1·Tr(P_{t+h}) + w2·Σ_i ‖u_{i,t+h−1}‖₂)
     s.t.   x_{t+h} = Φ x_{t+h−1} + Λ u_{t+h−1},  |u|∞ ≤ u_max,
            the danger constraints (eqs. type_I_determin, type_II_determin) at every x_{t+h},
 
 with the targets predicted by the estimator's random walk (the mean stays, the covariance
 grows by Q each stage) and the information accumulated along the planned path,
-P_{t+h}⁻¹ = (P_{t+h−1} + Q)⁻¹ + Σ_i Hᵀ R⁻¹ H (x_{t+h}) (:mod:`formulations.horizon`).
+P_{t+h}⁻¹ = (P_{t+h−1} + Q)⁻¹ + Σ_i Hᵀ R⁻¹ H (x_{t+h}) (:mod:`~scp_dzone.formulations.horizon`).
 c_h = 1 for every stage (``stage_cost="sum"``) or only for the last
 (``stage_cost="terminal"``, as the authors' code does); γ is ``discount``.
 
-The convex model is :class:`~formulations.paper_baseline.PaperBaseline`'s over all stages:
+The convex model is :class:`~scp_dzone.formulations.paper_baseline.PaperBaseline`'s over all stages:
 the trace model is taken w.r.t. every stage's position through the recursion, and each
 stage's danger rows are the frozen-direction restriction at that stage's iterate. Its
 curvature term is by default per stage, on the positions (``curvature="stage"``,

@@ -1,18 +1,20 @@
 """``paper-baseline``: the paper's one-step problem, eq. opt_approx, solved by SCP.
 
+::
+
     min_u  w1·Tr(P_{t+1}(x_{t+1})) + w2·Σ_i ‖u_i‖₂
     s.t.   x_{t+1} = Φ x_t + Λ u_t,  |u|∞ ≤ u_max,
            g_{S_l}(x_{i,t+1}) ≥ 0 (eq. type_I_determin),
            h_{C_k}(x_{i,t+1}) ≥ 0 (eq. type_II_determin),
            ‖x_i − x_j‖ ≥ d, x in the workspace (when the scenario asks: scp_dzone.problem.guards).
 
-The objective model is the tracking kit's (:mod:`formulations.tracking`: trace surrogate,
+The objective model is the tracking kit's (:mod:`~scp_dzone.formulations.tracking`: trace surrogate,
 curvature, effort); the danger constraints are the frozen-direction restriction of
 :mod:`scp_dzone.problem.restriction` with elastic slacks
 (:class:`~scp_dzone.problem.restriction.DangerRows`).
 Every point the restriction admits satisfies the chance constraints: risk-aware.
 
-The class is written for a horizon of H stages (:mod:`formulations.multi_step` sets H and
+The class is written for a horizon of H stages (:mod:`~scp_dzone.formulations.multi_step` sets H and
 the stage weights); here H = 1.
 """
 

@@ -3,6 +3,8 @@
 The peer every SCP formulation is compared against (``docs/maths/scp.md``): the same problem as
 ``paper-baseline``, but with nothing convexified,
 
+::
+
     min_u  w1·Σ_j Tr(Y_j(x_{t+1})⁻¹) + w2·Σ_i ‖u_i‖₂
     s.t.   x_{t+1} = Φ x_t + Λ u_t,  |u|∞ ≤ u_max                       (variable bounds)
            ‖μ_l − x_i‖ − r_l − Φ⁻¹(1−ε₁)·√(a(x_i)ᵀΣ_l a(x_i)) ≥ 0    (eq. type_I_determin)
@@ -19,7 +21,7 @@ Details that keep the NLP the paper's problem:
 
 * Tr(Y_j⁻¹) = Tr(Y_j)/det(Y_j) (2×2), with the information of :mod:`scp_dzone.maths.sensing`
   written out symbolically, min-range guard d = √(‖p‖² + m²) included: it agrees with
-  :func:`scp_dzone.maths.sensing.posterior_trace` to rounding.
+  :func:`~scp_dzone.maths.sensing.trace.posterior_trace` to rounding.
 * The effort norm is non-smooth at u_i = 0, so it enters through its exact epigraph
   (t_i ≥ 0, t_i² ≥ ‖u_i‖², minimise w2·Σ t_i): same optimum, no smoothing. With
   ``effort="squared"`` the term is w2·Σ‖u_i‖² and there are no t. Where an optimal u_i is 0

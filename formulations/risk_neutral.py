@@ -1,5 +1,7 @@
 """``risk-neutral``: the paper's objective with no danger constraints.
 
+::
+
     min_u  w1·Tr(P_{t+1}(x_{t+1})) + w2·Σ_i ‖u_i‖₂   s.t.  x_{t+1} = Φ x_t + Λ u_t, |u|∞ ≤ u_max
 
 The tracking optimum a risk-aware planner gives up: the gap between its trace and

@@ -2,7 +2,7 @@
 by every SCP formulation of this package.
 
 The objective is eq. opt_approx_objective over H stages, Σ_h c_h·w1·Tr(P_{t+h}) +
-c'_h·w2·effort(u_h), with the information recursion of :mod:`formulations.horizon`. Its
+c'_h·w2·effort(u_h), with the information recursion of :mod:`~scp_dzone.formulations.horizon`. Its
 convex model at iterate u^k (step Δu = u − u^k, ``docs/maths/scp.md``):
 
 * trace, ``surrogate="linear"`` (default): first-order Taylor w1·(F^k + ∇Fᵀ B Δu);
@@ -25,10 +25,11 @@ convex model at iterate u^k (step Δu = u − u^k, ``docs/maths/scp.md``):
 * effort kept exact (second-order cone), or squared (``effort="squared"``), which makes the
   subproblem a QP that OSQP takes when no other block needs a cone.
 
-:func:`evaluate_objective`, :func:`linearize_trace` and :func:`add_tracking_blocks` are
-the three pieces a formulation calls from its :meth:`evaluate`, :meth:`linearize` and
-:meth:`build`; :class:`TrackingEvaluation` and :class:`TrackingLinearization` are the typed
-values they pass.
+:func:`evaluate_objective`, :func:`linearize_trace` and :func:`add_tracking_blocks` are the three
+pieces a formulation calls from its :meth:`~scp_dzone.problem.formulation.Formulation.evaluate`,
+:meth:`~scp_dzone.problem.formulation.Formulation.linearize` and
+:meth:`~scp_dzone.problem.formulation.Formulation.build`; :class:`TrackingEvaluation` and
+:class:`TrackingLinearization` are the typed values they pass.
 """
 
 from __future__ import annotations
@@ -201,11 +202,12 @@ def linearize_trace(
     iterate: np.ndarray | None = None,
 ) -> TraceLinearization:
     """The trace model's data at the path ``hz.X`` (module docstring), for the settings of
-    ``form``; ``B`` the control map of the dynamics (:func:`~formulations.horizon.control_map`).
+    ``form``; ``B`` the control map of the dynamics
+    (:func:`~scp_dzone.formulations.horizon.control_map`).
 
     With ``iterate`` (u^k, (H·M, 2)) the linear model's curvature is split between the
-    controls on the box |u| ≤ u_max and the free ones
-    (:func:`~formulations.curvature.split_psd_factor`); per stage (``curvature="stage"``,
+    controls on the box ‖u‖∞ ≤ u_max and the free ones
+    (:func:`~scp_dzone.formulations.curvature.split_psd_factor`); per stage (``curvature="stage"``,
     H > 1) it is not, since every position of a stage moves with the controls of every
     stage before it."""
     sc, s, w1 = form.scenario, form.settings, form.scenario.weights.trace

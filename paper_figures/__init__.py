@@ -42,6 +42,7 @@ __all__ = [
 STATIC_FIGURES = ("approximation",)
 RUN_FIGURES = ("sensing-trajectories", "comm-trajectories", "quantitative", "mixed")
 STUDY_FIGURES = ("tightness", "tradeoff", "formulations", "resilience")
+#: Every figure name, in the order ``scp-dzone figures`` makes them.
 FIGURES = (*STATIC_FIGURES, *RUN_FIGURES, *STUDY_FIGURES)
 
 

@@ -61,7 +61,8 @@ def animate(
     Parameters
     ----------
     run_dir : str or Path
-        A folder written by ``scp-dzone run`` (or :meth:`SimulationResult.save`).
+        A folder written by ``scp-dzone run`` (or
+        :meth:`~scp_dzone.results.result.SimulationResult.save`).
     out : str or Path, optional
         ``.gif`` or ``.mp4``; default :func:`default_output`.
     fps : int

@@ -31,7 +31,7 @@ from . import style
 __all__ = ["FIGSIZE", "NAME", "Geometry", "data", "make"]
 
 NAME = "approximation"
-#: Figure size in inches (PNG: 1034 × 572 pixels at :data:`style.DPI`).
+#: Figure size in inches (PNG: 1034 × 572 pixels at :data:`~scp_dzone.paper_figures.style.DPI`).
 FIGSIZE = (9.4, 5.2)
 
 

@@ -19,7 +19,7 @@ __all__ = ["FIGSIZE", "NAME", "SETTINGS", "data", "make"]
 
 NAME = "comm-trajectories"
 SETTINGS = sources.COMM_SETTINGS
-#: Inches (PNG: 990 × 1089 pixels at :data:`style.DPI`).
+#: Inches (PNG: 990 × 1089 pixels at :data:`~scp_dzone.paper_figures.style.DPI`).
 FIGSIZE = (3 * trajectories.PANEL, 3 * trajectories.PANEL + 0.9)
 
 

@@ -37,7 +37,7 @@ METRICS = {
 }
 #: Columns of :func:`data`.
 COLUMNS = (SCENARIO, FORMULATION, "metric", "mean", "low", "high", "seeds")
-#: Inches (PNG: 1100 × 418 pixels at :data:`style.DPI`).
+#: Inches (PNG: 1100 × 418 pixels at :data:`~scp_dzone.paper_figures.style.DPI`).
 FIGSIZE = (10.0, 3.8)
 
 

@@ -28,7 +28,7 @@ from .quantitative import SETTLED
 __all__ = ["COLUMNS", "FIGSIZE", "NAME", "data", "make"]
 
 NAME = "mixed"
-#: Inches (PNG: 1100 × 594 pixels at :data:`style.DPI`).
+#: Inches (PNG: 1100 × 594 pixels at :data:`~scp_dzone.paper_figures.style.DPI`).
 FIGSIZE = (10.0, 5.4)
 #: Columns of :func:`data`.
 COLUMNS = ("scenario", "step", "trace", "zone", "kind", "eps", "p_exact_max", "excess", "p_paper")

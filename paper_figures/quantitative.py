@@ -23,7 +23,7 @@ from .trajectories import setting_label
 __all__ = ["COLUMNS", "FIGSIZE", "NAME", "data", "make"]
 
 NAME = "quantitative"
-#: Inches (PNG: 1034 × 704 pixels at :data:`style.DPI`).
+#: Inches (PNG: 1034 × 704 pixels at :data:`~scp_dzone.paper_figures.style.DPI`).
 FIGSIZE = (9.4, 6.4)
 #: First step drawn to scale in the trace panels (the filter's first updates come before).
 SETTLED = 3

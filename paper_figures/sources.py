@@ -3,7 +3,7 @@
 Every figure reads through the two functions here, so that pointing the figures at other
 data (the ``paper-sensing`` / ``paper-comm`` study outputs, say) changes this module only.
 
-- :func:`load_runs` returns one :class:`~scp_dzone.loop.simulate.SimulationResult` per
+- :func:`load_runs` returns one :class:`~scp_dzone.results.result.SimulationResult` per
   scenario name: taken from a mapping given by the caller (results or run folders), read
   from ``RESULTS/NAME/`` (a folder written by ``scp-dzone run NAME --out RESULTS/NAME``),
   or simulated with ``paper-baseline`` when no results are given (``quick``: fewer steps).
@@ -67,7 +67,8 @@ def _folder(name: str, runs) -> Path | None:
 
 
 def check_runs(names: Sequence[str], runs: Runs = None) -> None:
-    """Raise :class:`SettingsError` unless ``runs`` provides every name (cheap: no reading).
+    """Raise :class:`~scp_dzone.errors.SettingsError` unless ``runs`` provides every name (cheap: no
+    reading).
 
     With ``runs=None`` the names must be loadable scenarios (they will be simulated).
     """

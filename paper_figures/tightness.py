@@ -29,7 +29,7 @@ from . import sources, style
 __all__ = ["COLUMNS", "FIGSIZE", "NAME", "REQUIRED", "data", "make"]
 
 NAME = "tightness"
-#: Inches (PNG: 1034 × 440 pixels at :data:`style.DPI`).
+#: Inches (PNG: 1034 × 440 pixels at :data:`~scp_dzone.paper_figures.style.DPI`).
 FIGSIZE = (9.4, 4.0)
 #: Columns the study results must have.
 REQUIRED = (

@@ -35,7 +35,8 @@ RISK_BY_KIND = ("max_p_sensing", "max_p_comm")
 REQUIRED = (SCENARIO, FORMULATION, EPS, SIGMA2, TRACE)
 #: Columns of :func:`data`.
 COLUMNS = (SCENARIO, FORMULATION, SIGMA2, EPS, TRACE, RISK, "seeds")
-#: Inches per panel (two scenarios: PNG 1034 × 462 pixels at :data:`style.DPI`).
+#: Inches per panel (two scenarios: PNG 1034 × 462 pixels at
+#: :data:`~scp_dzone.paper_figures.style.DPI`).
 PANEL = (4.7, 4.2)
 MARKERS = ("o", "s", "^", "D", "v", "P", "X")
 

@@ -1,6 +1,6 @@
 """Metrics of a closed-loop run, computed from its tidy frames, for the simulation studies.
 
-:func:`run_metrics` turns a :class:`~scp_dzone.SimulationResult` into one flat row:
+:func:`run_metrics` turns a :class:`~scp_dzone.results.result.SimulationResult` into one flat row:
 tracking quality (trace, estimate RMSE, NEES), risk (the exact maximum and the paper's
 1000-sample metric), geometry (minimum distance to each kind of zone mean, which pairs of
 robots stay within communication range) and cost (ms per step, SCP iterations,

@@ -211,7 +211,7 @@ def run_study(
     quick : bool
         Use the quick grid.
     overrides, seeds
-        Grid changes, see :meth:`Study.grid`.
+        Grid changes, see :meth:`~scp_dzone.studies.study.Study.grid`.
     backend : Backend, optional
         Default: a local pool with one worker per core.
     fresh : bool

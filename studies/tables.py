@@ -18,6 +18,7 @@ from scp_dzone.errors import SettingsError
 
 __all__ = ["FAILED_TITLE", "FORMATS", "csv_name", "render", "write_tables"]
 
+#: Title of the table that lists the cells that failed.
 FAILED_TITLE = "failed cells"
 FORMATS = ("md", "tex", "csv")
 _FLOAT = "{:.4g}"

@@ -3,7 +3,7 @@
 A danger source x_S ~ N(μ, Σ); a robot at ``x = μ + d·(cos θ, sin θ)`` is inside the zone
 when ‖x_S − x‖ ≤ r, i.e. ‖w‖ ≤ r with w ~ N(μ − x, Σ) (eq. integral_prob_typeI). Per row:
 
-- ``p_exact``: the exact disk probability (:func:`scp_dzone.maths.risk.disk_probability`);
+- ``p_exact``: the exact disk probability (:func:`~scp_dzone.maths.disk.disk_probability`);
 - ``p_halfspace``: the tangent bound Φ((r − aᵀ(μ − x))/√(aᵀΣa)), a = (μ − x)/‖μ − x‖
   (eq. prob_ub_typeI), the quantity the paper's constraint eq. type_I_determin keeps ≤ ε;
 - ``p_mc1000``: the paper's 1000-sample estimate (seeded by the cell's ``seed``), and

@@ -15,7 +15,7 @@ stage for the one-step problem). Blocks:
 
 * :class:`Dynamics`: u = u^k + Δu and the positions x_h = x_h^k + Σ Φ^{h−s} Λ Δu_s
   (eq. opt_approx_dynamics) as a variable; reads ``lin.iterate``, ``lin.positions``;
-* :class:`TrustRegion`: the box |u^k + Δu|∞ ≤ u_max merged with |Δu|∞ ≤ η into one bound
+* :class:`TrustRegion`: the box ‖u^k + Δu‖∞ ≤ u_max merged with ‖Δu‖∞ ≤ η into one bound
   pair (:meth:`TrustRegion.set_radius`, called by the engine); reads ``lin.iterate``;
 * :class:`Effort`: w2·Σ_h c_h Σ_i ‖u_hi‖₂ (eq. opt_approx_objective) or its square;
 * :class:`LinearTrace`: f + gᵀΔu, the first-order trace model; reads ``lin.trace``;
@@ -189,7 +189,7 @@ class Dynamics:
 
 
 class TrustRegion:
-    """|u^k + Δu|∞ ≤ u_max and |Δu|∞ ≤ η as one pair of bounds on Δu.
+    """‖u^k + Δu‖∞ ≤ u_max and ‖Δu‖∞ ≤ η as one pair of bounds on Δu.
 
     The box is loaded with the iterate (``lin.iterate``); :meth:`set_radius` then only
     intersects it with ±η, so the engine changes η without touching the linearisation.
@@ -369,7 +369,7 @@ class StageCurvature:
     program, because every control moves every later position; per-stage factors on the
     positions are H blocks of (2M)² (written L_h x_h − L_h x_h^k, the offset folded into one
     parameter to keep the model DPP). ``B`` is the control-to-position map
-    (:func:`formulations.horizon.control_map`), for :meth:`local`.
+    (:func:`scp_dzone.formulations.horizon.control_map`), for :meth:`local`.
     """
 
     qp = True

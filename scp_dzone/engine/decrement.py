@@ -44,7 +44,7 @@ def newton_decrement(blocks: tuple[Any, ...], lin: Any, u_max: float) -> float |
     lin : Linearization
         The linearisation the blocks have loaded.
     u_max : float
-        The box |u| ≤ u_max.
+        The box ‖u‖∞ ≤ u_max.
     """
     u = np.asarray(lin.iterate, dtype=float).reshape(-1)
     n = u.size

@@ -20,9 +20,9 @@ shrinks the region and retries, then falls back to the next solver; the engine i
 never raises for it: it returns what it has, with the status and a record of every try.
 
 :func:`solve_scp` is the loop; each of its steps is one function below: the Newton test
-(:func:`_newton_converged`), one convex solve with its fallbacks (:func:`_solve`), the
-ratio test of a candidate with backtracking (:func:`_try_step`) and the radius update
-(:func:`_next_radius`).
+(``_newton_converged``), one convex solve with its fallbacks (``_solve``), the
+ratio test of a candidate with backtracking (``_try_step``) and the radius update
+(``_next_radius``).
 """
 
 from __future__ import annotations
@@ -197,25 +197,24 @@ def solve_scp(
 ) -> SCPResult:
     """Run trust-region SCP from ``iterate0``.
 
-    ``formulation`` is a :class:`~scp_dzone.problem.formulation.Formulation` (the engine
-    calls its ``evaluate`` and ``linearize`` only). At each accepted iterate the
-    formulation linearises and the model's blocks load the linearisation
-    (:meth:`ConvexModel.load`); a candidate is evaluated with that linearisation as ``at``,
-    so what the formulation keeps between iterates travels in it.
+    ``formulation`` is a :class:`~scp_dzone.problem.formulation.Formulation` (the engine calls its
+    ``evaluate`` and ``linearize`` only). At each accepted iterate the formulation linearises and
+    the model's blocks load the linearisation (:meth:`~scp_dzone.engine.model.ConvexModel.load`); a
+    candidate is evaluated with that linearisation as ``at``, so what the formulation keeps between
+    iterates travels in it.
 
-    The record of each convex solve has the columns ``iteration, radius, solver,
-    solver_status, fast_failure`` (see :class:`~scp_dzone.engine.convex.ConvexSolution`),
-    ``failed_solvers`` (the solvers tried before ``solver`` in this iteration, each
-    ``"NAME: status"``, with the failed fast re-solve in parentheses), ``failed_attempts``
-    (how many attempts gave no usable answer, fast re-solves counted), ``elastic`` (whether
-    the iterate violated a row, so that the model with slacks was solved, not its strict
-    twin: :meth:`ConvexModel.active`), ``solve_ms`` (of ``solver``'s attempt; the time of
-    every attempt is in the result's ``solve_ms``), ``merit`` (true merit at the iterate),
-    ``model_value`` (model merit at the candidate), ``predicted, actual, rho, objective``
-    (true objective at the candidate), ``slack`` (sum of model slacks), ``violation``
-    (true, at the candidate), ``accepted``, ``backtrack`` (α when a rejected candidate was
-    shortened to α·Δu and taken, see ``SCPSettings.backtracks``; ``rho`` is then against
-    α·predicted) and ``step`` (‖Δu‖∞ of what was taken).
+    The record of each convex solve has the columns ``iteration, radius, solver, solver_status,
+    fast_failure`` (see :class:`~scp_dzone.engine.convex.ConvexSolution`), ``failed_solvers`` (the
+    solvers tried before ``solver`` in this iteration, each ``"NAME: status"``, with the failed fast
+    re-solve in parentheses), ``failed_attempts`` (how many attempts gave no usable answer, fast
+    re-solves counted), ``elastic`` (whether the iterate violated a row, so that the model with
+    slacks was solved, not its strict twin: :meth:`~scp_dzone.engine.model.ConvexModel.active`),
+    ``solve_ms`` (of ``solver``'s attempt; the time of every attempt is in the result's
+    ``solve_ms``), ``merit`` (true merit at the iterate), ``model_value`` (model merit at the
+    candidate), ``predicted, actual, rho, objective`` (true objective at the candidate), ``slack``
+    (sum of model slacks), ``violation`` (true, at the candidate), ``accepted``, ``backtrack`` (α
+    when a rejected candidate was shortened to α·Δu and taken, see ``SCPSettings.backtracks``;
+    ``rho`` is then against α·predicted) and ``step`` (‖Δu‖∞ of what was taken).
 
     Returns
     -------

@@ -1,10 +1,11 @@
 """The planner: one control step of eq. opt_approx, by SCP with a pluggable formulation.
 
 ``Planner(scenario, formulation="paper-baseline", **settings).plan(x, z_hat, P)`` returns a
-:class:`PlanStep`. Keyword settings are routed by name: those of :class:`SCPSettings` go to
-the engine, the rest to the formulation's own settings dataclass (an unknown name is a
-:class:`~scp_dzone.errors.SettingsError`). The convex model is built once, on the first
-call, and reused for every later step (the scenario fixes the problem shape).
+:class:`PlanStep`. Keyword settings are routed by name: those of
+:class:`~scp_dzone.engine.settings.SCPSettings` go to the engine, the rest to the formulation's own
+settings dataclass (an unknown name is a :class:`~scp_dzone.errors.SettingsError`). The convex model
+is built once, on the first call, and reused for every later step (the scenario fixes the problem
+shape).
 
 Recovery, in order (``docs/maths/scp.md``): elastic slacks inside the SCP; other solvers; the
 paper's
@@ -160,7 +161,8 @@ def planner_defaults(scenario: Scenario, formulation: str | type | None):
 
 
 def split_settings(cls: type, settings: Mapping[str, Any]) -> tuple[SCPSettings, dict[str, Any]]:
-    """Route keyword settings: fields of :class:`SCPSettings` to the engine (validated
+    """Route keyword settings: fields of :class:`~scp_dzone.engine.settings.SCPSettings` to the
+    engine (validated
     here), the rest to the formulation ``cls`` (which reports an unknown key)."""
     engine_keys = SCPSettings.field_names()
     engine = {k: v for k, v in settings.items() if k in engine_keys}
@@ -182,15 +184,15 @@ class Planner:
     Parameters
     ----------
     scenario : Scenario, str or Path
-        The scenario (or what :func:`~scp_dzone.scenario.load_scenario` accepts).
+        The scenario (or what :func:`~scp_dzone.scenario.load.load_scenario` accepts).
     formulation : str or class, optional
         Registered name (see :func:`scp_dzone.problem.registry.formulation_names`) or a formulation
         class; default the scenario's ``planner.formulation``, else ``"paper-baseline"``.
         A name registered for a peer solver (``"reference-nlp"``) gives that planner, which
         has the same interface.
     **settings
-        Engine settings (fields of :class:`SCPSettings`) and formulation settings, by name;
-        they override the scenario's ``planner.settings``.
+        Engine settings (fields of :class:`~scp_dzone.engine.settings.SCPSettings`) and formulation
+        settings, by name; they override the scenario's ``planner.settings``.
 
     Examples
     --------
@@ -228,8 +230,8 @@ class Planner:
         -------
         dict
             ``{"formulation": name, "engine": {...}, "settings": {...}}``: the fields of
-            :class:`SCPSettings` and of the formulation's settings dataclass
-            (:func:`plain_settings`).
+            :class:`~scp_dzone.engine.settings.SCPSettings` and of the formulation's settings
+            dataclass (:func:`plain_settings`).
         """
         return {
             "formulation": self.name,

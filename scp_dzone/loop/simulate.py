@@ -1,9 +1,9 @@
 """The closed-loop simulator: plan, move, measure, update, for a number of steps.
 
-``simulate(scenario, formulation, steps=..., seed=...)`` runs the receding-horizon loop of
-the paper (Sec. Simulations) and returns a :class:`SimulationResult`: tidy DataFrames of the
-robots, the targets, the per-step planner record and the exact risk of every robot in every
-danger zone, with summary properties on top (cvxportfolio's backtest-result pattern).
+``simulate(scenario, formulation, steps=..., seed=...)`` runs the receding-horizon loop of the paper
+(Sec. Simulations) and returns a :class:`~scp_dzone.results.result.SimulationResult`: tidy
+DataFrames of the robots, the targets, the per-step planner record and the exact risk of every robot
+in every danger zone, with summary properties on top (cvxportfolio's backtest-result pattern).
 
 One step k = 0, …, T−1, from the true robot positions x, true targets z and the EKF
 estimate (ẑ, P):
@@ -299,7 +299,7 @@ def simulate(
     Parameters
     ----------
     scenario : Scenario, str or Path
-        The scenario, or anything :func:`~scp_dzone.scenario.load_scenario` accepts.
+        The scenario, or anything :func:`~scp_dzone.scenario.load.load_scenario` accepts.
     formulation : str, optional
         Registered formulation name, used when ``planner`` is not given; default the
         scenario's ``[planner] formulation``, else ``"paper-baseline"``

@@ -1,4 +1,5 @@
-"""Argument checks of the public numerical functions (one-line :class:`SettingsError`).
+"""Argument checks of the public numerical functions (one-line
+:class:`~scp_dzone.errors.SettingsError`).
 
 Shared by :mod:`scp_dzone.maths.disk` and :mod:`scp_dzone.maths.risk`: each check names the
 argument,

@@ -3,11 +3,11 @@ and the update: one linearisation in Kalman-gain or information form (eq. cov_in
 or iterated to the maximum a posteriori estimate (:func:`iekf_update`, the closed loop's).
 
 The measurement function, its Jacobians and its noise are :mod:`scp_dzone.maths.sensing`'s
-(:func:`~scp_dzone.maths.sensing.range_bearing`,
-:func:`~scp_dzone.maths.sensing.measurement_jacobians`,
-:func:`~scp_dzone.maths.sensing.measurement_noise`), the same the planner predicts its information
-with; :func:`measure` draws from exactly that model. Bearings are in the world frame (the
-paper's heading φ_i taken as 0).
+(:func:`~scp_dzone.maths.sensing.measurement.range_bearing`,
+:func:`~scp_dzone.maths.sensing.measurement.measurement_jacobians`,
+:func:`~scp_dzone.maths.sensing.measurement.measurement_noise`), the same the planner predicts its
+information with; :func:`measure` draws from exactly that model. Bearings are in the world frame
+(the paper's heading φ_i taken as 0).
 
 Why iterate
 -----------
@@ -61,7 +61,8 @@ def ekf_predict(
 ) -> tuple[np.ndarray, np.ndarray]:
     """EKF prediction ``z⁻ = A z_hat``, ``P⁻ = A P Aᵀ + Q`` (random walk when A = I).
 
-    Returns ``(z_hat, P)``, shapes (N, 2), (N, 2, 2); ``Q`` and ``A`` as :func:`predict_covariance`.
+    Returns ``(z_hat, P)``, shapes (N, 2), (N, 2, 2); ``Q`` and ``A`` as
+    :func:`~scp_dzone.maths.sensing.trace.predict_covariance`.
     """
     z_hat = as_points("z_hat", z_hat)
     if A is not None:
@@ -74,10 +75,10 @@ def measure(
 ) -> np.ndarray:
     """Simulated range-bearing measurements of every target by every robot, shape (M, N, 2).
 
-    :func:`~scp_dzone.maths.sensing.range_bearing` at the true targets plus independent zero-mean
-    Gaussian errors of the variances of :func:`~scp_dzone.maths.sensing.measurement_noise` there;
-    the bearing is wrapped to (-π, π], and is uniform at the nadir (where its variance is
-    infinite). No field-of-view limit.
+    :func:`~scp_dzone.maths.sensing.measurement.range_bearing` at the true targets plus independent
+    zero-mean Gaussian errors of the variances of
+    :func:`~scp_dzone.maths.sensing.measurement.measurement_noise` there; the bearing is wrapped to
+    (-π, π], and is uniform at the nadir (where its variance is infinite). No field-of-view limit.
     """
     y = range_bearing(x, z_true, sensor.min_range)
     r_d, r_az = measurement_noise(x, z_true, sensor)
@@ -97,7 +98,7 @@ def measure(
 
 def innovation(x: np.ndarray, z: np.ndarray, y: np.ndarray, sensor: SensorModel) -> np.ndarray:
     """``ν = y - h(z)`` of measurements ``y`` (M, N, 2) at targets ``z``, bearing wrapped to
-    (-π, π]; ``h`` is :func:`~scp_dzone.maths.sensing.range_bearing`."""
+    (-π, π]; ``h`` is :func:`~scp_dzone.maths.sensing.measurement.range_bearing`."""
     nu = np.asarray(y, dtype=float) - range_bearing(x, z, sensor.min_range)
     nu[..., 1] = wrap_angle(nu[..., 1])
     return nu
@@ -185,7 +186,7 @@ def iekf_update(
     """Iterated EKF update: the maximum a posteriori estimate by damped Gauss-Newton.
 
     At iterate ``z_i`` (``z_0 = z⁻``), with ``H`` and ``R`` at ``z_i`` and ``Y_i`` the
-    information there (:func:`~scp_dzone.maths.sensing.information_matrices`),
+    information there (:func:`~scp_dzone.maths.sensing.trace.information_matrices`),
 
         Δ_i = Y_i⁻¹ (Σ_r H_rᵀ R_r⁻¹ ν_r(z_i) - (P⁻)⁻¹ (z_i - z⁻)),
 
@@ -255,8 +256,8 @@ def neg_log_posterior(
     """Negative log posterior density of each target at ``z`` (N,), up to a constant.
 
     ``½ (z - z⁻)ᵀ (P⁻)⁻¹ (z - z⁻) + ½ Σ_r (R_r⁻¹ ν_r² - log R_r⁻¹)``, with the noise
-    :func:`~scp_dzone.maths.sensing.measurement_noise` and innovations :func:`innovation` at ``z``;
-    an azimuth at the nadir, which carries no information, is left out.
+    :func:`~scp_dzone.maths.sensing.measurement.measurement_noise` and innovations
+    :func:`innovation` at ``z``; an azimuth at the nadir, which carries no information, is left out.
     """
     z = as_points("z", z)
     return _cost(x, z, y, sensor, as_points("z_prior", z_prior), np.linalg.inv(P_prior))

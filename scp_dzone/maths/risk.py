@@ -1,12 +1,12 @@
 """Risk of the danger zones: exact disk probability, tangent half-space bounds, paper margins.
 
-A robot at x is inside a zone of radius r around an uncertain source x_S ~ N(μ, Σ) when
-‖w‖ ≤ r with w = x_S − x ~ N(μ − x, Σ) (eq. integral_prob_typeI, comm_prob_integrate).
-:func:`disk_probability` (from :mod:`scp_dzone.maths.disk`) evaluates that probability exactly
-(``docs/maths/disk.md``). The paper's
-deterministic reformulations (eq. type_I_determin, type_II_determin) are
-:func:`sensing_margin` and :func:`comm_margin`; :func:`halfspace_probability` is the tangent
-bound they rest on (eq. prob_ub_typeI). Monte Carlo is kept as the paper's estimator.
+A robot at x is inside a zone of radius r around an uncertain source x_S ~ N(μ, Σ) when ‖w‖ ≤ r with
+w = x_S − x ~ N(μ − x, Σ) (eq. integral_prob_typeI, comm_prob_integrate).
+:func:`~scp_dzone.maths.disk.disk_probability` (from :mod:`scp_dzone.maths.disk`) evaluates that
+probability exactly (``docs/maths/disk.md``). The paper's deterministic reformulations (eq.
+type_I_determin, type_II_determin) are :func:`sensing_margin` and :func:`comm_margin`;
+:func:`halfspace_probability` is the tangent bound they rest on (eq. prob_ub_typeI). Monte Carlo is
+kept as the paper's estimator.
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ def halfspace_probability(mean, cov, radius, direction=None):
     Parameters
     ----------
     mean, cov, radius : array_like
-        As in :func:`disk_probability`.
+        As in :func:`~scp_dzone.maths.disk.disk_probability`.
     direction : array_like, shape (..., 2), optional
         Any non-zero vector a; normalised internally.
 
@@ -204,7 +204,7 @@ def monte_carlo_disk_probability(mean, cov, radius, samples, rng):
     Parameters
     ----------
     mean, cov, radius : array_like
-        As in :func:`disk_probability`, batched over leading dimensions.
+        As in :func:`~scp_dzone.maths.disk.disk_probability`, batched over leading dimensions.
     samples : int
         Samples per case, ≥ 1.
     rng : numpy.random.Generator or int

@@ -20,17 +20,19 @@ formulation contract"):
     The blocks load their parameters from (b) and own the trust region; a formulation
     writes no parameter and no radius.
 
-The decision's shape is the stage-major stack of the controls, (H·M, 2); the defaults
-of :meth:`initial_iterate`, :meth:`control` and :meth:`iterate_from_control` are right
-for every H (:attr:`horizon`, 1 unless a formulation plans several stages).
+The decision's shape is the stage-major stack of the controls, (H·M, 2); the defaults of
+:meth:`Decision.initial_iterate`, :meth:`Decision.control` and
+:meth:`Decision.iterate_from_control` are right for every H (:attr:`Decision.horizon`, 1
+unless a formulation plans several stages).
 
 Behaviour shared by several formulations wraps the engine instead of replacing it:
-:meth:`engine` returns the function that solves one step (default :func:`run_scp`), and
-a formulation returns a wrapper of it (e.g. :class:`scp_dzone.problem.certify.CertifyOrFallback`).
+:meth:`Formulation.engine` returns the function that solves one step (default
+:func:`run_scp`), and a formulation returns a wrapper of it (e.g.
+:class:`scp_dzone.problem.certify.CertifyOrFallback`).
 
-Settings are a keyword-only dataclass (:attr:`Formulation.Settings`) whose
-``__post_init__`` raises :class:`~scp_dzone.errors.SettingsError`; :attr:`risk_aware` says
-whether every executed step keeps the exact risk ≤ ε (the conservativeness guarantee).
+Settings are a keyword-only dataclass (:attr:`Formulation.Settings`) whose ``__post_init__``
+raises :class:`~scp_dzone.errors.SettingsError`; :attr:`Formulation.risk_aware` says whether
+every executed step keeps the exact risk ≤ ε (the conservativeness guarantee).
 """
 
 from __future__ import annotations

@@ -11,18 +11,18 @@ planned position x_{t+h} (every stage of a horizon):
   ‖x_i − x_j‖ − d and the model's elastic penalty at Δu = 0 equals the true one.
 * ``workspace`` [[xmin, xmax], [ymin, ymax]]: xmin ≤ x_i ≤ xmax, ymin ≤ y_i ≤ ymax, linear.
 
-No kept directions. The danger rows keep the previous linearisation's direction where the
-new one fails to certify a point the old one accepted (:func:`~scp_dzone.problem.restriction.
-linearize_rows`): with an anisotropic Σ, γ(a) = Φ⁻¹(1−ε)·√(aᵀΣa) depends on a, so the
-paper's direction is not the best one. Here the rows have no γ: a_ij at X maximises
-aᵀ(x_i − x_j) over all unit a, so wherever any kept direction certifies X the new one does
-too, and the rule would never apply.
+No kept directions. The danger rows keep the previous linearisation's direction where the new one
+fails to certify a point the old one accepted
+(:func:`~scp_dzone.problem.restriction.linearize_rows`): with an anisotropic Σ, γ(a) =
+Φ⁻¹(1−ε)·√(aᵀΣa) depends on a, so the paper's direction is not the best one. Here the rows have no
+γ: a_ij at X maximises aᵀ(x_i − x_j) over all unit a, so wherever any kept direction certifies X the
+new one does too, and the rule would never apply.
 
-Both kinds are rows ``lhs ≤ b`` with the elastic slacks of :class:`~scp_dzone.problem.restriction.
-ElasticRows` (a start closer than d, or outside the workspace, is recovered like a start
-inside a danger zone). Row order per model: the separation rows stage-major (stage h, pair
-p), then the workspace rows bound-major (x ≤ xmax, −x ≤ −xmin, y ≤ ymax, −y ≤ −ymin),
-each over the stage-major positions h·M + i.
+Both kinds are rows ``lhs ≤ b`` with the elastic slacks of
+:class:`~scp_dzone.problem.restriction.ElasticRows` (a start closer than d, or outside the
+workspace, is recovered like a start inside a danger zone). Row order per model: the separation rows
+stage-major (stage h, pair p), then the workspace rows bound-major (x ≤ xmax, −x ≤ −xmin, y ≤ ymax,
+−y ≤ −ymin), each over the stage-major positions h·M + i.
 """
 
 from __future__ import annotations

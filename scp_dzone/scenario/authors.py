@@ -10,7 +10,7 @@ Every value lands where their code puts it, checked against ``main.m``, ``initia
 * zone covariances are diagonals, three variances per zone (``diag(typeI_cov)``, block l);
 * ``eps1`` is per robot (``eps1(iRobot)`` in every sensing row), ``eps2`` one number,
   ``typeI_d`` / ``delta`` per zone, ``weights`` = (w_trace, w_input), ``max_dist`` = c_max;
-* fixed in their code: dt = 0.75, |u| ≤ 0.3, Q = 0.05 I, P0 = I, estimates starting at
+* fixed in their code: dt = 0.75, ‖u‖∞ ≤ 0.3, Q = 0.05 I, P0 = I, estimates starting at
   (0, 0), 60 iterations in simulation, target 3 on a circle (center (0.2, 1.1), radius 0.3,
   ``targetStartVel(1, 1)`` metres per step, angle π(id − 1) at step 0).
 
@@ -97,7 +97,7 @@ class ImportNote:
 
 @dataclass(frozen=True, kw_only=True)
 class AuthorsImport:
-    """The imported :class:`~scp_dzone.scenario.Scenario` and the notes on what changed."""
+    """The imported :class:`~scp_dzone.scenario.model.Scenario` and the notes on what changed."""
 
     scenario: Scenario
     notes: tuple[ImportNote, ...]

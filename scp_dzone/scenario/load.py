@@ -134,7 +134,8 @@ def _parse_planner(t: Table) -> PlannerDefaults:
 def parse_scenario(
     data: dict[str, Any], *, name: str | None = None, source: str | None = None
 ) -> Scenario:
-    """Validate a scenario dictionary (the parsed TOML) and build the :class:`Scenario`.
+    """Validate a scenario dictionary (the parsed TOML) and build the
+    :class:`~scp_dzone.scenario.model.Scenario`.
 
     Parameters
     ----------
@@ -278,7 +279,8 @@ def load_scenario(source: str | Path | Scenario) -> Scenario:
     ----------
     source : str, Path or Scenario
         A path to a ``.toml`` file, or the name of a built-in scenario (see
-        :func:`builtin_scenarios`); a :class:`Scenario` is returned unchanged.
+        :func:`builtin_scenarios`); a :class:`~scp_dzone.scenario.model.Scenario` is returned
+        unchanged.
 
     Returns
     -------

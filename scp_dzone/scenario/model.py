@@ -1,6 +1,6 @@
 """The scenario model: frozen dataclasses for robots, targets, danger zones and settings.
 
-:func:`scp_dzone.scenario.load_scenario` builds these from TOML and validates them; this
+:func:`~scp_dzone.scenario.load.load_scenario` builds these from TOML and validates them; this
 module holds the types, their value equality (ndarray fields compare by value) and the way
 back to TOML. The TOML written by :meth:`Scenario.to_toml` is derived from the dataclass
 fields, so a field added to a dataclass is written without further code; the schema's key
@@ -90,7 +90,7 @@ FAILURE_MODES = ("permanent", "while-inside")
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Robots(_ValueEquality):
-    """The team: start positions ``start`` (M, 2), per-axis bound ``u_max`` on |u|_inf, and
+    """The team: start positions ``start`` (M, 2), per-axis bound ``u_max`` on ‖u‖∞, and
     the communication range ``comm_range`` (c_max of eq. max_dist, the authors' cap).
 
     ``min_separation`` d asks ‖x_i − x_j‖ ≥ d for every pair of robots and ``workspace``
@@ -278,7 +278,8 @@ def _zone_eps(zone: SensingZone | CommZone, where: str, M: int) -> SensingZone |
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Scenario(_ValueEquality):
-    """A validated, immutable scenario. Build it with :func:`~scp_dzone.scenario.load_scenario`.
+    """A validated, immutable scenario. Build it with
+    :func:`~scp_dzone.scenario.load.load_scenario`.
 
     Equality compares every field by value (arrays included).
     """
@@ -335,7 +336,7 @@ class Scenario(_ValueEquality):
 
     def to_dict(self) -> dict[str, Any]:
         """The scenario as a TOML-ready dictionary in the schema of
-        :func:`~scp_dzone.scenario.parse_scenario` (built from the dataclass fields)."""
+        :func:`~scp_dzone.scenario.load.parse_scenario` (built from the dataclass fields)."""
         return _table(self)
 
     def to_toml(self) -> str:

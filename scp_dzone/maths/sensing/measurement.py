@@ -4,7 +4,7 @@ planner's predicted information.
 
 Robot i at ``x_i``, target j at ``z_j`` (estimate ``z_hat_j``); ``p = x_i - z_j``, horizontal
 offset ``ρ = ‖p‖``. The sensor rides at height ``m`` (``SensorModel.min_range``) above the
-targets' plane, as the authors' trackers fly above the ground robots, and measures
+targets' plane, as the authors' trackers fly above the ground robots, and measures::
 
     range    d = sqrt(ρ² + m²)                (the 3-D range),
     bearing  θ = atan2(Δy, Δx),  Δ = z - x    (the azimuth, world frame: the robot
@@ -232,7 +232,7 @@ def measurement_noise(
     ``R_d⁻¹ = a_d e^{-λ_d d}`` and ``R_az⁻¹ = a_θ e^{-λ_θ d} (ρ/d)⁴`` (module docstring; 0
     within :data:`NADIR_RANGE` of the nadir), at the 3-D range ``d`` of the pair.
     ``Σ_i H_ijᵀ diag(R_d⁻¹, R_az⁻¹) H_ij`` with the rows of :func:`measurement_jacobians` is
-    :func:`measurement_information`.
+    :func:`~scp_dzone.maths.sensing.trace.measurement_information`.
     """
     px, py = offsets(x, z)
     rho2 = px * px + py * py

@@ -26,9 +26,10 @@ for a symmetric weight W, with v = W p and w = W q::
 evaluated in closed form by :func:`weighted_information_gradient` (W = Y⁻² gives the gradient
 of :func:`posterior_trace_and_grad`, other W the chain rule through a horizon of updates).
 
-Array arguments: ``x`` (M, 2) robot positions, or (..., M, 2), a batch of candidate teams, where
-the result shape starts with ``...``; ``z_hat`` (N, 2) target estimates; ``P_prior`` (N, 2, 2)
-the *predicted* covariance ``P⁻`` (:func:`predict_covariance`); ``sensor`` a :class:`SensorModel`.
+Array arguments: ``x`` (M, 2) robot positions, or (..., M, 2), a batch of candidate teams, where the
+result shape starts with ``...``; ``z_hat`` (N, 2) target estimates; ``P_prior`` (N, 2, 2) the
+*predicted* covariance ``P⁻`` (:func:`predict_covariance`); ``sensor`` a
+:class:`~scp_dzone.maths.sensing.measurement.SensorModel`.
 """
 
 from __future__ import annotations
@@ -219,7 +220,8 @@ def posterior_trace(
     x : ndarray, shape (M, 2) or (..., M, 2)
         Robot positions; leading axes evaluate a batch of candidate team positions.
     z_hat, P_prior, sensor
-        Target estimates (N, 2), predicted covariance ``P⁻`` (N, 2, 2), :class:`SensorModel`.
+        Target estimates (N, 2), predicted covariance ``P⁻`` (N, 2, 2),
+        :class:`~scp_dzone.maths.sensing.measurement.SensorModel`.
 
     Returns
     -------
