@@ -32,8 +32,9 @@ GOAL = 1.8
 
 def run_once(study: str, flag: list[str], out: Path, quick: bool) -> tuple[float, float]:
     """(wall seconds of the command, cells_s from study.toml)."""
-    cmd = [sys.executable, "-m", "scp_dzone.cli", "study", "run", study, *flag,
-           "--fresh", "--out", str(out), *(["--quick"] if quick else [])]  # fmt: skip
+    cli = [sys.executable, "-m", "scp_dzone.cli"]
+    grid = ["--quick"] if quick else []
+    cmd = [*cli, "study", "run", study, *flag, "--fresh", "--out", str(out), *grid]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     wall = time.perf_counter() - t0
@@ -65,14 +66,18 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(tmp, ignore_errors=True)
     grid = "quick" if args.quick else "full"
     print(f"study {args.study} ({grid} grid), best of {args.repeat}; goal: cells >= {GOAL}x")
-    print("| backend | wall 1 worker (s) | wall 2 (s) | wall speed-up | cells 1 (s) | "
-          "cells 2 (s) | cells speed-up | goal met |")  # fmt: skip
+    print(
+        "| backend | wall 1 worker (s) | wall 2 (s) | wall speed-up | cells 1 (s) | "
+        "cells 2 (s) | cells speed-up | goal met |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for name in backends:
         (w1, c1), (w2, c2) = best[(name, 1)], best[(name, 2)]
         met = "yes" if c1 / c2 >= GOAL else "no"
-        print(f"| {name} | {w1:.1f} | {w2:.1f} | {w1 / w2:.2f}x | {c1:.1f} | {c2:.1f} | "
-              f"{c1 / c2:.2f}x | {met} |")  # fmt: skip
+        print(
+            f"| {name} | {w1:.1f} | {w2:.1f} | {w1 / w2:.2f}x | {c1:.1f} | {c2:.1f} | "
+            f"{c1 / c2:.2f}x | {met} |"
+        )
     return 0
 
 

@@ -32,13 +32,41 @@ __all__ = ["COLUMNS", "NAME", "PANEL", "REQUIRED", "data", "make", "pooled"]
 
 NAME = "resilience"
 #: Columns a results frame must have (besides one ``hits_KIND`` at least).
-REQUIRED = ("scenario", "formulation", "source", "eps", "source_seed", "robot_steps",
-            "any_failure", "first_failure_step", "mean_trace", "rmse", "rmse_after_failure",
-            "fallbacks")  # fmt: skip
+REQUIRED = (
+    "scenario",
+    "formulation",
+    "source",
+    "eps",
+    "source_seed",
+    "robot_steps",
+    "any_failure",
+    "first_failure_step",
+    "mean_trace",
+    "rmse",
+    "rmse_after_failure",
+    "fallbacks",
+)
 #: Columns of :func:`data` (the study's table).
-COLUMNS = ("scenario", "formulation", "source", "kind", "eps", "draws", "robot_steps", "hits",
-           "frequency", "ci_low", "ci_high", "mean_p", "share_any_failure", "first_failure_step",
-           "mean_trace", "rmse", "rmse_after_failure", "fallbacks")  # fmt: skip
+COLUMNS = (
+    "scenario",
+    "formulation",
+    "source",
+    "kind",
+    "eps",
+    "draws",
+    "robot_steps",
+    "hits",
+    "frequency",
+    "ci_low",
+    "ci_high",
+    "mean_p",
+    "share_any_failure",
+    "first_failure_step",
+    "mean_trace",
+    "rmse",
+    "rmse_after_failure",
+    "fallbacks",
+)
 #: Inches per panel.
 PANEL = (3.6, 3.4)
 MARKERS = ("o", "s", "^", "D", "v", "P", "X")
@@ -87,16 +115,27 @@ def make(
             )
             for i, form in enumerate(forms):
                 for j, src in enumerate(srcs):
-                    g = pool[(pool["formulation"] == form) & (pool["source"] == src)
-                             & (pool["kind"] == kind)].sort_values("eps")  # fmt: skip
+                    g = pool[
+                        (pool["formulation"] == form)
+                        & (pool["source"] == src)
+                        & (pool["kind"] == kind)
+                    ].sort_values("eps")
                     if g.empty:
                         continue
                     x = g["eps"] + (i - (len(forms) - 1) / 2) * offset
                     err = [g["frequency"] - g["ci_low"], g["ci_high"] - g["frequency"]]
-                    ax.errorbar(x, g["frequency"], yerr=err, color=style.series_color(i),
-                                marker=MARKERS[i % len(MARKERS)], ms=4, lw=1.1, capsize=2,
-                                ls=style.series_style(j),
-                                label=form if j == 0 else None)  # fmt: skip
+                    ax.errorbar(
+                        x,
+                        g["frequency"],
+                        yerr=err,
+                        color=style.series_color(i),
+                        marker=MARKERS[i % len(MARKERS)],
+                        ms=4,
+                        lw=1.1,
+                        capsize=2,
+                        ls=style.series_style(j),
+                        label=form if j == 0 else None,
+                    )
             ax.set_title(f"{kind} zones: failures per robot-step")
             ax.set_xlabel(r"risk level $\epsilon$")
             ax.set_ylabel("realised failure frequency")
@@ -112,8 +151,13 @@ def make(
             for m, scen in enumerate(scens):
                 g = runs[(runs["formulation"] == form) & (runs["scenario"] == scen)]
                 marker = MARKERS[m % len(MARKERS)]
-                ax.scatter(g["share_any_failure"], g["mean_trace"], s=18,
-                           color=style.series_color(i), marker=marker)  # fmt: skip
+                ax.scatter(
+                    g["share_any_failure"],
+                    g["mean_trace"],
+                    s=18,
+                    color=style.series_color(i),
+                    marker=marker,
+                )
         for m, scen in enumerate(scens):
             ax.scatter([], [], color="0.4", marker=MARKERS[m % len(MARKERS)], s=18, label=scen)
         ax.legend(loc="best", fontsize=6.5)
@@ -122,6 +166,8 @@ def make(
         ax.set_ylabel(f"mean {TRACE_LABEL}")
         ax.set_xlim(-0.03, 1.03)
         ax.grid(True, alpha=0.25)
-        fig.suptitle("Realised danger: how often robots lost a sensor or were jammed, "
-                     "and what it cost", fontsize=10)  # fmt: skip
+        fig.suptitle(
+            "Realised danger: how often robots lost a sensor or were jammed, and what it cost",
+            fontsize=10,
+        )
         return style.save(fig, out_dir, NAME)

@@ -194,15 +194,30 @@ def cmd_run(args: argparse.Namespace) -> int:
         if args.scenario is None:
             args.parser.error("give a scenario (file or built-in name), or --from RUN_DIR")
         settings = _parse_set(args.set)
-        setup = prepare(args.scenario, args.formulation, steps=args.steps, seed=args.seed,
-                        source_seed=args.source_seed, **settings)  # fmt: skip
+        setup = prepare(
+            args.scenario,
+            args.formulation,
+            steps=args.steps,
+            seed=args.seed,
+            source_seed=args.source_seed,
+            **settings,
+        )
         out = Path(args.out) if args.out else default_run_dir(setup.scenario.name, setup.record)
         _run_and_save(setup, out, force=args.force, figure=not args.no_figure)
         return 0
 
-    given = [name for name, v in (("scenario", args.scenario), ("--formulation", args.formulation),
-             ("--steps", args.steps), ("--seed", args.seed), ("--set", args.set),
-             ("--source-seed", args.source_seed is not None)) if v]  # fmt: skip
+    given = [
+        name
+        for name, v in (
+            ("scenario", args.scenario),
+            ("--formulation", args.formulation),
+            ("--steps", args.steps),
+            ("--seed", args.seed),
+            ("--set", args.set),
+            ("--source-seed", args.source_seed is not None),
+        )
+        if v
+    ]
     if given:
         args.parser.error(f"--from reruns a saved run exactly; drop {', '.join(given)}")
     source = Path(args.from_dir)

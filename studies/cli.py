@@ -33,17 +33,28 @@ def cmd_run(args: argparse.Namespace) -> int:
     study = get_study(args.name)
     overrides = parse_grid_overrides(args.set)
     backend = Backend(jobs=args.jobs, scheduler=args.scheduler, dask_workers=args.dask_workers)
-    run = run_study(study, out=args.out, quick=args.quick, overrides=overrides,
-                    seeds=args.seeds, backend=backend, fresh=args.fresh)  # fmt: skip
+    run = run_study(
+        study,
+        out=args.out,
+        quick=args.quick,
+        overrides=overrides,
+        seeds=args.seeds,
+        backend=backend,
+        fresh=args.fresh,
+    )
     if run.moved_to is not None:
         print(f"earlier results moved to {run.moved_to}")
     print(render(run.tables, "md"))
     cells = run.results["cell"].nunique()
-    print(f"{cells} cells ({run.computed} computed now, {cells - run.computed} reused), "
-          f"{len(run.failed)} failed; results: {run.out}/")  # fmt: skip
+    print(
+        f"{cells} cells ({run.computed} computed now, {cells - run.computed} reused), "
+        f"{len(run.failed)} failed; results: {run.out}/"
+    )
     t = run.timing
-    print(f"cells {t['cells_s']:.1f} s on {t['workers']} worker(s), {t['backend']}; "
-          f"setup {t['setup_s']:.1f} s, total {t['total_s']:.1f} s")  # fmt: skip
+    print(
+        f"cells {t['cells_s']:.1f} s on {t['workers']} worker(s), {t['backend']}; "
+        f"setup {t['setup_s']:.1f} s, total {t['total_s']:.1f} s"
+    )
     if run.failed:
         errors = run.results.drop_duplicates("cell").set_index("cell")["error"]
         for key in run.failed:
@@ -77,16 +88,37 @@ def add_parser(subparsers) -> None:
     s.add_argument("name", help="study name (see `scp-dzone study list`)")
     s.add_argument("--out", default=None, help="folder (default out/studies/NAME[-quick])")
     where = s.add_mutually_exclusive_group()
-    where.add_argument("--jobs", type=int_option("--jobs", 1), default=None,
-                       help="local worker processes (default: the number of cores)")  # fmt: skip
-    where.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                       help="an existing Dask scheduler, e.g. tcp://host:8786")  # fmt: skip
-    where.add_argument("--dask-workers", type=int_option("--dask-workers", 1), default=None,
-                       help="start a local Dask cluster with this many workers")  # fmt: skip
-    s.add_argument("--set", action="append", default=[], metavar="KEY=V1,V2",
-                   help="replace a grid axis' values, repeatable")  # fmt: skip
-    s.add_argument("--seeds", type=int_option("--seeds", 1), default=None,
-                   help="seeds 0..K-1 instead of the default")  # fmt: skip
+    where.add_argument(
+        "--jobs",
+        type=int_option("--jobs", 1),
+        default=None,
+        help="local worker processes (default: the number of cores)",
+    )
+    where.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="an existing Dask scheduler, e.g. tcp://host:8786",
+    )
+    where.add_argument(
+        "--dask-workers",
+        type=int_option("--dask-workers", 1),
+        default=None,
+        help="start a local Dask cluster with this many workers",
+    )
+    s.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2",
+        help="replace a grid axis' values, repeatable",
+    )
+    s.add_argument(
+        "--seeds",
+        type=int_option("--seeds", 1),
+        default=None,
+        help="seeds 0..K-1 instead of the default",
+    )
     s.add_argument("--quick", action="store_true", help="the small grid (under a minute)")
     s.add_argument(
         "--fresh",

@@ -48,16 +48,24 @@ def _check_run(cell: Cell) -> None:
 
 
 def _formulations_axes(quick: bool) -> Axes:
-    return {"scenario": ("paper-mixed", "paper-sensing-1", "paper-comm-1"),
-            "variant": tuple(VARIANTS), "steps": (30,) if quick else (60,),
-            "seed": (0,) if quick else (0, 1, 2)}  # fmt: skip
+    return {
+        "scenario": ("paper-mixed", "paper-sensing-1", "paper-comm-1"),
+        "variant": tuple(VARIANTS),
+        "steps": (30,) if quick else (60,),
+        "seed": (0,) if quick else (0, 1, 2),
+    }
 
 
 def run_formulations_cell(cell: Cell) -> pd.DataFrame:
     """One closed-loop run of a variant."""
     formulation, settings = VARIANTS[cell["variant"]]
-    row = simulation_row(load_scenario(cell["scenario"]), formulation, steps=cell["steps"],
-                         seed=cell["seed"], settings=settings)  # fmt: skip
+    row = simulation_row(
+        load_scenario(cell["scenario"]),
+        formulation,
+        steps=cell["steps"],
+        seed=cell["seed"],
+        settings=settings,
+    )
     return pd.DataFrame([row])
 
 
@@ -66,23 +74,35 @@ def reduce_formulations(frames: Sequence[pd.DataFrame]) -> dict[str, pd.DataFram
     df = pd.concat(frames, ignore_index=True)
     df["share_over"] = 1.0 - df["share_safe"]
     order = {v: i for i, v in enumerate(VARIANTS)}
-    t = (df.groupby(["scenario", "variant"], sort=False)
-         .agg(seeds=("seed", "size"), mean_trace=("mean_trace", "mean"), rmse=("rmse", "mean"),
-              max_risk_over_eps=("max_risk_ratio", "max"), share_over_eps=("share_over", "mean"),
-              median_ms=("median_ms", "median"), p95_ms=("p95_ms", "max"),
-              iterations=("mean_iterations", "mean"), fallbacks=("fallbacks", "sum"))
-         .reset_index())  # fmt: skip
+    t = (
+        df.groupby(["scenario", "variant"], sort=False)
+        .agg(
+            seeds=("seed", "size"),
+            mean_trace=("mean_trace", "mean"),
+            rmse=("rmse", "mean"),
+            max_risk_over_eps=("max_risk_ratio", "max"),
+            share_over_eps=("share_over", "mean"),
+            median_ms=("median_ms", "median"),
+            p95_ms=("p95_ms", "max"),
+            iterations=("mean_iterations", "mean"),
+            fallbacks=("fallbacks", "sum"),
+        )
+        .reset_index()
+    )
     t = t.assign(rank=t["variant"].map(order)).sort_values(["scenario", "rank"])
     t = t.drop(columns="rank").reset_index(drop=True)
     return {"formulations": t}
 
 
 def _tradeoff_axes(quick: bool) -> Axes:
-    return {"scenario": ("paper-sensing-1", "paper-comm-1"),
-            "formulation": ("paper-baseline", "exact-integral", "deterministic"),
-            "eps": (0.05, 0.3) if quick else (0.02, 0.05, 0.1, 0.2, 0.3, 0.45),
-            "sigma2": (0.05,) if quick else (0.01, 0.05, 0.2, 0.5),
-            "steps": (30,) if quick else (60,), "seed": (0,) if quick else (0, 1)}  # fmt: skip
+    return {
+        "scenario": ("paper-sensing-1", "paper-comm-1"),
+        "formulation": ("paper-baseline", "exact-integral", "deterministic"),
+        "eps": (0.05, 0.3) if quick else (0.02, 0.05, 0.1, 0.2, 0.3, 0.45),
+        "sigma2": (0.05,) if quick else (0.01, 0.05, 0.2, 0.5),
+        "steps": (30,) if quick else (60,),
+        "seed": (0,) if quick else (0, 1),
+    }
 
 
 def _check_tradeoff(cell: Cell) -> None:
@@ -95,8 +115,9 @@ def _check_tradeoff(cell: Cell) -> None:
 
 def run_tradeoff_cell(cell: Cell) -> pd.DataFrame:
     """One run with every zone's ε and Σ = σ²·I replaced."""
-    sc = with_zone_uncertainty(load_scenario(cell["scenario"]), eps=cell["eps"],
-                               sigma2=cell["sigma2"])  # fmt: skip
+    sc = with_zone_uncertainty(
+        load_scenario(cell["scenario"]), eps=cell["eps"], sigma2=cell["sigma2"]
+    )
     row = simulation_row(sc, cell["formulation"], steps=cell["steps"], seed=cell["seed"])
     return pd.DataFrame([row])
 
@@ -108,11 +129,18 @@ def reduce_tradeoff(frames: Sequence[pd.DataFrame]) -> dict[str, pd.DataFrame]:
     df["max_p"] = df[kinds].max(axis=1)
     dist = [c for c in ("min_dist_sensing", "min_dist_comm") if c in df.columns]
     df["min_dist"] = df[dist].min(axis=1)
-    t = (df.groupby(["scenario", "formulation", "sigma2", "eps"], sort=True)
-         .agg(seeds=("seed", "size"), mean_trace=("mean_trace", "mean"),
-              max_p_exact=("max_p", "max"), max_risk_over_eps=("max_risk_ratio", "max"),
-              min_dist=("min_dist", "min"), fallbacks=("fallbacks", "sum"))
-         .reset_index())  # fmt: skip
+    t = (
+        df.groupby(["scenario", "formulation", "sigma2", "eps"], sort=True)
+        .agg(
+            seeds=("seed", "size"),
+            mean_trace=("mean_trace", "mean"),
+            max_p_exact=("max_p", "max"),
+            max_risk_over_eps=("max_risk_ratio", "max"),
+            min_dist=("min_dist", "min"),
+            fallbacks=("fallbacks", "sum"),
+        )
+        .reset_index()
+    )
     return {"price of safety": t}
 
 

@@ -116,8 +116,9 @@ def run_metrics(run: SimulationResult, *, seed: int) -> dict[str, Any]:
         est = [v for k, v in paper.items() if k.startswith(kind)]
         row[f"paper_risk_{kind}_max"] = float(max(v.max() for v in est)) if est else 0.0
         row[f"paper_risk_{kind}_mean"] = float(np.mean([v.mean() for v in est])) if est else 0.0
-        row[f"min_dist_{kind}"] = float(min(np.linalg.norm(X - z.mean, axis=-1).min()
-                                            for z in zones))  # fmt: skip
+        row[f"min_dist_{kind}"] = float(
+            min(np.linalg.norm(X - z.mean, axis=-1).min() for z in zones)
+        )
 
     st = run.steps[run.steps["step"] > 0] if T else run.steps
     row["median_ms"] = float(st["solve_ms"].median())

@@ -41,9 +41,12 @@ def check_simulation_cell(cell: Cell) -> None:
 
 
 def _axes(scenarios: tuple[str, ...], quick: bool) -> Axes:
-    return {"scenario": scenarios, "formulation": ("paper-baseline",),
-            "steps": (30,) if quick else (60,),
-            "seed": (0, 1) if quick else tuple(range(10))}  # fmt: skip
+    return {
+        "scenario": scenarios,
+        "formulation": ("paper-baseline",),
+        "steps": (30,) if quick else (60,),
+        "seed": (0, 1) if quick else tuple(range(10)),
+    }
 
 
 def run_sensing_cell(cell: Cell) -> pd.DataFrame:
@@ -56,8 +59,9 @@ def run_sensing_cell(cell: Cell) -> pd.DataFrame:
 def run_comm_cell(cell: Cell) -> pd.DataFrame:
     """One closed-loop run of a comm setting, with the pairs' shares of steps in range."""
     sc = load_scenario(cell["scenario"])
-    row = simulation_row(sc, cell["formulation"], steps=cell["steps"], seed=cell["seed"],
-                         pairs=True)  # fmt: skip
+    row = simulation_row(
+        sc, cell["formulation"], steps=cell["steps"], seed=cell["seed"], pairs=True
+    )
     return pd.DataFrame([row])
 
 

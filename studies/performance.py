@@ -52,11 +52,17 @@ def feasible_states(scenario, count: int, seed: int, spread: float = 0.6):
     out = []
     for _ in range(1000 * count):
         x = sc.robots.start + rng.normal(0.0, spread, (sc.M, 2))
-        ok = all(np.all(risk.sensing_probability(x, zn.mean, zn.cov, zn.radius) <= zn.eps)
-                 for zn in sc.sensing_zones)  # fmt: skip
+        ok = all(
+            np.all(risk.sensing_probability(x, zn.mean, zn.cov, zn.radius) <= zn.eps)
+            for zn in sc.sensing_zones
+        )
         ok = ok and all(
-            np.all(risk.jamming_probability(x, zn.mean, zn.cov, zn.delta, sc.robots.comm_range)
-                   <= zn.eps) for zn in sc.comm_zones)  # fmt: skip
+            np.all(
+                risk.jamming_probability(x, zn.mean, zn.cov, zn.delta, sc.robots.comm_range)
+                <= zn.eps
+            )
+            for zn in sc.comm_zones
+        )
         if ok:
             out.append((x, z + rng.normal(0.0, 0.1, z.shape), P))
             if len(out) == count:
@@ -66,9 +72,13 @@ def feasible_states(scenario, count: int, seed: int, spread: float = 0.6):
 
 # ------------------------------------------------------------------------------- solvers
 def _solvers_axes(quick: bool) -> Axes:
-    return {"scenario": ("paper-sensing-1", "paper-mixed"),
-            "solver": ("CLARABEL", "SCS", "OSQP"), "effort": ("norm", "squared"),
-            "states": (3,) if quick else (30,), "seed": (0,)}  # fmt: skip
+    return {
+        "scenario": ("paper-sensing-1", "paper-mixed"),
+        "solver": ("CLARABEL", "SCS", "OSQP"),
+        "effort": ("norm", "squared"),
+        "states": (3,) if quick else (30,),
+        "seed": (0,),
+    }
 
 
 def _solvers_expand(axes: Axes) -> list[Cell]:
@@ -80,8 +90,9 @@ def _solvers_expand(axes: Axes) -> list[Cell]:
         ):
             if solver == "OSQP" and (effort != "squared" or has_comm):
                 continue  # not a QP: OSQP cannot take it
-            cells.append({"scenario": name, "solver": solver, "effort": effort,
-                          "states": n, "seed": seed})  # fmt: skip
+            cells.append(
+                {"scenario": name, "solver": solver, "effort": effort, "states": n, "seed": seed}
+            )
     return cells
 
 
@@ -93,8 +104,9 @@ def _solvers_check(cell: Cell) -> None:
 def run_solvers_cell(cell: Cell) -> pd.DataFrame:
     """One row per state: objective and ms of the solver, and of the IPOPT peer."""
     sc = load_scenario(cell["scenario"])
-    plan = Planner(sc, "paper-baseline", solver=cell["solver"], fallback_solvers=(),
-                   effort=cell["effort"])  # fmt: skip
+    plan = Planner(
+        sc, "paper-baseline", solver=cell["solver"], fallback_solvers=(), effort=cell["effort"]
+    )
     peer = Planner(sc, "reference-nlp", effort=cell["effort"])
     states = feasible_states(sc, cell["states"], cell["seed"])
     for p in (plan, peer):  # the first plan builds the model: keep it out of the timings
@@ -103,11 +115,20 @@ def run_solvers_cell(cell: Cell) -> pd.DataFrame:
     for k, (x, z_hat, P) in enumerate(states):
         a = plan.plan(x, z_hat, P, warm_start=False)
         b = peer.plan(x, z_hat, P, warm_start=False)
-        rows.append({"state": k, "objective": a.objective, "objective_ref": b.objective,
-                     "gap_rel": (a.objective - b.objective) / abs(b.objective),
-                     "solve_ms": a.solve_ms, "ref_ms": b.solve_ms, "iterations": a.iterations,
-                     "status": a.status, "ref_status": b.status,
-                     "solvers_used": ",".join(a.solvers)})  # fmt: skip
+        rows.append(
+            {
+                "state": k,
+                "objective": a.objective,
+                "objective_ref": b.objective,
+                "gap_rel": (a.objective - b.objective) / abs(b.objective),
+                "solve_ms": a.solve_ms,
+                "ref_ms": b.solve_ms,
+                "iterations": a.iterations,
+                "status": a.status,
+                "ref_status": b.status,
+                "solvers_used": ",".join(a.solvers),
+            }
+        )
     df = pd.DataFrame(rows)
     df["scenario_hash"] = scenario_hash(sc)
     return df
@@ -117,12 +138,19 @@ def reduce_solvers(frames: Sequence[pd.DataFrame]) -> dict[str, pd.DataFrame]:
     """Per scenario, effort and solver: objective gap to IPOPT and ms per plan."""
     df = pd.concat(frames, ignore_index=True)
     df["not_optimal"] = df["status"] != "optimal"
-    t = (df.groupby(["scenario", "effort", "solver"], sort=True)
-         .agg(states=("state", "size"), gap_median=("gap_rel", "median"),
-              gap_max=("gap_rel", "max"), median_ms=("solve_ms", "median"),
-              p95_ms=("solve_ms", lambda s: s.quantile(0.95)),
-              ref_median_ms=("ref_ms", "median"), not_optimal=("not_optimal", "sum"))
-         .reset_index())  # fmt: skip
+    t = (
+        df.groupby(["scenario", "effort", "solver"], sort=True)
+        .agg(
+            states=("state", "size"),
+            gap_median=("gap_rel", "median"),
+            gap_max=("gap_rel", "max"),
+            median_ms=("solve_ms", "median"),
+            p95_ms=("solve_ms", lambda s: s.quantile(0.95)),
+            ref_median_ms=("ref_ms", "median"),
+            not_optimal=("not_optimal", "sum"),
+        )
+        .reset_index()
+    )
     t["ms_over_ref"] = t["median_ms"] / t["ref_median_ms"]
     return {"solvers against reference-nlp": t}
 
@@ -136,30 +164,53 @@ def scaling_scenario(M: int, N: int, zones: int, steps: int):
     (Σ = 0.01 I, δ = 0.6, ε = 0.3) alternate above and below the path ahead.
     """
     robots = [[-6.0 + 0.8 * (i % 4), -1.5 - 0.8 * (i // 4)] for i in range(M)]
-    targets = [{"start": [-5.5 + 0.7 * (j % 4), 1.0 + 0.7 * (j // 4)],
-                "motion": "constant-velocity", "velocity": [0.08, 0.0]}
-               for j in range(N)]  # fmt: skip
+    targets = [
+        {
+            "start": [-5.5 + 0.7 * (j % 4), 1.0 + 0.7 * (j // 4)],
+            "motion": "constant-velocity",
+            "velocity": [0.08, 0.0],
+        }
+        for j in range(N)
+    ]
     sensing, comm = [], []
     for k in range(zones):
         mean = [-1.0 + 2.5 * k, 2.5 if k % 2 else -4.0]
         if k % 3 == 2:
-            comm.append({"mean": mean, "cov": [[0.01, 0.0], [0.0, 0.01]], "delta": 0.6,
-                         "eps": 0.3})  # fmt: skip
+            comm.append({"mean": mean, "cov": [[0.01, 0.0], [0.0, 0.01]], "delta": 0.6, "eps": 0.3})
         else:
-            sensing.append({"mean": mean, "cov": [[0.05, 0.0], [0.0, 0.05]], "radius": 1.0,
-                            "eps": 0.2})  # fmt: skip
-    d = {"name": f"scaling-M{M}-N{N}-Z{zones}", "dt": 0.75, "steps": steps,
-         "robots": {"start": robots, "u_max": 0.3, "comm_range": 1.2},
-         "targets": targets, "sensing_zones": sensing, "comm_zones": comm}  # fmt: skip
+            sensing.append(
+                {"mean": mean, "cov": [[0.05, 0.0], [0.0, 0.05]], "radius": 1.0, "eps": 0.2}
+            )
+    d = {
+        "name": f"scaling-M{M}-N{N}-Z{zones}",
+        "dt": 0.75,
+        "steps": steps,
+        "robots": {"start": robots, "u_max": 0.3, "comm_range": 1.2},
+        "targets": targets,
+        "sensing_zones": sensing,
+        "comm_zones": comm,
+    }
     return parse_scenario(d)
 
 
 def _scaling_axes(quick: bool) -> Axes:
     if quick:
-        return {"M": (2, 4), "N": (2, 4), "zones": (1, 3), "H": (1, 3), "steps": (3,),
-                "seed": (0,)}  # fmt: skip
-    return {"M": (2, 4, 8, 12), "N": (2, 4, 8, 12), "zones": (1, 3, 6), "H": (1, 3, 5),
-            "steps": (10,), "seed": (0,)}  # fmt: skip
+        return {
+            "M": (2, 4),
+            "N": (2, 4),
+            "zones": (1, 3),
+            "H": (1, 3),
+            "steps": (3,),
+            "seed": (0,),
+        }
+    return {
+        "M": (2, 4, 8, 12),
+        "N": (2, 4, 8, 12),
+        "zones": (1, 3, 6),
+        "H": (1, 3, 5),
+        "steps": (10,),
+        "seed": (0,),
+    }
 
 
 def _scaling_check(cell: Cell) -> None:
@@ -192,15 +243,24 @@ def growth_exponent(size: np.ndarray, ms: np.ndarray) -> float:
 def reduce_scaling(frames: Sequence[pd.DataFrame]) -> dict[str, pd.DataFrame]:
     """ms per step by (M, N, zones, H), and the growth exponent in M·N·H per zone count."""
     df = pd.concat(frames, ignore_index=True)
-    t = (df.groupby(["M", "N", "zones", "H"], sort=True)
-         .agg(MNH=("MNH", "first"), median_ms=("median_ms", "median"),
-              p95_ms=("p95_ms", "max"), iterations=("mean_iterations", "mean"),
-              fallbacks=("fallbacks", "sum"))
-         .reset_index())  # fmt: skip
-    fit = [{"zones": z, "cells": len(g), "exponent": growth_exponent(g["MNH"], g["median_ms"])}
-           for z, g in t.groupby("zones")]  # fmt: skip
-    fit.append({"zones": "all", "cells": len(t),
-                "exponent": growth_exponent(t["MNH"], t["median_ms"])})  # fmt: skip
+    t = (
+        df.groupby(["M", "N", "zones", "H"], sort=True)
+        .agg(
+            MNH=("MNH", "first"),
+            median_ms=("median_ms", "median"),
+            p95_ms=("p95_ms", "max"),
+            iterations=("mean_iterations", "mean"),
+            fallbacks=("fallbacks", "sum"),
+        )
+        .reset_index()
+    )
+    fit = [
+        {"zones": z, "cells": len(g), "exponent": growth_exponent(g["MNH"], g["median_ms"])}
+        for z, g in t.groupby("zones")
+    ]
+    fit.append(
+        {"zones": "all", "cells": len(t), "exponent": growth_exponent(t["MNH"], t["median_ms"])}
+    )
     return {"ms per step": t, "growth in M*N*H": pd.DataFrame(fit)}
 
 

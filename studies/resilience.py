@@ -84,11 +84,15 @@ def clopper_pearson(k: np.ndarray, n: np.ndarray, confidence: float = CONFIDENCE
 
 
 def _axes(quick: bool) -> Axes:
-    return {"scenario": (*BUILTIN_SCENARIOS, *FOLLOW_UP_SCENARIOS), "formulation": FORMULATIONS,
-            "eps": (0.1, 0.3),
-            "source": ("per-step",) if quick else ("per-run",),
-            "steps": (30,) if quick else (60,), "seed": (0,),
-            "source_seed": tuple(range(5 if quick else 200))}  # fmt: skip
+    return {
+        "scenario": (*BUILTIN_SCENARIOS, *FOLLOW_UP_SCENARIOS),
+        "formulation": FORMULATIONS,
+        "eps": (0.1, 0.3),
+        "source": ("per-step",) if quick else ("per-run",),
+        "steps": (30,) if quick else (60,),
+        "seed": (0,),
+        "source_seed": tuple(range(5 if quick else 200)),
+    }
 
 
 def _count(key: str, v, low: int) -> None:
@@ -122,12 +126,16 @@ def resilience_row(run) -> dict:
     rob = run.robots[run.robots["step"] > 0]
     risk = run.risk[run.risk["step"] > 0]
     first = run.first_failure_step
-    row = {"scenario_hash": scenario_hash(sc), "robot_steps": len(rob),
-           "any_failure": first is not None,
-           "first_failure_step": math.nan if first is None else float(first),
-           "mean_trace": run.mean_trace, "rmse": run.rmse,
-           "rmse_after_failure": run.rmse_after_failure,
-           "fallbacks": int(sum(run.fallbacks.values()))}  # fmt: skip
+    row = {
+        "scenario_hash": scenario_hash(sc),
+        "robot_steps": len(rob),
+        "any_failure": first is not None,
+        "first_failure_step": math.nan if first is None else float(first),
+        "mean_trace": run.mean_trace,
+        "rmse": run.rmse,
+        "rmse_after_failure": run.rmse_after_failure,
+        "fallbacks": int(sum(run.fallbacks.values())),
+    }
     for kind, zones in (("sensing", sc.sensing_zones), ("comm", sc.comm_zones)):
         if not zones:
             continue
@@ -140,10 +148,14 @@ def resilience_row(run) -> dict:
 
 def run_resilience_cell(cell: Cell) -> pd.DataFrame:
     """One realised run of a formulation on a scenario with one source draw."""
-    sc = realised_scenario(load_scenario(cell["scenario"]), eps=cell["eps"],
-                           source=cell["source"])  # fmt: skip
-    run = simulate(sc, cell["formulation"], steps=cell["steps"], seed=cell["seed"],
-                   source_seed=cell["source_seed"])  # fmt: skip
+    sc = realised_scenario(load_scenario(cell["scenario"]), eps=cell["eps"], source=cell["source"])
+    run = simulate(
+        sc,
+        cell["formulation"],
+        steps=cell["steps"],
+        seed=cell["seed"],
+        source_seed=cell["source_seed"],
+    )
     return pd.DataFrame([resilience_row(run)])
 
 
@@ -165,13 +177,18 @@ def reduce_resilience(frames: Sequence[pd.DataFrame]) -> dict[str, pd.DataFrame]
             continue
         d = df[df[f"hits_{kind}"].notna()]
         g = d.groupby(keys, sort=False)
-        t = g.agg(draws=("source_seed", "size"), robot_steps=("robot_steps", "sum"),
-                  hits=(f"hits_{kind}", "sum"), mean_p=(f"mean_p_{kind}", "mean"),
-                  share_any_failure=("any_failure", "mean"),
-                  first_failure_step=("first_failure_step", "mean"),
-                  mean_trace=("mean_trace", "mean"), rmse=("rmse", "mean"),
-                  rmse_after_failure=("rmse_after_failure", "mean"),
-                  fallbacks=("fallbacks", "sum")).reset_index()  # fmt: skip
+        t = g.agg(
+            draws=("source_seed", "size"),
+            robot_steps=("robot_steps", "sum"),
+            hits=(f"hits_{kind}", "sum"),
+            mean_p=(f"mean_p_{kind}", "mean"),
+            share_any_failure=("any_failure", "mean"),
+            first_failure_step=("first_failure_step", "mean"),
+            mean_trace=("mean_trace", "mean"),
+            rmse=("rmse", "mean"),
+            rmse_after_failure=("rmse_after_failure", "mean"),
+            fallbacks=("fallbacks", "sum"),
+        ).reset_index()
         t.insert(len(keys), "kind", kind)
         t["hits"] = t["hits"].astype(int)
         t["frequency"] = t["hits"] / t["robot_steps"]
@@ -180,9 +197,24 @@ def reduce_resilience(frames: Sequence[pd.DataFrame]) -> dict[str, pd.DataFrame]
     t = pd.concat(out, ignore_index=True)
     t = t.assign(rank=t["formulation"].map(order).fillna(len(order)))
     t = t.sort_values(["scenario", "kind", "source", "eps", "rank"]).drop(columns="rank")
-    cols = [*keys[:3], "kind", "eps", "draws", "robot_steps", "hits", "frequency", "ci_low",
-            "ci_high", "mean_p", "share_any_failure", "first_failure_step", "mean_trace",
-            "rmse", "rmse_after_failure", "fallbacks"]  # fmt: skip
+    cols = [
+        *keys[:3],
+        "kind",
+        "eps",
+        "draws",
+        "robot_steps",
+        "hits",
+        "frequency",
+        "ci_low",
+        "ci_high",
+        "mean_p",
+        "share_any_failure",
+        "first_failure_step",
+        "mean_trace",
+        "rmse",
+        "rmse_after_failure",
+        "fallbacks",
+    ]
     return {"resilience": t[cols].reset_index(drop=True)}
 
 

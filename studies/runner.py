@@ -250,8 +250,13 @@ def run_study(
         _write_study_toml(out, study, quick, axes, keyed, status)
 
         hide = None if progress is None else not progress  # None: only on a terminal
-        bar = tqdm(total=len(keyed), initial=len(keyed) - len(todo), unit="cell",
-                   desc=study.name, disable=hide)  # fmt: skip
+        bar = tqdm(
+            total=len(keyed),
+            initial=len(keyed) - len(todo),
+            unit="cell",
+            desc=study.name,
+            disable=hide,
+        )
         timing = {**executor.describe(), "cells_computed": len(todo)}
         t_cells = time.perf_counter()
         timing["setup_s"] = round(t_cells - t_start, 3)
@@ -273,8 +278,15 @@ def run_study(
     write_tables(out, tables)
     timing["total_s"] = round(time.perf_counter() - t_start, 3)
     failed = [k for k, _ in keyed if status[k] == "failed"]
-    return StudyRun(out=out, results=results, tables=tables, failed=failed,
-                    computed=len(todo), moved_to=moved, timing=timing)  # fmt: skip
+    return StudyRun(
+        out=out,
+        results=results,
+        tables=tables,
+        failed=failed,
+        computed=len(todo),
+        moved_to=moved,
+        timing=timing,
+    )
 
 
 def load_results(out: str | Path) -> pd.DataFrame:

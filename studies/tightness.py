@@ -80,12 +80,14 @@ def _misjudge(p_exact: np.ndarray, eps: float) -> np.ndarray:
     """P(the 1000-sample estimate lands on the other side of ε than p_exact)."""
     k = math.floor(MC_SAMPLES * eps + 1e-9)  # estimate ≤ ε ⇔ hits ≤ k
     # sf, not 1 − cdf: the tail far from ε would cancel to 0.
-    return np.where(p_exact <= eps, binom.sf(k, MC_SAMPLES, p_exact),
-                    binom.cdf(k, MC_SAMPLES, p_exact))  # fmt: skip
+    return np.where(
+        p_exact <= eps, binom.sf(k, MC_SAMPLES, p_exact), binom.cdf(k, MC_SAMPLES, p_exact)
+    )
 
 
-def _ray_clearance(u: np.ndarray, Sigma: np.ndarray, radius: float, eps: float, *,
-                   exact: bool) -> float:  # fmt: skip
+def _ray_clearance(
+    u: np.ndarray, Sigma: np.ndarray, radius: float, eps: float, *, exact: bool
+) -> float:
     """Clearance along the ray μ + t·u: exact probability, or the bound with a = −u."""
 
     def prob(t: float) -> float:
@@ -118,28 +120,51 @@ def tightness_rows(
     p_mc = np.asarray(risk.monte_carlo_disk_probability(m, S, radius, MC_SAMPLES, seed))
     c_exact = [_ray_clearance(uk, Sigma, radius, eps, exact=True) for uk in u]
     c_half = [_ray_clearance(uk, Sigma, radius, eps, exact=False) for uk in u]
-    return pd.DataFrame({
-        "distance": np.tile(d, A),
-        "angle": np.repeat(np.asarray(angles_deg, dtype=float), D),
-        "radius": float(radius),
-        "cov_xx": float(Sigma[0, 0]), "cov_xy": float(Sigma[0, 1]), "cov_yy": float(Sigma[1, 1]),
-        "eps": float(eps),
-        "p_exact": p_exact, "p_halfspace": p_half, "p_mc1000": p_mc,
-        "p_misjudge": _misjudge(p_exact, eps),
-        "clearance_exact": np.repeat(c_exact, D), "clearance_halfspace": np.repeat(c_half, D),
-    })  # fmt: skip
+    return pd.DataFrame(
+        {
+            "distance": np.tile(d, A),
+            "angle": np.repeat(np.asarray(angles_deg, dtype=float), D),
+            "radius": float(radius),
+            "cov_xx": float(Sigma[0, 0]),
+            "cov_xy": float(Sigma[0, 1]),
+            "cov_yy": float(Sigma[1, 1]),
+            "eps": float(eps),
+            "p_exact": p_exact,
+            "p_halfspace": p_half,
+            "p_mc1000": p_mc,
+            "p_misjudge": _misjudge(p_exact, eps),
+            "clearance_exact": np.repeat(c_exact, D),
+            "clearance_halfspace": np.repeat(c_half, D),
+        }
+    )
 
 
 def _axes(quick: bool) -> Axes:
     if quick:
-        return {"kind": ("sensing", "comm"), "sigma2": (0.05, 0.5), "ratio": (1.0, 4.0),
-                "orientation": (0.0, 45.0), "radius": (2.0,), "delta": (0.6,),
-                "c_star": (1.2,), "eps": (0.05, 0.2), "seed": (0,),
-                "quick_rows": (True,)}  # fmt: skip
-    return {"kind": ("sensing", "comm"), "sigma2": (0.01, 0.05, 0.2, 0.5),
-            "ratio": (1.0, 4.0, 10.0), "orientation": (0.0, 45.0), "radius": (1.0, 2.0),
-            "delta": (0.6,), "c_star": (1.2,), "eps": (0.02, 0.05, 0.2, 0.45),
-            "seed": (0,), "quick_rows": (False,)}  # fmt: skip
+        return {
+            "kind": ("sensing", "comm"),
+            "sigma2": (0.05, 0.5),
+            "ratio": (1.0, 4.0),
+            "orientation": (0.0, 45.0),
+            "radius": (2.0,),
+            "delta": (0.6,),
+            "c_star": (1.2,),
+            "eps": (0.05, 0.2),
+            "seed": (0,),
+            "quick_rows": (True,),
+        }
+    return {
+        "kind": ("sensing", "comm"),
+        "sigma2": (0.01, 0.05, 0.2, 0.5),
+        "ratio": (1.0, 4.0, 10.0),
+        "orientation": (0.0, 45.0),
+        "radius": (1.0, 2.0),
+        "delta": (0.6,),
+        "c_star": (1.2,),
+        "eps": (0.02, 0.05, 0.2, 0.45),
+        "seed": (0,),
+        "quick_rows": (False,),
+    }
 
 
 def _expand(axes: Axes) -> list[Cell]:
@@ -152,11 +177,22 @@ def _expand(axes: Axes) -> list[Cell]:
             sizes = [{"radius": dl * cs, "delta": dl, "c_star": cs} for dl, cs in pairs]
         for s2, ratio in itertools.product(axes["sigma2"], axes["ratio"]):
             orientations = axes["orientation"] if ratio != 1 else (0.0,)  # isotropic: one
-            rest = itertools.product(orientations, sizes, axes["eps"], axes["seed"],
-                                     axes["quick_rows"])  # fmt: skip
+            rest = itertools.product(
+                orientations, sizes, axes["eps"], axes["seed"], axes["quick_rows"]
+            )
             for ori, size, eps, seed, rows in rest:
-                cells.append({"kind": kind, "sigma2": s2, "ratio": ratio, "orientation": ori,
-                              **size, "eps": eps, "seed": seed, "quick_rows": rows})  # fmt: skip
+                cells.append(
+                    {
+                        "kind": kind,
+                        "sigma2": s2,
+                        "ratio": ratio,
+                        "orientation": ori,
+                        **size,
+                        "eps": eps,
+                        "seed": seed,
+                        "quick_rows": rows,
+                    }
+                )
     return cells
 
 
@@ -179,8 +215,14 @@ def run_cell(cell: Cell) -> pd.DataFrame:
     Sigma = covariance(cell["sigma2"], cell["ratio"], cell["orientation"])
     angles = _ANGLES_QUICK if cell.get("quick_rows") else _ANGLES_FULL
     distances = [f * cell["radius"] for f in _DISTANCE_FACTORS]
-    rows = tightness_rows(Sigma=Sigma, radius=cell["radius"], eps=cell["eps"],
-                          angles_deg=angles, distances=distances, seed=cell["seed"])  # fmt: skip
+    rows = tightness_rows(
+        Sigma=Sigma,
+        radius=cell["radius"],
+        eps=cell["eps"],
+        angles_deg=angles,
+        distances=distances,
+        seed=cell["seed"],
+    )
     rows.insert(0, "kind", cell["kind"])
     rows["sigma"] = math.sqrt(cell["sigma2"])
     return rows
@@ -189,36 +231,54 @@ def run_cell(cell: Cell) -> pd.DataFrame:
 def reduce(frames: Sequence[pd.DataFrame]) -> dict[str, pd.DataFrame]:
     """The three tables: bound/exact ratio, extra clearance, the 1000-sample metric's noise."""
     df = pd.concat(frames, ignore_index=True)
-    probs = df.drop_duplicates(["kind", "cov_xx", "cov_xy", "cov_yy", "radius", "angle",
-                                "distance"])  # ε does not change probabilities  # fmt: skip
+    probs = df.drop_duplicates(
+        ["kind", "cov_xx", "cov_xy", "cov_yy", "radius", "angle", "distance"]
+    )  # ε does not change probabilities
     probs = probs[probs["p_exact"] > _RATIO_FLOOR].assign(
         ratio_bound=lambda f: f["p_halfspace"] / f["p_exact"]
     )
-    ratio = (probs.groupby(["kind", "sigma", "radius", "distance"])["ratio_bound"]
-             .agg(ratio_median="median", ratio_max="max", cases="size").reset_index())  # fmt: skip
+    ratio = (
+        probs.groupby(["kind", "sigma", "radius", "distance"])["ratio_bound"]
+        .agg(ratio_median="median", ratio_max="max", cases="size")
+        .reset_index()
+    )
 
     rays = df.drop_duplicates(["kind", "cov_xx", "cov_xy", "cov_yy", "radius", "eps", "angle"])
     rays = rays[np.isfinite(rays["clearance_exact"]) & (rays["clearance_exact"] > 0)]
     rays = rays.assign(extra_m=rays["clearance_halfspace"] - rays["clearance_exact"])
     rays = rays.assign(extra_pct=100.0 * rays["extra_m"] / rays["clearance_exact"])
-    extra = (rays.groupby(["kind", "sigma", "eps", "radius"])
-             .agg(clearance_exact=("clearance_exact", "mean"),
-                  clearance_halfspace=("clearance_halfspace", "mean"),
-                  extra_m_mean=("extra_m", "mean"), extra_m_max=("extra_m", "max"),
-                  extra_pct_mean=("extra_pct", "mean"), extra_pct_max=("extra_pct", "max"))
-             .reset_index())  # fmt: skip
+    extra = (
+        rays.groupby(["kind", "sigma", "eps", "radius"])
+        .agg(
+            clearance_exact=("clearance_exact", "mean"),
+            clearance_halfspace=("clearance_halfspace", "mean"),
+            extra_m_mean=("extra_m", "mean"),
+            extra_m_max=("extra_m", "max"),
+            extra_pct_mean=("extra_pct", "mean"),
+            extra_pct_max=("extra_pct", "max"),
+        )
+        .reset_index()
+    )
 
     wrong = (df["p_mc1000"] <= df["eps"]) != (df["p_exact"] <= df["eps"])
     near = (df["p_exact"] - df["eps"]).abs() <= 0.25 * df["eps"]
-    noise = (df.assign(wrong=wrong, near=near, p_mis_near=df["p_misjudge"].where(near))
-             .groupby(["kind", "eps"])
-             .agg(cases=("wrong", "size"), misjudged=("wrong", "mean"),
-                  expected_misjudged=("p_misjudge", "mean"), near_eps=("near", "sum"),
-                  expected_misjudged_near=("p_mis_near", "mean"))
-             .reset_index())  # fmt: skip
-    return {"half-space bound / exact probability": ratio,
-            "extra clearance of the half-space bound": extra,
-            "the paper's 1000-sample metric against eps": noise}  # fmt: skip
+    noise = (
+        df.assign(wrong=wrong, near=near, p_mis_near=df["p_misjudge"].where(near))
+        .groupby(["kind", "eps"])
+        .agg(
+            cases=("wrong", "size"),
+            misjudged=("wrong", "mean"),
+            expected_misjudged=("p_misjudge", "mean"),
+            near_eps=("near", "sum"),
+            expected_misjudged_near=("p_mis_near", "mean"),
+        )
+        .reset_index()
+    )
+    return {
+        "half-space bound / exact probability": ratio,
+        "extra clearance of the half-space bound": extra,
+        "the paper's 1000-sample metric against eps": noise,
+    }
 
 
 STUDY = Study(

@@ -111,8 +111,16 @@ def _zone_risk(scenario: Scenario, x: np.ndarray) -> list[tuple]:
 _ROBOT_COLS = ("step", "robot", "x", "y", "ux", "uy")
 _TARGET_COLS = ("step", "target", "x", "y", "x_hat", "y_hat", "P_xx", "P_xy", "P_yy")
 _RISK_COLS = ("step", "robot", "zone", "kind", "probability", "eps", "margin")
-_STEP_COLS = ("objective", "iterations", "solve_ms", "status", "violation", "solver",
-              "failed_solves", "error")  # fmt: skip
+_STEP_COLS = (
+    "objective",
+    "iterations",
+    "solve_ms",
+    "status",
+    "violation",
+    "solver",
+    "failed_solves",
+    "error",
+)
 _INITIAL = (math.nan, 0, math.nan, "initial", math.nan, "", 0, "")
 
 
@@ -131,8 +139,9 @@ class _Recorder:
         self.risk: list[dict[str, Any]] = []
         self.steps: list[dict[str, Any]] = []
 
-    def add(self, k: int, x, u, z, z_hat, P, step: PlanStep | None,
-            danger: DangerStep | None = None) -> None:  # fmt: skip
+    def add(
+        self, k: int, x, u, z, z_hat, P, step: PlanStep | None, danger: DangerStep | None = None
+    ) -> None:
         M, N = self.sc.M, self.sc.N
         rob = _cols(_ROBOT_COLS, (np.full(M, k), np.arange(M), *x.T, *u.T))
         for zone, kind, col, p, eps, margin in _zone_risk(self.sc, x):
@@ -152,8 +161,16 @@ class _Recorder:
         if step is not None:
             solver, error = ",".join(step.solvers), str(step.info.get("error", ""))
             failed = 0 if step.scp is None else step.scp.failed_solves
-            row = (float(step.objective), int(step.iterations), float(step.solve_ms),
-                   step.status, float(step.violation), solver, failed, error)  # fmt: skip
+            row = (
+                float(step.objective),
+                int(step.iterations),
+                float(step.solve_ms),
+                step.status,
+                float(step.violation),
+                solver,
+                failed,
+                error,
+            )
         trace = float(np.trace(P, axis1=1, axis2=2).sum())
         self.steps.append({"step": k, "trace": trace, **_cols(_STEP_COLS, row)})
 
@@ -163,10 +180,12 @@ class _Recorder:
                 return pd.DataFrame({c: [] for c in cols})
             return pd.DataFrame({c: np.concatenate([r[c] for r in rows]) for c in rows[0]})
 
-        return {"robots": stack(self.robots, _ROBOT_COLS),
-                "targets": stack(self.targets, _TARGET_COLS),
-                "steps": pd.DataFrame(self.steps),
-                "risk": stack(self.risk, _RISK_COLS)}  # fmt: skip
+        return {
+            "robots": stack(self.robots, _ROBOT_COLS),
+            "targets": stack(self.targets, _TARGET_COLS),
+            "steps": pd.DataFrame(self.steps),
+            "risk": stack(self.risk, _RISK_COLS),
+        }
 
 
 def _fuse(z_hat, P_prior, x, y, sc: Scenario, delivered: np.ndarray):
@@ -202,8 +221,9 @@ class RunSetup:
 
     def run(self, *, progress: bool = False) -> SimulationResult:
         """Simulate this set-up (:func:`simulate`)."""
-        return simulate(self.scenario, steps=self.steps, seed=self.seed, progress=progress,
-                        planner=self.planner)  # fmt: skip
+        return simulate(
+            self.scenario, steps=self.steps, seed=self.seed, progress=progress, planner=self.planner
+        )
 
 
 def prepare(
@@ -249,11 +269,16 @@ def prepare(
             raise SettingsError("planner", f"shape {planner.scenario.shape}", rule)
     in_force = getattr(planner, "settings_in_force", None)
     in_force = in_force() if in_force is not None else {"engine": {}, "settings": {}}
-    record = RunRecord(formulation=planner.name, engine=in_force["engine"],
-                       settings=in_force["settings"], seed=seed, steps=T,
-                       localization_noise=sim.localization_noise,
-                       actuation_noise=sim.actuation_noise,
-                       danger={k: getattr(sim, k) for k in DANGER_DEFAULTS})  # fmt: skip
+    record = RunRecord(
+        formulation=planner.name,
+        engine=in_force["engine"],
+        settings=in_force["settings"],
+        seed=seed,
+        steps=T,
+        localization_noise=sim.localization_noise,
+        actuation_noise=sim.actuation_noise,
+        danger={k: getattr(sim, k) for k in DANGER_DEFAULTS},
+    )
     return RunSetup(scenario=sc, planner=planner, steps=T, seed=seed, record=record)
 
 
@@ -270,9 +295,15 @@ def prepare_rerun(run_dir: str | Path, *, name: str = "run_dir") -> RunSetup:
     path = Path(run_dir) / "scenario.toml"
     if not path.is_file():
         raise SettingsError(name, str(run_dir), "has no scenario.toml: not a run folder")
-    return prepare(path, record.formulation, steps=record.steps, seed=record.seed,
-                   source_seed=record.danger["source_seed"], **record.noise,
-                   **record.planner_settings())  # fmt: skip
+    return prepare(
+        path,
+        record.formulation,
+        steps=record.steps,
+        seed=record.seed,
+        source_seed=record.danger["source_seed"],
+        **record.noise,
+        **record.planner_settings(),
+    )
 
 
 def rerun(run_dir: str | Path, *, progress: bool = False) -> SimulationResult:
@@ -336,8 +367,15 @@ def simulate(
     --------
     prepare : the same checks without simulating; rerun : a saved run folder again.
     """
-    setup = prepare(scenario, formulation, steps=steps, seed=seed, source_seed=source_seed,
-                    planner=planner, **settings)  # fmt: skip
+    setup = prepare(
+        scenario,
+        formulation,
+        steps=steps,
+        seed=seed,
+        source_seed=source_seed,
+        planner=planner,
+        **settings,
+    )
     sc, T, seed, planner = setup.scenario, setup.steps, setup.seed, setup.planner
     formulation = planner.name
     planner.reset()
@@ -378,7 +416,12 @@ def simulate(
             bar.set_postfix_str(step.status, refresh=False)
     finally:
         bar.close()
-    return SimulationResult(scenario=sc, formulation=formulation, seed=seed,
-                            settings={k: v for k, v in settings.items() if k not in _NOISE_KEYS},
-                            record=setup.record,
-                            elapsed_s=time.perf_counter() - t0, **rec.frames())  # fmt: skip
+    return SimulationResult(
+        scenario=sc,
+        formulation=formulation,
+        seed=seed,
+        settings={k: v for k, v in settings.items() if k not in _NOISE_KEYS},
+        record=setup.record,
+        elapsed_s=time.perf_counter() - t0,
+        **rec.frames(),
+    )

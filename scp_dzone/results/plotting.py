@@ -189,9 +189,15 @@ def draw_zones(
                 "ha": "center",
                 "va": "bottom",
             }
-            ax.annotate(rf"${sym}_{idx + 1}$: $\epsilon_{sub} = {eps}$, ${sigma}$",
-                        xy=(z.mean[0], z.mean[1] + radius), color=color, fontsize="small",
-                        zorder=8, bbox=box, **where)  # fmt: skip
+            ax.annotate(
+                rf"${sym}_{idx + 1}$: $\epsilon_{sub} = {eps}$, ${sigma}$",
+                xy=(z.mean[0], z.mean[1] + radius),
+                color=color,
+                fontsize="small",
+                zorder=8,
+                bbox=box,
+                **where,
+            )
 
 
 # ------------------------------------------------------------------------------- paths

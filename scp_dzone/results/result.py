@@ -216,11 +216,16 @@ class SimulationResult:
 
     def _danger_summary(self) -> dict[str, Any]:
         sim = self.scenario.simulation
-        return {"mode": sim.danger, "source": sim.source, "sensor_failure": sim.sensor_failure,
-                "source_seed": int(sim.source_seed), "failures": self.failures,
-                "first_failure_step": self.first_failure_step,
-                "rmse_before_failure": _json(self.rmse_before_failure),
-                "rmse_after_failure": _json(self.rmse_after_failure)}  # fmt: skip
+        return {
+            "mode": sim.danger,
+            "source": sim.source,
+            "sensor_failure": sim.sensor_failure,
+            "source_seed": int(sim.source_seed),
+            "failures": self.failures,
+            "first_failure_step": self.first_failure_step,
+            "rmse_before_failure": _json(self.rmse_before_failure),
+            "rmse_after_failure": _json(self.rmse_after_failure),
+        }
 
     def _initial_stretch(self) -> pd.Series:
         """True on the risk rows of a robot that has been over ε since step 0 (a zone it
@@ -305,19 +310,32 @@ class SimulationResult:
         zones = {}
         for row in self.max_risk.itertuples():
             eps = list(row.eps) if isinstance(row.eps, tuple) else _json(row.eps)
-            started = [{"robot": robot, "steps_to_leave": n}
-                       for robot, n in inside.get(row.zone, {}).items()]  # fmt: skip
-            zones[row.zone] = {"kind": row.kind, "eps": eps,
-                               "max_probability": _json(row.max_probability),
-                               "violated_steps": int(row.violated_steps),
-                               "started_inside": started}  # fmt: skip
-        out = {"scenario": self.scenario.name, "formulation": self.formulation,
-               "steps": self.n_steps, "seed": int(self.seed),
-               "mean_trace": _json(self.mean_trace), "final_trace": _json(self.final_trace),
-               "rmse": _json(self.rmse), "mean_nees": _json(self.mean_nees),
-               "median_solve_ms": _json(self.median_solve_ms), "max_risk": zones,
-               "fallbacks": self.fallbacks, "events": self.events,
-               "failed_solves": self.failed_solves}  # fmt: skip
+            started = [
+                {"robot": robot, "steps_to_leave": n}
+                for robot, n in inside.get(row.zone, {}).items()
+            ]
+            zones[row.zone] = {
+                "kind": row.kind,
+                "eps": eps,
+                "max_probability": _json(row.max_probability),
+                "violated_steps": int(row.violated_steps),
+                "started_inside": started,
+            }
+        out = {
+            "scenario": self.scenario.name,
+            "formulation": self.formulation,
+            "steps": self.n_steps,
+            "seed": int(self.seed),
+            "mean_trace": _json(self.mean_trace),
+            "final_trace": _json(self.final_trace),
+            "rmse": _json(self.rmse),
+            "mean_nees": _json(self.mean_nees),
+            "median_solve_ms": _json(self.median_solve_ms),
+            "max_risk": zones,
+            "fallbacks": self.fallbacks,
+            "events": self.events,
+            "failed_solves": self.failed_solves,
+        }
         if self.danger_zones:
             out["danger"] = self._danger_summary()
         if self.record is not None:
@@ -327,32 +345,42 @@ class SimulationResult:
     def summary_text(self) -> str:
         """A short human-readable summary (one line per metric and per zone)."""
         head = f"{self.scenario.name} / {self.formulation}: {self.n_steps} steps"
-        lines = [f"{head}, seed {self.seed}",
-                 f"  mean trace {self.mean_trace:.4g}, final trace {self.final_trace:.4g}",
-                 f"  estimate RMSE {self.rmse:.3g} m, mean NEES {self.mean_nees:.3g} "
-                 "(consistent filter: 2)",
-                 f"  median solve {self.median_solve_ms:.1f} ms"]  # fmt: skip
+        lines = [
+            f"{head}, seed {self.seed}",
+            f"  mean trace {self.mean_trace:.4g}, final trace {self.final_trace:.4g}",
+            f"  estimate RMSE {self.rmse:.3g} m, mean NEES {self.mean_nees:.3g} "
+            "(consistent filter: 2)",
+            f"  median solve {self.median_solve_ms:.1f} ms",
+        ]
         inside = self.started_inside
         for r in self.max_risk.itertuples():
             eps = "/".join(f"{e:g}" for e in r.eps) if isinstance(r.eps, tuple) else f"{r.eps:g}"
             verdicts = []
             if r.zone in inside:
-                left = ", ".join(f"robot {i} " + (f"out after {n} steps" if n else "still inside")
-                                 for i, n in inside[r.zone].items())  # fmt: skip
+                left = ", ".join(
+                    f"robot {i} " + (f"out after {n} steps" if n else "still inside")
+                    for i, n in inside[r.zone].items()
+                )
                 verdicts.append(f"started inside ({left})")
             if r.violated_steps:
                 verdicts.append(f"EXCEEDED ({r.violated_steps} step×robot)")
             verdict = "; ".join(verdicts) or "OK"
-            lines.append(f"  {r.zone:<10} max risk {r.max_probability:.3g} vs eps {eps}: "
-                         f"{verdict}")  # fmt: skip
+            lines.append(f"  {r.zone:<10} max risk {r.max_probability:.3g} vs eps {eps}: {verdict}")
         if self.danger_zones:
             sim, k = self.scenario.simulation, self.first_failure_step
             hits = ", ".join(f"{z} x{n}" for z, n in self.failures.items())
-            first = "none" if k is None else (
-                f"step {k}; RMSE {self.rmse_before_failure:.3g} m before, "
-                f"{self.rmse_after_failure:.3g} m after")  # fmt: skip
-            lines.append(f"  danger {sim.danger} (source seed {sim.source_seed}): "
-                         f"hits {hits}; first failure {first}")  # fmt: skip
+            first = (
+                "none"
+                if k is None
+                else (
+                    f"step {k}; RMSE {self.rmse_before_failure:.3g} m before, "
+                    f"{self.rmse_after_failure:.3g} m after"
+                )
+            )
+            lines.append(
+                f"  danger {sim.danger} (source seed {sim.source_seed}): "
+                f"hits {hits}; first failure {first}"
+            )
         used = ", ".join(f"{k} x{v}" for k, v in self.fallbacks.items())
         benign = ", ".join(f"{k} x{v}" for k, v in self.events.items())
         lines += [f"  fallbacks: {used or 'none'}", f"  benign events: {benign or 'none'}"]
@@ -433,8 +461,13 @@ class SimulationResult:
         text = (out / "scenario.toml").read_text(encoding="utf-8")
         scenario = parse_scenario(tomllib.loads(text), source=str(out / "scenario.toml"))
         frames = {name: pd.read_parquet(out / f"{name}.parquet") for name in FRAMES}
-        return cls(scenario=scenario, formulation=record.formulation, seed=record.seed,
-                   record=record, **frames)  # fmt: skip
+        return cls(
+            scenario=scenario,
+            formulation=record.formulation,
+            seed=record.seed,
+            record=record,
+            **frames,
+        )
 
     def plot(self, ax=None, path: str | Path | None = None):
         """Trajectories and zones (:func:`scp_dzone.results.plotting.plot_trajectories`), saved to

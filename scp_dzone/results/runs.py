@@ -79,8 +79,12 @@ RUN_FORMAT = 1
 _LIBRARIES = ("scp_dzone", "numpy", "scipy", "cvxpy", "clarabel", "osqp", "pandas", "pyarrow")
 _NOISE_KEYS = ("localization_noise", "actuation_noise")
 #: ``[simulation]`` danger settings a run record holds (:mod:`scp_dzone.loop.danger`), defaults.
-DANGER_DEFAULTS = {"danger": "none", "source": "per-run", "sensor_failure": "permanent",
-                   "source_seed": 0}  # fmt: skip
+DANGER_DEFAULTS = {
+    "danger": "none",
+    "source": "per-run",
+    "sensor_failure": "permanent",
+    "source_seed": 0,
+}
 
 
 def library_versions() -> dict[str, str]:
@@ -163,8 +167,10 @@ class RunRecord:
 
     @property
     def noise(self) -> dict[str, float]:
-        return {"localization_noise": self.localization_noise,
-                "actuation_noise": self.actuation_noise}  # fmt: skip
+        return {
+            "localization_noise": self.localization_noise,
+            "actuation_noise": self.actuation_noise,
+        }
 
     @property
     def settings_hash(self) -> str:
@@ -208,8 +214,11 @@ class RunRecord:
         if d.get("format", RUN_FORMAT) != RUN_FORMAT:
             rule = f"unsupported layout (this version reads format {RUN_FORMAT})"
             raise SettingsError(f"{source}: format", d.get("format"), rule)
-        values = {"formulation": entry("formulation", str), "seed": entry("seed", int),
-                  "steps": entry("steps", int)}  # fmt: skip
+        values = {
+            "formulation": entry("formulation", str),
+            "seed": entry("seed", int),
+            "steps": entry("steps", int),
+        }
         noise = entry("noise", dict)
         for key in _NOISE_KEYS:
             values[key] = float(entry(key, (int, float), noise))
@@ -227,8 +236,11 @@ class RunRecord:
     def version_differences(self) -> list[str]:
         """``"numpy 2.4.6 -> 2.4.7"`` for each library whose version differs here."""
         here = library_versions()
-        return [f"{k} {v} -> {here.get(k, 'not installed')}"
-                for k, v in self.versions.items() if here.get(k) != v]  # fmt: skip
+        return [
+            f"{k} {v} -> {here.get(k, 'not installed')}"
+            for k, v in self.versions.items()
+            if here.get(k) != v
+        ]
 
 
 def _kind_name(kind: type | tuple[type, ...]) -> str:

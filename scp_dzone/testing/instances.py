@@ -112,21 +112,31 @@ def random_instance(rng: np.random.Generator):
     for _ in range(L):
         s = 10 ** rng.uniform(-2.5, -0.5)
         A = rng.normal(size=(2, 2)) * np.sqrt(s)
-        zones.append({"mean": rng.uniform(-2, 2, 2).tolist(),
-                      "cov": (A @ A.T + s * np.eye(2)).tolist(),
-                      "radius": float(rng.uniform(0.3, 1.2)),
-                      "eps": float(rng.uniform(0.02, 0.6))})  # fmt: skip
+        zones.append(
+            {
+                "mean": rng.uniform(-2, 2, 2).tolist(),
+                "cov": (A @ A.T + s * np.eye(2)).tolist(),
+                "radius": float(rng.uniform(0.3, 1.2)),
+                "eps": float(rng.uniform(0.02, 0.6)),
+            }
+        )
     for _ in range(K):
         s = 10 ** rng.uniform(-3, -1)
-        comm.append({"mean": rng.uniform(-2, 2, 2).tolist(), "cov": (s * np.eye(2)).tolist(),
-                     "delta": float(rng.uniform(0.3, 0.8)),
-                     "eps": float(rng.uniform(0.05, 0.5))})  # fmt: skip
+        comm.append(
+            {
+                "mean": rng.uniform(-2, 2, 2).tolist(),
+                "cov": (s * np.eye(2)).tolist(),
+                "delta": float(rng.uniform(0.3, 0.8)),
+                "eps": float(rng.uniform(0.05, 0.5)),
+            }
+        )
     centres = [z["mean"] for z in zones + comm]
     N = int(rng.integers(1, 4))
     z_hat = np.array([centres[rng.integers(len(centres))] for _ in range(N)])
     z_hat += rng.normal(0, 0.3, z_hat.shape)
-    targets = [{"start": z.tolist(), "motion": "constant-velocity", "velocity": [0.0, 0.0]}
-               for z in z_hat]  # fmt: skip
+    targets = [
+        {"start": z.tolist(), "motion": "constant-velocity", "velocity": [0.0, 0.0]} for z in z_hat
+    ]
     for _ in range(200):
         # each robot beside a random zone: its clearance plus a little (up to one step)
         x = np.empty((M, 2))
@@ -136,8 +146,12 @@ def random_instance(rng: np.random.Generator):
             angle = rng.uniform(0, 2 * np.pi)
             dist = reach + rng.uniform(0.05, 0.6)
             x[i] = np.array(centres[k]) + dist * np.array([np.cos(angle), np.sin(angle)])
-        sc = make_scenario(robots={"start": x.tolist(), "comm_range": 1.2}, targets=targets,
-                           sensing_zones=zones, comm_zones=comm)  # fmt: skip
+        sc = make_scenario(
+            robots={"start": x.tolist(), "comm_range": 1.2},
+            targets=targets,
+            sensing_zones=zones,
+            comm_zones=comm,
+        )
         if not planner.escape_control(sc, x)[1].any():
             return sc, z_hat, identity_covariances(N, rng.uniform(0.2, 2.0))
     return None

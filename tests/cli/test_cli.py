@@ -227,8 +227,8 @@ def test_default_folders_are_per_run_and_never_clobbered(tmp_path, monkeypatch, 
 
 def test_run_from_a_run_folder_reproduces_it(tmp_path, capsys):
     first = tmp_path / "first"
-    args = ["--steps", "5", "--seed", "4", "--set", "actuation_noise=0.03",
-            "--set", "localization_noise=0.02", "--set", "max_iterations=6"]  # fmt: skip
+    noise = ["--set", "actuation_noise=0.03", "--set", "localization_noise=0.02"]
+    args = ["--steps", "5", "--seed", "4", *noise, "--set", "max_iterations=6"]
     assert main(["run", "paper-mixed", *args, "--out", str(first), "--no-figure"]) == 0
     capsys.readouterr()
     again = tmp_path / "again"

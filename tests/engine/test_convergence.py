@@ -157,10 +157,13 @@ def test_guard_rows_keep_the_newton_test_and_its_answer():
     """With workspace rows (a block of their own) the test still applies where no row is
     violated, and the plan equals the always-confirming engine's within the SCP bound."""
     sc = make_scenario(
-        robots={"start": [[0.2, 0.0], [-0.3, 0.4]], "u_max": 0.3,
-                "workspace": [[-3.0, 3.0], [-3.0, 3.0]]},
+        robots={
+            "start": [[0.2, 0.0], [-0.3, 0.4]],
+            "u_max": 0.3,
+            "workspace": [[-3.0, 3.0], [-3.0, 3.0]],
+        },
         targets=[{"start": [1.5, 0.5], "motion": "constant-velocity", "velocity": [0.0, 0.0]}],
-    )  # fmt: skip
+    )
     args = (sc.robots.start, sc.target_positions(0), identity_covariances(sc.N))
     # At the default tol_decrease this plan stops on its step test before a confirming
     # solve would come; 1000 times tighter, the Newton test is what ends it (from about

@@ -216,8 +216,8 @@ def test_deterministic_keeps_the_nominal_radius_and_ignores_sigma():
 @pytest.mark.parametrize("name", ["risk-neutral", "deterministic"])
 def test_baselines_run_from_the_command_line(name, tmp_path, capsys):
     out = tmp_path / name
-    code = main(["run", "paper-comm-1", "--steps", "2", "--formulation", name,
-                 "--out", str(out), "--no-figure"])  # fmt: skip
+    args = ["run", "paper-comm-1", "--steps", "2", "--formulation", name]
+    code = main([*args, "--out", str(out), "--no-figure"])
     assert code == 0
     assert (out / "steps.parquet").exists()
     assert name in capsys.readouterr().out

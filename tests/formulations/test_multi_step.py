@@ -270,9 +270,13 @@ def test_reaches_the_optimum_of_the_horizon_problem(stage_cost, surrogate, curva
         return ev.objective, sc.weights.trace * g + 2 * sc.weights.effort * v
 
     ref = scipy.optimize.minimize(
-        fun, np.zeros(12), jac=True, method="L-BFGS-B", bounds=[(-0.3, 0.3)] * 12,
+        fun,
+        np.zeros(12),
+        jac=True,
+        method="L-BFGS-B",
+        bounds=[(-0.3, 0.3)] * 12,
         options={"ftol": 1e-15, "gtol": 1e-12},
-    )  # fmt: skip
+    )
     assert step.status == "optimal"
     own = form.evaluate(state, step.plan).objective
     # Within the SCP's own stopping bound of the optimum L-BFGS-B finds (tests/tolerances.py).

@@ -211,11 +211,19 @@ def test_psd_and_soc_forms_are_the_same_model(horizon):
     E = np.eye(n).reshape(n, *du_psd.shape) * e
     H = np.array(
         [
-            [(trace(du_psd + a + b) - trace(du_psd + a - b) - trace(du_psd - a + b)
-              + trace(du_psd - a - b)) / (4 * e * e) for b in E]
+            [
+                (
+                    trace(du_psd + a + b)
+                    - trace(du_psd + a - b)
+                    - trace(du_psd - a + b)
+                    + trace(du_psd - a - b)
+                )
+                / (4 * e * e)
+                for b in E
+            ]
             for a in E
         ]
-    )  # fmt: skip
+    )
     mu = np.linalg.eigvalsh(H + _curvature_hessian(planner)).min()
     assert mu > 0
     np.testing.assert_allclose(du_psd, du_soc, atol=step_bound(v_psd, mu, tight))

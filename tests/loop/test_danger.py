@@ -80,8 +80,10 @@ def test_source_draws_follow_the_zone_distribution():
     assert np.allclose(np.cov(x.T), cov, rtol=0.05, atol=0.05 * cov.max())
 
 
-@given(st.lists(st.lists(st.floats(-3, 3), min_size=2, max_size=2), min_size=1, max_size=5),
-       st.floats(0.1, 4.0))  # fmt: skip
+@given(
+    st.lists(st.lists(st.floats(-3, 3), min_size=2, max_size=2), min_size=1, max_size=5),
+    st.floats(0.1, 4.0),
+)
 @settings(max_examples=50, deadline=None)
 def test_neighbour_radius_never_exceeds_the_planners_capped_radius(x, c_max):
     """c_i (teammates within range) ≤ c*_i = min(max_j ‖x_i − x_j‖, c_max): the realised
@@ -163,8 +165,9 @@ def test_jammed_robots_measurements_do_not_reach_the_filter():
     """Two robots side by side within range, the jammer between them, δ₂ large: both jammed
     at every step, so the filter only predicts (P = P₀ + k q I), sensors intact."""
     jam = {"mean": [-2.0, 0.25], "cov": [[1e-8, 0], [0, 1e-8]], "delta": 5.0, "eps": 0.3}
-    sc = make_scenario(robots={"start": [[-2.0, 0.0], [-2.0, 0.5]], "comm_range": 3.0},
-                       comm_zones=[jam], steps=4)  # fmt: skip
+    sc = make_scenario(
+        robots={"start": [[-2.0, 0.0], [-2.0, 0.5]], "comm_range": 3.0}, comm_zones=[jam], steps=4
+    )
     r = sd.simulate(with_danger(sc, danger="realised"), "risk-neutral")
     assert r.robots["inside_comm_0"].all() and r.robots["sensor_ok"].all()
     assert not r.robots["delivered"].any()

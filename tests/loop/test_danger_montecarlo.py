@@ -123,8 +123,9 @@ def test_the_check_tells_the_realised_radius_from_the_capped_one(comm_run):
     check has the power to see which jamming disk the simulator uses."""
     sc, X = comm_run.scenario, positions(comm_run)
     z = sc.comm_zones[0]
-    capped = np.stack([risk.jamming_probability(x, z.mean, z.cov, z.delta, sc.robots.comm_range)
-                       for x in X])[..., None]  # fmt: skip
+    capped = np.stack(
+        [risk.jamming_probability(x, z.mean, z.cov, z.delta, sc.robots.comm_range) for x in X]
+    )[..., None]
     with pytest.raises(AssertionError):
         check_frequencies(comm_run, 2000, "per-run", p=capped)
 
@@ -136,8 +137,7 @@ def first_events(run: sd.SimulationResult, seeds, source: str = "per-run") -> np
 def check_realised(run: sd.SimulationResult, seeds, source: str = "per-run") -> list[int]:
     """Assert (b) exactly per seed; returns the realised first failure steps."""
     sc = run.scenario
-    sc = sc.replace(simulation=dataclasses.replace(sc.simulation, danger="realised",
-                                                   source=source))  # fmt: skip
+    sc = sc.replace(simulation=dataclasses.replace(sc.simulation, danger="realised", source=source))
     expected = first_events(run, seeds, source)
     X_obs, out = positions(run), []
     for s, k in zip(seeds, expected, strict=True):
@@ -168,10 +168,14 @@ def _dkw(n: int, alpha: float) -> float:
 @pytest.mark.slow
 @pytest.mark.parametrize(
     ("name", "formulation"),
-    [("paper-mixed", "paper-baseline"), ("paper-comm-2", "paper-baseline"),
-     ("paper-comm-1", "risk-neutral"), ("paper-sensing-1", "exact-integral"),
-     ("paper-sensing-1", "risk-neutral")],
-)  # fmt: skip
+    [
+        ("paper-mixed", "paper-baseline"),
+        ("paper-comm-2", "paper-baseline"),
+        ("paper-comm-1", "risk-neutral"),
+        ("paper-sensing-1", "exact-integral"),
+        ("paper-sensing-1", "risk-neutral"),
+    ],
+)
 @pytest.mark.parametrize("source", SOURCE_MODES)
 def test_full_observed_frequency(name, formulation, source):
     run = observed(name, formulation, 60)

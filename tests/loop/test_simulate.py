@@ -79,8 +79,9 @@ def assert_same_run(a: SimulationResult, b: SimulationResult) -> None:
     """Bit-for-bit equal frames (``check_exact``), excluding only ``steps.solve_ms``."""
     for name in ("robots", "targets", "risk"):
         pd.testing.assert_frame_equal(getattr(a, name), getattr(b, name), check_exact=True)
-    pd.testing.assert_frame_equal(without_timing(a.steps), without_timing(b.steps),
-                                  check_exact=True)  # fmt: skip
+    pd.testing.assert_frame_equal(
+        without_timing(a.steps), without_timing(b.steps), check_exact=True
+    )
     assert frames_differ(a, b) == []
 
 
@@ -368,8 +369,9 @@ def test_max_risk_summary_and_text_count_violations(mixed):
         }
     )
     P = {"P_xx": 1.0, "P_xy": 0.0, "P_yy": 1.0}
-    targets = pd.DataFrame({"step": [0, 1], "target": [0, 0], "x": 0.0, "y": 0.0,
-                            "x_hat": 0.0, "y_hat": 0.0, **P})  # fmt: skip
+    targets = pd.DataFrame(
+        {"step": [0, 1], "target": [0, 0], "x": 0.0, "y": 0.0, "x_hat": 0.0, "y_hat": 0.0, **P}
+    )
     r = SimulationResult(
         scenario=mixed.scenario,
         formulation="f",
@@ -480,12 +482,28 @@ def test_rmse_and_nees_against_hand_computed_values(mixed):
     the initial state (step 0) is excluded."""
     P = np.array([[1.0, 0.5], [0.5, 2.0]])
     e = np.array([3.0, 4.0])
-    targets = pd.DataFrame({"step": [0, 1, 1], "target": [0, 0, 1], "x": [9.0, 1.0, 0.0],
-                            "y": [9.0, 2.0, 0.0], "x_hat": [0.0, 4.0, 0.0],
-                            "y_hat": [0.0, 6.0, 0.0], "P_xx": P[0, 0], "P_xy": P[0, 1],
-                            "P_yy": P[1, 1]})  # fmt: skip
-    r = SimulationResult(scenario=mixed.scenario, formulation="f", seed=0, robots=mixed.robots,
-                         targets=targets, steps=mixed.steps, risk=mixed.risk)  # fmt: skip
+    targets = pd.DataFrame(
+        {
+            "step": [0, 1, 1],
+            "target": [0, 0, 1],
+            "x": [9.0, 1.0, 0.0],
+            "y": [9.0, 2.0, 0.0],
+            "x_hat": [0.0, 4.0, 0.0],
+            "y_hat": [0.0, 6.0, 0.0],
+            "P_xx": P[0, 0],
+            "P_xy": P[0, 1],
+            "P_yy": P[1, 1],
+        }
+    )
+    r = SimulationResult(
+        scenario=mixed.scenario,
+        formulation="f",
+        seed=0,
+        robots=mixed.robots,
+        targets=targets,
+        steps=mixed.steps,
+        risk=mixed.risk,
+    )
     assert r.rmse == pytest.approx(np.sqrt((25.0 + 0.0) / 2), rel=1e-15)
     np.testing.assert_allclose(r.nees, [e @ np.linalg.solve(P, e), 0.0], rtol=1e-14)
     assert r.mean_nees == pytest.approx(e @ np.linalg.inv(P) @ e / 2, rel=1e-14)
@@ -516,8 +534,15 @@ def test_started_inside_is_told_apart_from_a_violation(mixed):
             "margin": 0.0,
         }
     )
-    r = SimulationResult(scenario=mixed.scenario, formulation="f", seed=0, robots=mixed.robots,
-                         targets=mixed.targets, steps=mixed.steps, risk=risk_frame)  # fmt: skip
+    r = SimulationResult(
+        scenario=mixed.scenario,
+        formulation="f",
+        seed=0,
+        robots=mixed.robots,
+        targets=mixed.targets,
+        steps=mixed.steps,
+        risk=risk_frame,
+    )
     assert r.started_inside == {"sensing_0": {0: 2, 1: None}}
     row = r.max_risk.iloc[0]
     assert row.violated_steps == 1 and row.started_inside == 2 and row.max_probability == 0.5
@@ -546,12 +571,29 @@ def test_a_run_that_starts_inside_a_zone_reports_it_not_exceeded():
 
 
 def test_statuses_split_into_fallbacks_and_benign_events(mixed):
-    status = ["initial", "optimal", "elastic", "max_iterations", "radius_min", "escape",
-              "zero", "fallback-baseline", "elastic"]  # fmt: skip
-    steps = pd.DataFrame({"step": range(len(status)), "trace": 1.0, "solve_ms": 1.0,
-                          "status": status})  # fmt: skip
-    r = SimulationResult(scenario=mixed.scenario, formulation="f", seed=0, robots=mixed.robots,
-                         targets=mixed.targets, steps=steps, risk=mixed.risk)  # fmt: skip
+    status = [
+        "initial",
+        "optimal",
+        "elastic",
+        "max_iterations",
+        "radius_min",
+        "escape",
+        "zero",
+        "fallback-baseline",
+        "elastic",
+    ]
+    steps = pd.DataFrame(
+        {"step": range(len(status)), "trace": 1.0, "solve_ms": 1.0, "status": status}
+    )
+    r = SimulationResult(
+        scenario=mixed.scenario,
+        formulation="f",
+        seed=0,
+        robots=mixed.robots,
+        targets=mixed.targets,
+        steps=steps,
+        risk=mixed.risk,
+    )
     assert r.events == {"elastic": 2, "max_iterations": 1, "radius_min": 1}
     assert r.fallbacks == {"escape": 1, "zero": 1, "fallback-baseline": 1}
     text = r.summary_text()
@@ -565,8 +607,15 @@ def test_statuses_split_into_fallbacks_and_benign_events(mixed):
 def test_rerun_of_a_saved_run_is_bit_for_bit(tmp_path):
     """Noise on both streams and non-default settings, so every recorded input matters.
     Compared exactly; only the wall-clock column solve_ms is left out."""
-    run = simulate(MIXED, steps=6, seed=5, localization_noise=0.03, actuation_noise=0.03,
-                   max_iterations=4, curvature="none")  # fmt: skip
+    run = simulate(
+        MIXED,
+        steps=6,
+        seed=5,
+        localization_noise=0.03,
+        actuation_noise=0.03,
+        max_iterations=4,
+        curvature="none",
+    )
     folder = run.save(tmp_path / "a")
     assert_same_run(run, rerun(folder))
     assert_same_run(run, SimulationResult.load(folder))

@@ -185,10 +185,13 @@ def test_iterated_update_reaches_the_map_of_a_linear_gaussian_posterior():
     z, _ = ekf.iekf_update(z_prior, P_prior, x, y, sensor, max_iterations=100, tol=1e-13)
     h = 1e-6
     grad = [
-        (ekf.neg_log_posterior(z + h * e, z_prior, P_prior, x, y, sensor)
-         - ekf.neg_log_posterior(z - h * e, z_prior, P_prior, x, y, sensor))[0] / (2 * h)
+        (
+            ekf.neg_log_posterior(z + h * e, z_prior, P_prior, x, y, sensor)
+            - ekf.neg_log_posterior(z - h * e, z_prior, P_prior, x, y, sensor)
+        )[0]
+        / (2 * h)
         for e in np.eye(2)[:, None, :]
-    ]  # fmt: skip
+    ]
     # The noise weights change by O(1/d) over the posterior here: a residual gradient of
     # that order relative to the prior term's scale ‖(P⁻)⁻¹‖·0.05 = 5.
     assert np.linalg.norm(grad) < 5 * 0.05

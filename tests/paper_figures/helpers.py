@@ -81,12 +81,26 @@ def tradeoff_frame(seeds=(0, 1)) -> pd.DataFrame:
         price = {"paper-baseline": 1.0, "exact-integral": 0.9, "deterministic": 1.3}[f]
         kind = "sensing" if "sensing" in scen else "comm"
         risk_ = (0.6 if f == "deterministic" else 0.9) * e * (1 - 0.01 * seed)
-        rows.append({"scenario": scen, "formulation": f, "sigma2": sigma2, "eps": e,
-                     "seed": seed, "error": "",
-                     "mean_trace": price * (0.2 + sigma2 / (1 + 10 * e)) + 0.01 * seed,
-                     f"max_p_{kind}": risk_})  # fmt: skip
-    failed = {"scenario": "paper-comm-1", "formulation": "deterministic", "sigma2": 0.05,
-              "eps": 0.05, "seed": 9, "error": "SolverError: every solver failed"}  # fmt: skip
+        rows.append(
+            {
+                "scenario": scen,
+                "formulation": f,
+                "sigma2": sigma2,
+                "eps": e,
+                "seed": seed,
+                "error": "",
+                "mean_trace": price * (0.2 + sigma2 / (1 + 10 * e)) + 0.01 * seed,
+                f"max_p_{kind}": risk_,
+            }
+        )
+    failed = {
+        "scenario": "paper-comm-1",
+        "formulation": "deterministic",
+        "sigma2": 0.05,
+        "eps": 0.05,
+        "seed": 9,
+        "error": "SolverError: every solver failed",
+    }
     return pd.DataFrame([*rows, failed])
 
 

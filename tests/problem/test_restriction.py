@@ -117,8 +117,9 @@ def test_comm_pair_rows_switch_piece_at_the_cap():
     """A pair closer than c_max at the iterate gets the norm piece (s = δ); farther, the
     constant piece (s = 0, b lowered by δ·c_max)."""
     jammer = {"mean": [0.0, 2.0], "cov": [[0.01, 0.0], [0.0, 0.01]], "delta": 0.5, "eps": 0.2}
-    sc = make_scenario(robots={"start": [[0.0, 0.0], [0.5, 0.0]], "comm_range": 1.2},
-                       comm_zones=[jammer])  # fmt: skip
+    sc = make_scenario(
+        robots={"start": [[0.0, 0.0], [0.5, 0.0]], "comm_range": 1.2}, comm_zones=[jammer]
+    )
     lay = row_layout(sc)
     near = linearize_rows(lay, np.array([[0.0, 0.0], [0.5, 0.0]]))
     far = linearize_rows(lay, np.array([[0.0, 0.0], [2.0, 0.0]]))

@@ -24,8 +24,14 @@ ENGINE = {"max_iterations": 30, "fallback_solvers": ["CLARABEL", "SCS"], "fast_r
 
 
 def record(**changes) -> RunRecord:
-    values = {"formulation": "paper-baseline", "engine": ENGINE, "settings": {"effort": "norm"},
-              "seed": 3, "steps": 20, **changes}  # fmt: skip
+    values = {
+        "formulation": "paper-baseline",
+        "engine": ENGINE,
+        "settings": {"effort": "norm"},
+        "seed": 3,
+        "steps": 20,
+        **changes,
+    }
     return RunRecord(**values)
 
 

@@ -194,9 +194,17 @@ def test_what_their_code_would_not_run_is_refused_naming_the_key(changes, field,
 def test_notes_report_every_change(imported):
     notes = {n.key: n.text for n in imported.notes}
     assert set(notes) == {
-        "z", "exp", "weights", "initial_mean", "targetStartPos", "eps2", "noise", "sensor",
-        "typeII_d", "plotTargetEst",
-    }  # fmt: skip
+        "z",
+        "exp",
+        "weights",
+        "initial_mean",
+        "targetStartPos",
+        "eps2",
+        "noise",
+        "sensor",
+        "typeII_d",
+        "plotTargetEst",
+    }
     assert "z = 1.2" in notes["z"] and "WARNING" not in notes["z"]
     assert "300 iterations" in notes["exp"] and "steps = 60" in notes["exp"]
     assert 'effort = "squared"' in notes["weights"] and "‖u_i‖²" in notes["weights"]

@@ -15,8 +15,7 @@ from scp_dzone.studies.study import Study
 
 
 def _axes(quick: bool) -> dict:
-    return {"x": tuple(range(4 if quick else 8)), "seed": (0, 1), "delay": (0.0,),
-            "fail_at": (-1,)}  # fmt: skip
+    return {"x": tuple(range(4 if quick else 8)), "seed": (0, 1), "delay": (0.0,), "fail_at": (-1,)}
 
 
 def run_toy_cell(cell: dict) -> pd.DataFrame:
@@ -25,8 +24,9 @@ def run_toy_cell(cell: dict) -> pd.DataFrame:
         raise ValueError(f"toy cell x = {cell['x']} fails on purpose")
     time.sleep(cell["delay"])
     rng = np.random.default_rng([cell["seed"], cell["x"]])
-    return pd.DataFrame({"row": np.arange(3), "square": float(cell["x"] ** 2),
-                         "draw": rng.standard_normal(3)})  # fmt: skip
+    return pd.DataFrame(
+        {"row": np.arange(3), "square": float(cell["x"] ** 2), "draw": rng.standard_normal(3)}
+    )
 
 
 def reduce_toy(frames) -> dict[str, pd.DataFrame]:
@@ -35,8 +35,13 @@ def reduce_toy(frames) -> dict[str, pd.DataFrame]:
     return {"toy": main, "seeds": df.groupby("seed").size().rename("rows").reset_index()}
 
 
-TOY = Study(name="toy", description="a toy study for tests", axes=_axes,
-            run_cell=run_toy_cell, reduce=reduce_toy)  # fmt: skip
+TOY = Study(
+    name="toy",
+    description="a toy study for tests",
+    axes=_axes,
+    run_cell=run_toy_cell,
+    reduce=reduce_toy,
+)
 
 
 def run_threads_cell(cell: dict) -> pd.DataFrame:
@@ -55,16 +60,26 @@ def _reduce_threads(frames) -> dict[str, pd.DataFrame]:
     return {"threads": pd.concat(frames, ignore_index=True)}
 
 
-THREADS = Study(name="threads", description="where a cell runs, for tests", axes=_threads_axes,
-                run_cell=run_threads_cell, reduce=_reduce_threads)  # fmt: skip
+THREADS = Study(
+    name="threads",
+    description="where a cell runs, for tests",
+    axes=_threads_axes,
+    run_cell=run_threads_cell,
+    reduce=_reduce_threads,
+)
 
 
 def main(argv: list[str]) -> int:
     """``python -c`` entry of the subprocess tests: run TOY into argv[0], cells slow."""
     from scp_dzone.studies.runner import Backend, run_study
 
-    run_study(TOY, out=argv[0], overrides={"delay": (float(argv[1]),)},
-              backend=Backend(jobs=int(argv[2])), progress=False)  # fmt: skip
+    run_study(
+        TOY,
+        out=argv[0],
+        overrides={"delay": (float(argv[1]),)},
+        backend=Backend(jobs=int(argv[2])),
+        progress=False,
+    )
     return 0
 
 

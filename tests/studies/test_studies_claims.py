@@ -95,8 +95,12 @@ def test_exact_integral_tracks_no_worse_than_the_baseline(formulations):
 
 
 def test_tradeoff_smaller_eps_keeps_robots_farther_from_the_jammer(tmp_path_factory):
-    res = _run(TRADEOFF, tmp_path_factory, scenario=("paper-comm-1",),
-               formulation=("paper-baseline", "exact-integral"))  # fmt: skip
+    res = _run(
+        TRADEOFF,
+        tmp_path_factory,
+        scenario=("paper-comm-1",),
+        formulation=("paper-baseline", "exact-integral"),
+    )
     assert (res["steps_over"] == 0).all()
     d = res.pivot_table(index="formulation", columns="eps", values="min_dist_comm")
     assert (d[0.05] > d[0.3]).all(), d

@@ -51,8 +51,12 @@ def test_scaling_scenario_has_the_requested_shape(zones, shape):
 
 
 def test_clarabel_and_osqp_agree_on_the_qp_variant(tmp_path):
-    over = {"scenario": ("paper-sensing-1",), "solver": ("CLARABEL", "OSQP"),
-            "effort": ("squared",), "states": (2,)}  # fmt: skip
+    over = {
+        "scenario": ("paper-sensing-1",),
+        "solver": ("CLARABEL", "OSQP"),
+        "effort": ("squared",),
+        "states": (2,),
+    }
     run = run_study(SOLVERS, quick=True, overrides=over, out=tmp_path, backend=Backend(jobs=1))
     assert run.ok
     obj = run.results.pivot_table(index="state", columns="solver", values="objective")

@@ -16,9 +16,14 @@ from scp_dzone.studies import resilience
 from scp_dzone.studies.runner import Backend, run_study
 from tests.paper_figures.helpers import assert_image
 
-GRID = {"scenario": ("paper-mixed",), "formulation": ("paper-baseline", "risk-neutral"),
-        "eps": (0.3,), "source": ("per-step",), "steps": (6,),
-        "source_seed": (0, 1, 2)}  # fmt: skip
+GRID = {
+    "scenario": ("paper-mixed",),
+    "formulation": ("paper-baseline", "risk-neutral"),
+    "eps": (0.3,),
+    "source": ("per-step",),
+    "steps": (6,),
+    "source_seed": (0, 1, 2),
+}
 
 
 @pytest.fixture(scope="module")
@@ -31,8 +36,13 @@ def study(tmp_path_factory):
 
 def test_full_grid_has_the_documented_axes_and_bad_cells_are_refused():
     axes = resilience.STUDY.axes(False)  # the full grid's 10 000 cells are not expanded here
-    assert set(axes["formulation"]) == {"paper-baseline", "exact-integral", "multi-step",
-                                        "risk-neutral", "deterministic"}  # fmt: skip
+    assert set(axes["formulation"]) == {
+        "paper-baseline",
+        "exact-integral",
+        "multi-step",
+        "risk-neutral",
+        "deterministic",
+    }
     assert {"paper-sensing-1", "paper-comm-1", "paper-mixed"} <= set(axes["scenario"])
     assert len(axes["source_seed"]) >= 200 and len(axes["eps"]) >= 2
     with pytest.raises(SettingsError, match="eps"):

@@ -41,8 +41,9 @@ def _shards(out: Path) -> list[Path]:
 
 def test_cell_key_is_sha256_of_canonical_json():
     cell = {"b": 1.5, "a": "x", "seed": 3}
-    text = json.dumps({"study": "s", "cell": dict(sorted(cell.items()))}, sort_keys=True,
-                      separators=(",", ":"))  # fmt: skip
+    text = json.dumps(
+        {"study": "s", "cell": dict(sorted(cell.items()))}, sort_keys=True, separators=(",", ":")
+    )
     assert cell_key("s", cell) == hashlib.sha256(text.encode()).hexdigest()[:16]
     assert cell_key("s", dict(reversed(list(cell.items())))) == cell_key("s", cell)
     assert cell_key("s", {**cell, "seed": 4}) != cell_key("s", cell)
@@ -75,8 +76,8 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
     ref = run_study(SENSING, quick=True, out=tmp_path / "ref", backend=Backend(jobs=1))
     total = len(ref.results)
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "scp_dzone.cli", "study", "run", "paper-sensing", "--quick",
-           "--jobs", "1", "--out", str(out)]  # fmt: skip
+    cli = [sys.executable, "-m", "scp_dzone.cli"]
+    cmd = [*cli, "study", "run", "paper-sensing", "--quick", "--jobs", "1", "--out", str(out)]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
     while not _shards(out) and proc.poll() is None and time.monotonic() < deadline:
@@ -98,12 +99,19 @@ def test_resume_after_sigkill_equals_an_uninterrupted_run(tmp_path):
 def test_dask_local_cluster_gives_the_local_pool_results(tmp_path):
     distributed = pytest.importorskip("distributed")
     over = {"kind": ("sensing",), "eps": (0.2,)}
-    pool = run_study(TIGHTNESS, quick=True, overrides=over, out=tmp_path / "pool",
-                     backend=Backend(jobs=2))  # fmt: skip
-    with distributed.LocalCluster(processes=True, n_workers=2, threads_per_worker=1,
-                                  host="127.0.0.1", dashboard_address=None) as cluster:  # fmt: skip
-        dask = run_study(TIGHTNESS, quick=True, overrides=over, out=tmp_path / "dask",
-                         backend=Backend(scheduler=cluster.scheduler_address))  # fmt: skip
+    pool = run_study(
+        TIGHTNESS, quick=True, overrides=over, out=tmp_path / "pool", backend=Backend(jobs=2)
+    )
+    with distributed.LocalCluster(
+        processes=True, n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        dask = run_study(
+            TIGHTNESS,
+            quick=True,
+            overrides=over,
+            out=tmp_path / "dask",
+            backend=Backend(scheduler=cluster.scheduler_address),
+        )
     assert dask.ok and pool.ok and dask.computed == pool.computed == 6
     pd.testing.assert_frame_equal(_comparable(dask.results), _comparable(pool.results))
     # --dask-workers: a local cluster of the runner's own.
@@ -114,8 +122,9 @@ def test_dask_local_cluster_gives_the_local_pool_results(tmp_path):
 
 
 def test_failing_cell_is_recorded_and_the_others_complete(tmp_path):
-    run = run_study(TOY, quick=True, overrides={"fail_at": (2,)}, out=tmp_path,
-                    backend=Backend(jobs=1))  # fmt: skip
+    run = run_study(
+        TOY, quick=True, overrides={"fail_at": (2,)}, out=tmp_path, backend=Backend(jobs=1)
+    )
     res = run.results
     bad = res[res["error"] != ""]
     assert sorted(bad["seed"]) == [0, 1] and set(bad["x"]) == {2}
@@ -127,8 +136,9 @@ def test_failing_cell_is_recorded_and_the_others_complete(tmp_path):
     assert (tmp_path / "table-failed-cells.csv").is_file()
     assert "2 cell(s) failed" in (tmp_path / "table.md").read_text()
     # The next run retries exactly the failed cells (which fail again).
-    again = run_study(TOY, quick=True, overrides={"fail_at": (2,)}, out=tmp_path,
-                      backend=Backend(jobs=1))  # fmt: skip
+    again = run_study(
+        TOY, quick=True, overrides={"fail_at": (2,)}, out=tmp_path, backend=Backend(jobs=1)
+    )
     assert again.computed == 2 and sorted(again.failed) == sorted(run.failed)
     assert again.results["cell"].nunique() == 8
 

@@ -14,14 +14,32 @@ from scp_dzone.studies.tightness import STUDY, covariance, tightness_rows
 #: brentq's xtol in the study; the probabilities it inverts are accurate to 1e-10.
 CLEARANCE_TOL = 1e-8
 #: Columns results.parquet must have (documented in studies/tightness.py).
-REQUIRED = ["kind", "distance", "angle", "radius", "cov_xx", "cov_xy", "cov_yy", "eps",
-            "p_exact", "p_halfspace", "p_mc1000",
-            "clearance_exact", "clearance_halfspace"]  # fmt: skip
+REQUIRED = [
+    "kind",
+    "distance",
+    "angle",
+    "radius",
+    "cov_xx",
+    "cov_xy",
+    "cov_yy",
+    "eps",
+    "p_exact",
+    "p_halfspace",
+    "p_mc1000",
+    "clearance_exact",
+    "clearance_halfspace",
+]
 
 
 def _rows(Sigma, radius=2.0, eps=0.1, seed=0):
-    return tightness_rows(Sigma=Sigma, radius=radius, eps=eps, angles_deg=[0.0, 60.0, 135.0],
-                          distances=[1.0, 2.5, 3.0, 4.5], seed=seed)  # fmt: skip
+    return tightness_rows(
+        Sigma=Sigma,
+        radius=radius,
+        eps=eps,
+        angles_deg=[0.0, 60.0, 135.0],
+        distances=[1.0, 2.5, 3.0, 4.5],
+        seed=seed,
+    )
 
 
 @pytest.mark.parametrize("s2", [0.05, 0.5, 2.0])
@@ -54,11 +72,13 @@ def test_halfspace_bound_and_clearances_match_closed_forms():
     th = np.radians(rows["angle"].to_numpy())
     u = np.stack([np.cos(th), np.sin(th)], -1)
     s_a = np.sqrt(np.einsum("ni,ij,nj->n", u, Sigma, u))  # a = −u, aᵀΣa = uᵀΣu
-    np.testing.assert_allclose(rows["p_halfspace"], norm.cdf((r - rows["distance"]) / s_a),
-                               rtol=1e-12, atol=1e-15)  # fmt: skip
+    np.testing.assert_allclose(
+        rows["p_halfspace"], norm.cdf((r - rows["distance"]) / s_a), rtol=1e-12, atol=1e-15
+    )
     # eq. type_I_determin on the ray: aᵀ(μ − x) = t ≥ r + Φ⁻¹(1 − ε)·√(aᵀΣa).
-    np.testing.assert_allclose(rows["clearance_halfspace"], r + norm.ppf(1 - eps) * s_a,
-                               atol=CLEARANCE_TOL)  # fmt: skip
+    np.testing.assert_allclose(
+        rows["clearance_halfspace"], r + norm.ppf(1 - eps) * s_a, atol=CLEARANCE_TOL
+    )
     assert np.all(rows["p_halfspace"] >= rows["p_exact"] - 1e-10)  # the bound bounds
     assert np.all(rows["clearance_halfspace"] >= rows["clearance_exact"] - CLEARANCE_TOL)
     from scp_dzone.maths.risk import disk_probability
@@ -98,8 +118,15 @@ def test_quick_study_writes_the_documented_columns_and_tables(tmp_path):
     import pandas as pd
 
     main = pd.read_csv(tmp_path / "table.csv")
-    assert list(main.columns) == ["kind", "sigma", "radius", "distance", "ratio_median",
-                                  "ratio_max", "cases"]  # fmt: skip
+    assert list(main.columns) == [
+        "kind",
+        "sigma",
+        "radius",
+        "distance",
+        "ratio_median",
+        "ratio_max",
+        "cases",
+    ]
     assert (main["ratio_median"] >= 1 - 1e-9).all()  # the bound is an upper bound
     extra = pd.read_csv(tmp_path / "table-extra-clearance-of-the-half-space-bound.csv")
     assert (extra["extra_m_mean"] >= -CLEARANCE_TOL).all()
