@@ -42,8 +42,8 @@ templates_path = ["_templates"]
 # The API reference: every module, generated from the docstrings at build time.
 autosummary_generate = True
 autosummary_imported_members = False
-# The tables list a module's public names (its __all__); private helpers stay out.
-autosummary_ignore_module_all = False
+# Recursion finds every module; private helpers stay out (the skip hook below).
+autosummary_ignore_module_all = True
 # A name re-exported by a package is documented once, where it is defined.
 autodoc_default_options = {
     "members": True,

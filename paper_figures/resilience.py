@@ -24,7 +24,12 @@ import pandas as pd
 
 from scp_dzone.errors import SettingsError
 from scp_dzone.results.plotting import TRACE_LABEL
-from scp_dzone.studies.resilience import KINDS, clopper_pearson, reduce_resilience
+from scp_dzone.studies.resilience import (
+    KINDS,
+    TABLE_COLUMNS,
+    clopper_pearson,
+    reduce_resilience,
+)
 
 from . import sources, style
 
@@ -47,26 +52,7 @@ REQUIRED = (
     "fallbacks",
 )
 #: Columns of :func:`data` (the study's table).
-COLUMNS = (
-    "scenario",
-    "formulation",
-    "source",
-    "kind",
-    "eps",
-    "draws",
-    "robot_steps",
-    "hits",
-    "frequency",
-    "ci_low",
-    "ci_high",
-    "mean_p",
-    "share_any_failure",
-    "first_failure_step",
-    "mean_trace",
-    "rmse",
-    "rmse_after_failure",
-    "fallbacks",
-)
+COLUMNS = TABLE_COLUMNS
 #: Inches per panel.
 PANEL = (3.6, 3.4)
 MARKERS = ("o", "s", "^", "D", "v", "P", "X")

@@ -7,6 +7,16 @@ The public API::
     planner = sd.Planner(scenario, formulation="paper-baseline")
     step = planner.plan(x, z_hat, P)                     # one control step
     run = sd.simulate(scenario, steps=60, seed=0)        # closed loop, tidy DataFrames
+
+Its names, each defined in a subpackage: :class:`~scp_dzone.loop.planner.Planner`,
+:class:`~scp_dzone.loop.planner.PlanStep`, :class:`~scp_dzone.problem.step.StepState`,
+:class:`~scp_dzone.engine.settings.SCPSettings`, :class:`~scp_dzone.scenario.model.Scenario`,
+:func:`~scp_dzone.scenario.load.load_scenario`, :func:`~scp_dzone.scenario.load.parse_scenario`,
+:func:`~scp_dzone.scenario.load.builtin_scenarios`,
+:func:`~scp_dzone.problem.registry.formulation_names`,
+:func:`~scp_dzone.loop.simulate.simulate`, :func:`~scp_dzone.loop.simulate.rerun`,
+:class:`~scp_dzone.results.result.SimulationResult`, the modules :mod:`~scp_dzone.maths.risk`
+and :mod:`~scp_dzone.maths.sensing`, and the errors of :mod:`scp_dzone.errors`.
 """
 
 from __future__ import annotations

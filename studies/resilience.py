@@ -54,6 +54,7 @@ __all__ = [
     "FOLLOW_UP_SCENARIOS",
     "FORMULATIONS",
     "STUDY",
+    "TABLE_COLUMNS",
     "clopper_pearson",
     "reduce_resilience",
     "resilience_row",
@@ -71,6 +72,29 @@ FORMULATIONS = ("paper-baseline", "exact-integral", "multi-step", "risk-neutral"
 KINDS = ("sensing", "comm")
 #: Coverage of the failure-frequency interval.
 CONFIDENCE = 0.95
+
+
+#: Columns of the ``resilience`` table, in order.
+TABLE_COLUMNS = (
+    "scenario",
+    "formulation",
+    "source",
+    "kind",
+    "eps",
+    "draws",
+    "robot_steps",
+    "hits",
+    "frequency",
+    "ci_low",
+    "ci_high",
+    "mean_p",
+    "share_any_failure",
+    "first_failure_step",
+    "mean_trace",
+    "rmse",
+    "rmse_after_failure",
+    "fallbacks",
+)
 
 
 def clopper_pearson(k: np.ndarray, n: np.ndarray, confidence: float = CONFIDENCE):
@@ -197,25 +221,7 @@ def reduce_resilience(frames: Sequence[pd.DataFrame]) -> dict[str, pd.DataFrame]
     t = pd.concat(out, ignore_index=True)
     t = t.assign(rank=t["formulation"].map(order).fillna(len(order)))
     t = t.sort_values(["scenario", "kind", "source", "eps", "rank"]).drop(columns="rank")
-    cols = [
-        *keys[:3],
-        "kind",
-        "eps",
-        "draws",
-        "robot_steps",
-        "hits",
-        "frequency",
-        "ci_low",
-        "ci_high",
-        "mean_p",
-        "share_any_failure",
-        "first_failure_step",
-        "mean_trace",
-        "rmse",
-        "rmse_after_failure",
-        "fallbacks",
-    ]
-    return {"resilience": t[cols].reset_index(drop=True)}
+    return {"resilience": t[list(TABLE_COLUMNS)].reset_index(drop=True)}
 
 
 STUDY = Study(
