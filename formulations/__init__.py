@@ -26,6 +26,8 @@ def register(cls: type) -> type:
     return cls
 
 
+from .bonferroni import Bonferroni  # noqa: E402
+from .cantelli import Cantelli  # noqa: E402
 from .deterministic import Deterministic  # noqa: E402
 from .exact_integral import ExactIntegral  # noqa: E402
 from .multi_step import MultiStep  # noqa: E402
@@ -33,5 +35,14 @@ from .paper_baseline import PaperBaseline  # noqa: E402
 from .reference_nlp import ReferenceNLP  # noqa: E402
 from .risk_neutral import RiskNeutral  # noqa: E402
 
-for _cls in (PaperBaseline, ReferenceNLP, ExactIntegral, MultiStep, RiskNeutral, Deterministic):
+for _cls in (
+    PaperBaseline,
+    ReferenceNLP,
+    ExactIntegral,
+    MultiStep,
+    RiskNeutral,
+    Deterministic,
+    Cantelli,
+    Bonferroni,
+):
     register(_cls)

@@ -27,6 +27,7 @@ from scp_dzone.engine.model import ConvexModel
 from scp_dzone.problem.formulation import Formulation
 from scp_dzone.problem.guards import guard_layout, guard_violation
 from scp_dzone.problem.restriction import DangerRows, row_layout, violation
+from scp_dzone.problem.risk_model import Promise
 from scp_dzone.problem.step import StepState
 from scp_dzone.scenario import Scenario
 
@@ -56,10 +57,15 @@ class PaperBaseline(Formulation):
 
     def __init__(self, scenario: Scenario, settings: TrackingSettings):
         super().__init__(scenario, settings)
-        self.layout = row_layout(scenario)
+        self.layout = row_layout(
+            scenario, risk_model=self.risk_model, eps=self.enforced_eps(scenario)
+        )
         self.guards = guard_layout(scenario)
         dyn = scenario.dynamics
         self.B = control_map(self.horizon, scenario.M, dyn.Phi, dyn.Lambda)
+
+    def promise(self) -> Promise | None:
+        return Promise(rows=self.layout) if self.layout.n else None
 
     def stage_weights(self) -> tuple[np.ndarray, np.ndarray]:
         """Weights (H,) of each stage's trace and effort in the objective."""

@@ -26,8 +26,9 @@ import pandas as pd
 
 from scp_dzone.engine.iterate import Evaluation, SCPResult
 from scp_dzone.engine.settings import SCPSettings
-from scp_dzone.maths import kernels, risk
+from scp_dzone.maths import kernels
 from scp_dzone.problem.registry import resolve_formulation
+from scp_dzone.problem.restriction import RowLayout, row_layout, row_margins
 from scp_dzone.problem.step import StepState, next_positions, paper_objective
 from scp_dzone.scenario import Scenario, load_scenario
 
@@ -101,9 +102,14 @@ class PlanStep:
         return self.scp.history
 
 
-def escape_control(scenario: Scenario, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def escape_control(
+    scenario: Scenario, x: np.ndarray, rows: RowLayout | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """The paper's one-step escape: for every robot inside a zone (deterministic margin < 0),
     full speed along the sum of unit vectors from each violated zone's mean to the robot.
+
+    ``rows`` are the danger rows whose margins decide "inside" (the formulation's own, with
+    its risk model and ε; default the scenario's rows with the paper's Gaussian quantile).
 
     Returns
     -------
@@ -113,15 +119,16 @@ def escape_control(scenario: Scenario, x: np.ndarray) -> tuple[np.ndarray, np.nd
         Which robots were in violation.
     """
     M = scenario.M
+    rows = row_layout(scenario) if rows is None else rows
     direction = np.zeros((M, 2))
     inside = np.zeros(M, dtype=bool)
-    c_star = risk.comm_radius(x, scenario.robots.comm_range) if scenario.comm_zones else None
-    for zone in scenario.sensing_zones:
-        g = risk.sensing_margin(x, zone.mean, zone.cov, zone.radius, zone.eps)
-        _push(direction, inside, x, zone.mean, g < 0)
-    for zone in scenario.comm_zones:
-        h = risk.comm_margin(x, c_star, zone.mean, zone.cov, zone.delta, zone.eps)
-        _push(direction, inside, x, zone.mean, h < 0)
+    violated = row_margins(rows, x) < 0 if rows.n else np.zeros(0, dtype=bool)
+    # One push per robot and zone, however many of its rows (comm: one per teammate) fail.
+    for is_comm, zone in sorted(set(zip(rows.is_comm.tolist(), rows.zone.tolist(), strict=True))):
+        rows_of = (rows.is_comm == is_comm) & (rows.zone == zone)
+        hit = np.zeros(M, dtype=bool)
+        np.logical_or.at(hit, rows.robot[rows_of], violated[rows_of])
+        _push(direction, inside, x, rows.mu[rows_of][0], hit)
     u = np.zeros((M, 2))
     norm = np.max(np.abs(direction), axis=1)
     moving = inside & (norm > 0)
@@ -246,6 +253,12 @@ class Planner:
             self._model = self.formulation.build(self.scenario)
         return self._model
 
+    @property
+    def _escape_rows(self) -> RowLayout | None:
+        """The formulation's danger rows, which decide who escapes (None: the scenario's)."""
+        promise = self.formulation.promise()
+        return None if promise is None else promise.rows
+
     def reset(self) -> None:
         """Forget the warm start carried from the previous step."""
         self._previous = None
@@ -275,7 +288,7 @@ class Planner:
         form = self.formulation
         previous = self._previous if warm_start else None
         if self.settings.infeasible == "escape":
-            u_esc, inside = escape_control(sc, state.x)
+            u_esc, inside = escape_control(sc, state.x, self._escape_rows)
             if inside.any():
                 return self._finish(self._fallback(state, u_esc, "escape", None), t0)
         iterate0 = form.initial_iterate(state, previous)
@@ -286,7 +299,7 @@ class Planner:
             # Numerical trouble in a formulation's own code: recover, never lose the step.
             result, error = None, f"{type(exc).__name__}: {exc}"
         if result is None or result.status == "solver_failed":
-            u_esc, inside = escape_control(sc, state.x)
+            u_esc, inside = escape_control(sc, state.x, self._escape_rows)
             step = self._fallback(state, u_esc, "escape" if inside.any() else "zero", result)
             if error is not None:
                 step.info["error"] = error

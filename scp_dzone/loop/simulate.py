@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 import numbers
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -52,6 +53,8 @@ from scp_dzone.errors import SettingsError
 from scp_dzone.loop.danger import DangerStep, DangerTracker, zone_names
 from scp_dzone.loop.planner import Planner, PlanStep, next_positions
 from scp_dzone.maths import ekf, risk
+from scp_dzone.problem.restriction import row_margins
+from scp_dzone.problem.risk_model import Promise
 from scp_dzone.results.result import RISK_TOL, SimulationResult, frames_differ
 from scp_dzone.results.runs import DANGER_DEFAULTS, RunRecord, read_run_record
 from scp_dzone.scenario import Scenario, load_scenario
@@ -86,31 +89,66 @@ def _noise(name: str, value: Any) -> float:
     return float(value)
 
 
-def _zone_risk(scenario: Scenario, x: np.ndarray) -> list[tuple]:
-    """(zone, kind, robots-frame column, exact probability (M,), eps (M,), margin (M,)) per
-    zone; eps is each robot's own bound.
+def _zone_risk(scenario: Scenario, x: np.ndarray, promise: Promise | None) -> list[tuple]:
+    """(zone, kind, robots-frame column, exact probability (M,), eps (M,), eps of the
+    scenario (M,), margin (M,)) per zone.
 
-    The margin is g of eq. type_I_determin or h of eq. type_II_determin at the paper's
-    direction a = (μ − x)/‖μ − x‖; margin ≥ 0 implies probability ≤ ε.
+    ``eps`` is the bound the formulation's rows enforce for each robot (the scenario's when
+    it enforces none) and ``margin`` the least margin of those rows at the paper's direction
+    a = (μ − x)/‖μ − x‖ (g of eq. type_I_determin, h of eq. type_II_determin with the
+    formulation's risk model); margin ≥ 0 implies probability ≤ eps for the sources the
+    risk model admits. Without a promise the margin is the paper's Gaussian one.
     """
-    out = []
+    M, out = scenario.M, []
+    rows = None if promise is None else promise.rows
+    margins = None if rows is None else row_margins(rows, x)
+
+    def enforced(kind: str, index: int, zn, paper_margin) -> tuple[np.ndarray, np.ndarray]:
+        if rows is None:
+            return zn.eps, paper_margin()
+        mask = (rows.is_comm == (kind == "comm")) & (rows.zone == index)
+        least = np.full(M, np.inf)
+        np.minimum.at(least, rows.robot[mask], margins[mask])
+        return promise.eps_of(kind, index, M), least
+
     for i, zn in enumerate(scenario.sensing_zones):
         p = risk.sensing_probability(x, zn.mean, zn.cov, zn.radius)
-        g = risk.sensing_margin(x, zn.mean, zn.cov, zn.radius, zn.eps)
-        out.append((f"sensing_{i}", "sensing", f"p_sensing_{i}", p, zn.eps, g))
+        eps, g = enforced(
+            "sensing",
+            i,
+            zn,
+            lambda zn=zn: risk.sensing_margin(x, zn.mean, zn.cov, zn.radius, zn.eps),
+        )
+        out.append((f"sensing_{i}", "sensing", f"p_sensing_{i}", p, eps, zn.eps, g))
     if scenario.comm_zones:
         c_max = scenario.robots.comm_range
         c_star = risk.comm_radius(x, c_max)
         for i, zn in enumerate(scenario.comm_zones):
             p = risk.jamming_probability(x, zn.mean, zn.cov, zn.delta, c_max)
-            h = risk.comm_margin(x, c_star, zn.mean, zn.cov, zn.delta, zn.eps)
-            out.append((f"comm_{i}", "comm", f"p_jamming_{i}", p, zn.eps, h))
+            eps, h = enforced(
+                "comm",
+                i,
+                zn,
+                lambda zn=zn: risk.comm_margin(x, c_star, zn.mean, zn.cov, zn.delta, zn.eps),
+            )
+            out.append((f"comm_{i}", "comm", f"p_jamming_{i}", p, eps, zn.eps, h))
     return out
 
 
 _ROBOT_COLS = ("step", "robot", "x", "y", "ux", "uy")
 _TARGET_COLS = ("step", "target", "x", "y", "x_hat", "y_hat", "P_xx", "P_xy", "P_yy")
-_RISK_COLS = ("step", "robot", "zone", "kind", "probability", "eps", "margin")
+_RISK_COLS = (
+    "step",
+    "robot",
+    "zone",
+    "kind",
+    "probability",
+    "eps",
+    "eps_scenario",
+    "margin",
+    "p_any",
+    "eps_any",
+)
 _STEP_COLS = (
     "objective",
     "iterations",
@@ -132,8 +170,10 @@ class _Recorder:
     """Accumulates one record per recorded step; builds the tidy frames once at the end
     (appending to DataFrames inside the loop would be quadratic)."""
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Scenario, promise: Callable[[], Promise | None]):
         self.sc = scenario
+        # Asked at every record: a formulation may re-allocate its ε from step to step.
+        self.promise = promise
         self.robots: list[dict[str, Any]] = []
         self.targets: list[dict[str, Any]] = []
         self.risk: list[dict[str, Any]] = []
@@ -144,10 +184,16 @@ class _Recorder:
     ) -> None:
         M, N = self.sc.M, self.sc.N
         rob = _cols(_ROBOT_COLS, (np.full(M, k), np.arange(M), *x.T, *u.T))
-        for zone, kind, col, p, eps, margin in _zone_risk(self.sc, x):
+        promise = self.promise()
+        zones = _zone_risk(self.sc, x, promise)
+        # Union risk over the robot's zones, exact for the independent sources drawn here.
+        p_any = 1.0 - np.prod([1.0 - z[3] for z in zones], axis=0) if zones else np.zeros(M)
+        joint = None if promise is None else promise.joint_eps
+        eps_any = np.full(M, np.nan) if joint is None else joint
+        for zone, kind, col, p, eps, eps_sc, margin in zones:
             rob[col] = p
-            values = (np.full(M, k), np.arange(M), [zone] * M, [kind] * M, p, eps, margin)
-            self.risk.append(_cols(_RISK_COLS, values))
+            values = (np.full(M, k), np.arange(M), [zone] * M, [kind] * M, p, eps, eps_sc)
+            self.risk.append(_cols(_RISK_COLS, (*values, margin, p_any, eps_any)))
         if danger is not None:
             for zone, inside in zip(zone_names(self.sc), danger.inside.T, strict=True):
                 rob[f"inside_{zone}"] = inside
@@ -388,7 +434,7 @@ def simulate(
     z = sc.target_positions(0)
     z_hat = np.stack([np.asarray(tg.z0_hat, dtype=float) for tg in sc.targets])
     P = np.repeat(sc.estimator.initial_cov * np.eye(2)[None], N, axis=0)
-    rec = _Recorder(sc)
+    rec = _Recorder(sc, planner.formulation.promise)
     tracker = DangerTracker(sc, T) if sc.simulation.danger != "none" else None
     danger = tracker.step(0, x) if tracker is not None else None
     rec.add(0, x, np.zeros((M, 2)), z, z_hat, P, None, danger)

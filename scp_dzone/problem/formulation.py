@@ -48,6 +48,7 @@ from scp_dzone.engine.model import ConvexModel
 from scp_dzone.engine.scp import solve_scp
 from scp_dzone.engine.settings import SCPSettings
 from scp_dzone.errors import SettingsError
+from scp_dzone.problem.risk_model import GAUSSIAN, Promise, RiskModel
 from scp_dzone.problem.step import StepState, next_positions
 from scp_dzone.scenario import Scenario
 
@@ -142,6 +143,8 @@ class Formulation(Decision):
     name: ClassVar[str] = ""
     Settings: ClassVar[type] = NoSettings
     risk_aware: ClassVar[bool] = False
+    #: How ε becomes the margin of a danger row (:mod:`scp_dzone.problem.risk_model`).
+    risk_model: ClassVar[RiskModel] = GAUSSIAN
 
     @classmethod
     def setting_names(cls) -> list[str]:
@@ -155,6 +158,17 @@ class Formulation(Decision):
             if key not in allowed:
                 raise unknown_setting(cls.name, key, value, allowed)
         return cls(scenario, cls.Settings(**values))
+
+    # -- the promise -----------------------------------------------------------------
+    def enforced_eps(self, scenario: Scenario) -> dict[tuple[str, int], np.ndarray] | None:
+        """The ε it enforces per zone and robot, ``{(kind, zone): (M,)}`` (a budget split);
+        None (the default) enforces each zone's own ``eps`` of the scenario."""
+        return None
+
+    def promise(self) -> Promise | None:
+        """The danger rows it enforces, each with its zone, robot and ε (None: it enforces
+        none). Reports (the risk frame, the summary) and the escape control read these."""
+        return None
 
     # -- the contract ----------------------------------------------------------------
     def evaluate(

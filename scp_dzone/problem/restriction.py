@@ -26,6 +26,7 @@ e.g. probit rows of the exact probability.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
 import cvxpy as cp
@@ -34,7 +35,7 @@ import numpy as np
 from scp_dzone.engine.blocks import ModelBuilder
 from scp_dzone.engine.model import assign
 from scp_dzone.maths import kernels
-from scp_dzone.maths.risk import risk_quantile
+from scp_dzone.problem.risk_model import GAUSSIAN, RiskModel
 from scp_dzone.scenario import Scenario
 
 __all__ = [
@@ -66,14 +67,19 @@ class RowLayout:
     """Index arrays and per-row constants of the danger rows, fixed by the scenario.
 
     Rows are sensing rows (zone-major, then robot) followed by comm rows (zone, robot i,
-    teammate j). Every row reads the ε of its own robot.
+    teammate j). Each row knows its zone (``is_comm``, ``zone``: the index among the zones
+    of its kind), its robot, the ε it enforces for that robot (``eps``) and the margin
+    factor k(ε) of the formulation's risk model (``quantile``;
+    :mod:`scp_dzone.problem.risk_model`).
     """
 
     robot: np.ndarray  # i, per row
     mate: np.ndarray  # j, per row (= i for sensing rows and for M = 1)
+    zone: np.ndarray  # index of the row's zone among the zones of its kind
+    eps: np.ndarray  # the ε this row enforces for its robot
     mu: np.ndarray  # (n, 2) zone mean per row
     Sigma: np.ndarray  # (n, 2, 2)
-    quantile: np.ndarray  # Φ⁻¹(1 − ε_i) per row, with robot i's own ε
+    quantile: np.ndarray  # k(ε) per row: Φ⁻¹(1 − ε) for the paper's Gaussian risk model
     offset: np.ndarray  # r_l for sensing rows, 0 for comm rows
     delta: np.ndarray  # δ_k for comm rows, 0 for sensing rows
     is_comm: np.ndarray  # bool
@@ -103,6 +109,8 @@ class RowLayout:
             self,
             robot=np.tile(self.robot, H) + shift,
             mate=np.tile(self.mate, H) + shift,
+            zone=np.tile(self.zone, H),
+            eps=np.tile(self.eps, H),
             mu=np.tile(self.mu, (H, 1)),
             Sigma=np.tile(self.Sigma, (H, 1, 1)),
             quantile=np.tile(self.quantile, H),
@@ -120,30 +128,46 @@ class RowLayout:
         return replace(self, quantile=np.zeros_like(self.quantile))
 
 
-def row_layout(scenario: Scenario) -> RowLayout:
-    """The row layout of ``scenario`` (build once per planner)."""
+def row_layout(
+    scenario: Scenario,
+    *,
+    risk_model: RiskModel = GAUSSIAN,
+    eps: Mapping[tuple[str, int], np.ndarray] | None = None,
+) -> RowLayout:
+    """The row layout of ``scenario`` (build once per planner).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    risk_model : RiskModel
+        How ε becomes the margin factor k(ε) (default the paper's Gaussian quantile).
+    eps : mapping, optional
+        The ε enforced per zone and robot, ``{("sensing", l): (M,), ("comm", k): (M,)}``
+        (a budget split); default the scenario's own ``eps`` of each zone.
+    """
     M = scenario.M
-    robot, mate, mu, Sig, q, off, dl, comm = [], [], [], [], [], [], [], []
-    for z in scenario.sensing_zones:
-        for i in range(M):
-            robot.append(i), mate.append(i), mu.append(z.mean), Sig.append(z.cov)
-            q.append(risk_quantile(z.eps[i])), off.append(z.radius), dl.append(0.0)
-            comm.append(False)
-    n_s = len(robot)
+    zones = [("sensing", k, z) for k, z in enumerate(scenario.sensing_zones)]
+    zones += [("comm", k, z) for k, z in enumerate(scenario.comm_zones)]
     pairs = [(i, j) for i in range(M) for j in range(M) if j != i] or [(0, 0)]
-    for z in scenario.comm_zones:
-        for i, j in pairs:
-            robot.append(i), mate.append(j), mu.append(z.mean), Sig.append(z.cov)
-            q.append(risk_quantile(z.eps[i])), off.append(0.0), dl.append(z.delta)
-            comm.append(True)
+    robot, mate, zone, e, mu, Sig, off, dl, comm = [], [], [], [], [], [], [], [], []
+    for kind, index, z in zones:
+        own = np.asarray(z.eps if eps is None else eps[kind, index], dtype=float)
+        for i, j in pairs if kind == "comm" else [(i, i) for i in range(M)]:
+            robot.append(i), mate.append(j), zone.append(index), e.append(own[i])
+            mu.append(z.mean), Sig.append(z.cov), comm.append(kind == "comm")
+            off.append(0.0 if kind == "comm" else z.radius)
+            dl.append(z.delta if kind == "comm" else 0.0)
+    n_s = len(scenario.sensing_zones) * M
     # Comm rows need comm_range (the schema enforces it); without comm zones it is unused.
     c_max = scenario.robots.comm_range if scenario.robots.comm_range is not None else 0.0
     return RowLayout(
         robot=np.array(robot, dtype=int),
         mate=np.array(mate, dtype=int),
+        zone=np.array(zone, dtype=int),
+        eps=np.array(e, dtype=float),
         mu=np.array(mu, dtype=float).reshape(-1, 2),
         Sigma=np.array(Sig, dtype=float).reshape(-1, 2, 2),
-        quantile=np.array(q, dtype=float),
+        quantile=np.asarray(risk_model.quantile(np.array(e, dtype=float)), dtype=float).reshape(-1),
         offset=np.array(off, dtype=float),
         delta=np.array(dl, dtype=float),
         is_comm=np.array(comm, dtype=bool),

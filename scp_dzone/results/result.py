@@ -88,7 +88,11 @@ class SimulationResult:
         ``solve_ms`` is wall-clock time, the only column that differs between reruns.
     risk : DataFrame
         Long form, one row per step × robot × zone: ``step, robot, zone, kind,
-        probability, eps, margin`` (margin: g or h of eqs. type_I_determin / type_II_determin).
+        probability`` (exact), ``eps`` (the ε the formulation enforces for that zone and
+        robot), ``eps_scenario`` (the zone's own), ``margin`` (the least margin of the
+        formulation's rows there: g or h of eqs. type_I_determin / type_II_determin with its
+        risk model), ``p_any`` (the robot's union risk over its zones) and ``eps_any`` (ε_i
+        of a joint per-robot promise, NaN when there is none).
     settings : dict
         Planner settings passed by keyword.
     record : RunRecord, optional
@@ -271,6 +275,27 @@ class SimulationResult:
         return out[cols]
 
     @property
+    def union_risk(self) -> dict[str, Any] | None:
+        """The union risk ``p_any`` = 1 − Π_l (1 − P_l) of each robot over its zones (exact
+        for the independent sources the simulator draws): ``max_probability`` over every
+        recorded step × robot and, for a formulation with a joint per-robot promise, its
+        ``eps`` per robot and ``violated_steps`` (outside a start over it). None for a run
+        folder written before the column existed, or without zones."""
+        r = self.risk
+        if r.empty or "p_any" not in r:
+            return None
+        # A robot still leaving a zone it started inside is not a violation (as per zone).
+        stretch = r.assign(stretch=self._initial_stretch()).groupby(["step", "robot"])["stretch"]
+        per_robot = r.drop_duplicates(["step", "robot"]).set_index(["step", "robot"])
+        per_robot = per_robot.assign(stretch=stretch.any()).reset_index()
+        out: dict[str, Any] = {"max_probability": _json(per_robot["p_any"].max())}
+        if "eps_any" in r and per_robot["eps_any"].notna().all():
+            over = (per_robot["p_any"] > per_robot["eps_any"] + RISK_TOL) & ~per_robot["stretch"]
+            eps = per_robot.groupby("robot")["eps_any"].first().sort_index()
+            out.update(eps=[float(e) for e in eps], violated_steps=int(over.sum()))
+        return out
+
+    @property
     def fallbacks(self) -> dict[str, int]:
         """Count of each true fallback: a step whose plan the engine could not produce
         (solver failure or numerical error, hence ``"escape"`` or ``"zero"`` control, or
@@ -336,6 +361,9 @@ class SimulationResult:
             "events": self.events,
             "failed_solves": self.failed_solves,
         }
+        union = self.union_risk
+        if union is not None:
+            out["union_risk"] = union
         if self.danger_zones:
             out["danger"] = self._danger_summary()
         if self.record is not None:
@@ -366,6 +394,24 @@ class SimulationResult:
                 verdicts.append(f"EXCEEDED ({r.violated_steps} step×robot)")
             verdict = "; ".join(verdicts) or "OK"
             lines.append(f"  {r.zone:<10} max risk {r.max_probability:.3g} vs eps {eps}: {verdict}")
+        union = self.union_risk
+        if union is not None:
+            promise = union.get("eps")
+            verdict = (
+                ""
+                if promise is None
+                else (
+                    f" vs joint eps {'/'.join(f'{e:g}' for e in promise)}: "
+                    + (
+                        f"EXCEEDED ({union['violated_steps']} step×robot)"
+                        if union["violated_steps"]
+                        else "OK"
+                    )
+                )
+            )
+            lines.append(
+                f"  {'any zone':<10} max risk {union['max_probability']:.3g} (union){verdict}"
+            )
         if self.danger_zones:
             sim, k = self.scenario.simulation, self.first_failure_step
             hits = ", ".join(f"{z} x{n}" for z, n in self.failures.items())
