@@ -33,7 +33,7 @@ nb_execution_mode = "force"
 nb_execution_raise_on_error = True
 nb_execution_timeout = 600
 nb_execution_show_tb = True
-# Tutorials write their outputs under the git-ignored out/ folder, run from the docs folder.
+# Each tutorial runs in its own folder (docs/tutorials) and writes under the git-ignored out/.
 nb_execution_in_temp = False
 
 exclude_patterns = ["_build", "Thumbs.db", ".DS_Store", "**/.ipynb_checkpoints", "README.md"]
