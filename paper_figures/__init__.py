@@ -15,6 +15,7 @@ name                      reads       what
 ``tradeoff``              study       mean trace against realised risk across ε
 ``formulations``          study       per-formulation trace, risk / ε and ms per step
 ``resilience``            study       realised failure frequency against ε; trace vs failures
+``risk-models``           study       risk / enforced ε per risk model under each true source
 ========================  ==========  =======================================================
 
 Figures reading runs take run folders or results (:func:`.sources.load_runs`), and
@@ -41,7 +42,7 @@ __all__ = [
 
 STATIC_FIGURES = ("approximation",)
 RUN_FIGURES = ("sensing-trajectories", "comm-trajectories", "quantitative", "mixed")
-STUDY_FIGURES = ("tightness", "tradeoff", "formulations", "resilience")
+STUDY_FIGURES = ("tightness", "tradeoff", "formulations", "resilience", "risk-models")
 #: Every figure name, in the order ``scp-dzone figures`` makes them.
 FIGURES = (*STATIC_FIGURES, *RUN_FIGURES, *STUDY_FIGURES)
 

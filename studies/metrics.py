@@ -15,15 +15,18 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
+from scipy.stats import beta
 
 from scp_dzone import Scenario, SimulationResult, simulate
 from scp_dzone.results import plotting
 from scp_dzone.results.result import BENIGN_STATUSES, RISK_TOL
 
 __all__ = [
+    "CONFIDENCE",
     "NOT_FALLBACK",
     "PAPER_SAMPLES",
     "RISK_TOL",
+    "clopper_pearson",
     "pair_shares",
     "paper_risk_metric",
     "run_metrics",
@@ -37,6 +40,20 @@ __all__ = [
 NOT_FALLBACK = ("optimal", "initial", *BENIGN_STATUSES)
 #: Samples of the paper's risk metric (Sec. Simulations).
 PAPER_SAMPLES = 1000
+
+
+#: Coverage of the failure-frequency intervals.
+CONFIDENCE = 0.95
+
+
+def clopper_pearson(k: np.ndarray, n: np.ndarray, confidence: float = CONFIDENCE):
+    """Exact (Clopper–Pearson) binomial interval of k successes in n trials: (low, high)."""
+    k, n = np.asarray(k, dtype=float), np.asarray(n, dtype=float)
+    a = (1 - confidence) / 2
+    with np.errstate(invalid="ignore"):
+        low = np.where(k > 0, beta.ppf(a, k, n - k + 1), 0.0)
+        high = np.where(k < n, beta.ppf(1 - a, k + 1, n - k), 1.0)
+    return low, high
 
 
 def scenario_hash(scenario: Scenario) -> str:

@@ -11,6 +11,7 @@ from .compare import FORMULATIONS, TRADEOFF
 from .paper import COMM, SENSING
 from .performance import SCALING, SOLVERS
 from .resilience import STUDY as RESILIENCE
+from .risk_models import STUDY as RISK_MODELS
 from .study import Study
 from .tightness import STUDY as TIGHTNESS
 
@@ -33,7 +34,17 @@ def register(study: Study) -> Study:
     return study
 
 
-for _study in (TIGHTNESS, SENSING, COMM, FORMULATIONS, TRADEOFF, SOLVERS, SCALING, RESILIENCE):
+for _study in (
+    TIGHTNESS,
+    SENSING,
+    COMM,
+    FORMULATIONS,
+    TRADEOFF,
+    SOLVERS,
+    SCALING,
+    RESILIENCE,
+    RISK_MODELS,
+):
     register(_study)
 
 

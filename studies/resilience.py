@@ -38,15 +38,13 @@ import numbers
 from collections.abc import Sequence
 from dataclasses import replace
 
-import numpy as np
 import pandas as pd
-from scipy.stats import beta
 
 from scp_dzone import Scenario, formulation_names, load_scenario, simulate
 from scp_dzone.errors import SettingsError, UnknownNameError
 from scp_dzone.scenario.model import SOURCE_MODES
 
-from .metrics import scenario_hash, with_zone_uncertainty
+from .metrics import clopper_pearson, scenario_hash, with_zone_uncertainty
 from .study import Axes, Cell, Study
 
 __all__ = [
@@ -70,8 +68,6 @@ FOLLOW_UP_SCENARIOS: tuple[str, ...] = ("followup-exp1", "followup-exp3")
 FORMULATIONS = ("paper-baseline", "exact-integral", "multi-step", "risk-neutral", "deterministic")
 #: Kinds of zone, in table order.
 KINDS = ("sensing", "comm")
-#: Coverage of the failure-frequency interval.
-CONFIDENCE = 0.95
 
 
 #: Columns of the ``resilience`` table, in order.
@@ -95,16 +91,6 @@ TABLE_COLUMNS = (
     "rmse_after_failure",
     "fallbacks",
 )
-
-
-def clopper_pearson(k: np.ndarray, n: np.ndarray, confidence: float = CONFIDENCE):
-    """Exact (Clopper–Pearson) binomial interval of k successes in n trials: (low, high)."""
-    k, n = np.asarray(k, dtype=float), np.asarray(n, dtype=float)
-    a = (1 - confidence) / 2
-    with np.errstate(invalid="ignore"):
-        low = np.where(k > 0, beta.ppf(a, k, n - k + 1), 0.0)
-        high = np.where(k < n, beta.ppf(1 - a, k + 1, n - k), 1.0)
-    return low, high
 
 
 def _axes(quick: bool) -> Axes:

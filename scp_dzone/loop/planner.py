@@ -29,6 +29,7 @@ from scp_dzone.engine.settings import SCPSettings
 from scp_dzone.maths import kernels
 from scp_dzone.problem.registry import resolve_formulation
 from scp_dzone.problem.restriction import RowLayout, row_layout, row_margins
+from scp_dzone.problem.risk_model import Promise
 from scp_dzone.problem.step import StepState, next_positions, paper_objective
 from scp_dzone.scenario import Scenario, load_scenario
 
@@ -253,10 +254,15 @@ class Planner:
             self._model = self.formulation.build(self.scenario)
         return self._model
 
+    def promise(self) -> Promise | None:
+        """What the formulation promises now: its danger rows with their zone, robot and ε
+        (:meth:`~scp_dzone.problem.formulation.Formulation.promise`; None: no rows)."""
+        return self.formulation.promise()
+
     @property
     def _escape_rows(self) -> RowLayout | None:
         """The formulation's danger rows, which decide who escapes (None: the scenario's)."""
-        promise = self.formulation.promise()
+        promise = self.promise()
         return None if promise is None else promise.rows
 
     def reset(self) -> None:

@@ -434,7 +434,7 @@ def simulate(
     z = sc.target_positions(0)
     z_hat = np.stack([np.asarray(tg.z0_hat, dtype=float) for tg in sc.targets])
     P = np.repeat(sc.estimator.initial_cov * np.eye(2)[None], N, axis=0)
-    rec = _Recorder(sc, planner.formulation.promise)
+    rec = _Recorder(sc, planner.promise)
     tracker = DangerTracker(sc, T) if sc.simulation.danger != "none" else None
     danger = tracker.step(0, x) if tracker is not None else None
     rec.add(0, x, np.zeros((M, 2)), z, z_hat, P, None, danger)

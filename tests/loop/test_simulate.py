@@ -54,6 +54,9 @@ class ZeroPlanner:
     def reset(self):
         self.seen.clear()
 
+    def promise(self):
+        return None  # no danger rows: the risk frame reports the scenario's ε
+
     def plan(self, x, z_hat, P):
         self.seen.append(np.array(x))
         M = self.scenario.M
