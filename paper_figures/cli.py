@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from scp_dzone.cli import int_option
+from scp_dzone.cli import add_plugin_option, int_option
 from scp_dzone.errors import SettingsError, UnknownNameError
 from scp_dzone.results.runs import RUN_FILE
 
@@ -109,6 +109,7 @@ def add_figures_parser(sub) -> None:
         action="store_true",
         help=f"simulated runs take {sources.QUICK_STEPS} steps; prefer quick studies",
     )
+    add_plugin_option(s)
     s.set_defaults(func=cmd_figures)
 
 

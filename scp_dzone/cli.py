@@ -9,12 +9,19 @@ follow-up's ``exp*.yaml`` by file type).
 A user error — bad scenario file, unknown name, bad setting, an output folder that would
 lose or clobber a result — prints one line ``scp-dzone: error: …`` and exits with code 2,
 before any simulation starts (the folder rules are in :mod:`scp_dzone.results.runs`).
+
+Plugins: ``--plugin MODULE`` (on ``run``, ``show``, ``formulations``, ``study run/table``,
+``figures``; repeatable) and the environment variable ``SCP_DZONE_PLUGINS`` (separated by
+:data:`os.pathsep`) name modules — dotted names or ``.py`` files — that register
+formulations when imported; :func:`main` imports them
+(:func:`scp_dzone.problem.registry.load_plugins`) before the subcommand does anything.
 """
 
 from __future__ import annotations
 
 import argparse
 import ast
+import os
 import re
 import sys
 import tomllib
@@ -24,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from scp_dzone.errors import MissingExtraError, ScpDzoneError, SettingsError
+from scp_dzone.problem.registry import ENV_VAR, load_plugins, plugins_from_env
 from scp_dzone.results.runs import (
     DEFAULT_RUNS_DIR,
     check_output_dir,
@@ -74,6 +82,21 @@ def int_option(name: str, minimum: int = 0):
     return parse
 
 
+def add_plugin_option(parser: argparse.ArgumentParser) -> None:
+    """Add ``--plugin MODULE`` (repeatable, into ``args.plugins``) to a subcommand's parser;
+    :func:`main` imports the modules before the subcommand runs. The layers' own commands
+    (``study``, ``figures``) use it too."""
+    parser.add_argument(
+        "--plugin",
+        action="append",
+        default=[],
+        dest="plugins",
+        metavar="MODULE",
+        help="import MODULE first (a dotted module name or a .py file), which registers "
+        f"formulations; repeatable; also {ENV_VAR} (separated by {os.pathsep!r})",
+    )
+
+
 def _risk_lines(scenario) -> list[str]:
     from scp_dzone.maths import risk
 
@@ -108,11 +131,14 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def cmd_formulations(args: argparse.Namespace) -> int:
-    from scp_dzone.problem.registry import formulation_class, formulation_names
+    from scp_dzone.problem.registry import formulation_class, formulation_names, plugin_of
 
     for name in formulation_names():
-        doc = (formulation_class(name).__doc__ or "").strip().splitlines()
-        print(f"{name:16s} {doc[0] if doc else ''}")
+        cls = formulation_class(name)
+        doc = (cls.__doc__ or "").strip().splitlines()
+        plugin = plugin_of(cls)
+        origin = f" [plugin {plugin}]" if plugin else ""
+        print(f"{name:16s} {doc[0] if doc else ''}{origin}".rstrip())
     return 0
 
 
@@ -186,6 +212,24 @@ def _run_and_save(setup, out: Path, *, force: bool, figure: bool) -> Any:
     return result
 
 
+def _check_rerun_formulation(source: Path) -> None:
+    """A rerun whose formulation is not registered here names it and the plugins its run
+    loaded (``run.toml`` records them); a recorded plugin not loaded now is a note."""
+    from scp_dzone.problem.registry import formulation_names, loaded_plugins
+
+    record = read_run_record(source, name="--from")
+    missing = [p for p in record.plugins if p not in loaded_plugins()]
+    if record.formulation not in formulation_names():
+        if missing:
+            need = " ".join(f"--plugin {p}" for p in missing)
+            rule = f"is not registered; the run loaded plugins: pass {need}"
+        else:
+            rule = "is not registered; pass --plugin MODULE for the module that registers it"
+        raise SettingsError(f"{source / 'run.toml'}: formulation", record.formulation, rule)
+    for p in missing:
+        print(f"note: the run was made with plugin {p}, not loaded now")
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from scp_dzone.loop.simulate import prepare, prepare_rerun
     from scp_dzone.results.result import SimulationResult, frames_differ
@@ -221,6 +265,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if given:
         args.parser.error(f"--from reruns a saved run exactly; drop {', '.join(given)}")
     source = Path(args.from_dir)
+    _check_rerun_formulation(source)
     setup = prepare_rerun(source, name="--from")
     out = Path(args.out) if args.out else source.with_name(source.name + "-rerun")
     if out.resolve() == source.resolve():
@@ -254,9 +299,11 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("scenarios", help="list the built-in scenarios")
     s.set_defaults(func=cmd_scenarios)
     s = sub.add_parser("formulations", help="list the registered formulations")
+    add_plugin_option(s)
     s.set_defaults(func=cmd_formulations)
     s = sub.add_parser("show", help="print a scenario, resolved, with its start-state risk")
     s.add_argument("scenario", help="path to a .toml file or a built-in name")
+    add_plugin_option(s)
     s.set_defaults(func=cmd_show)
 
     s = sub.add_parser("run", help="simulate a scenario in closed loop")
@@ -297,6 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="engine or formulation setting, repeatable (e.g. --set max_iterations=10)",
     )
     s.add_argument("--no-figure", action="store_true", help="skip the trajectory figure")
+    add_plugin_option(s)
     s.set_defaults(func=cmd_run, parser=s)
 
     s = sub.add_parser("demo", help="run the mixed built-in scenario; summary and figure")
@@ -325,6 +373,9 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``scp-dzone`` console script; returns the exit code."""
     args = build_parser().parse_args(argv)
     try:
+        # Plugins first: they register formulations that the checks below must know.
+        load_plugins(plugins_from_env(), field=ENV_VAR)
+        load_plugins(getattr(args, "plugins", None) or [], field="--plugin")
         return args.func(args)
     except (ScpDzoneError, MissingExtraError) as exc:
         print(f"scp-dzone: error: {exc}", file=sys.stderr)

@@ -55,11 +55,15 @@ class SettingsError(ScpDzoneError, ValueError):
 
 
 class UnknownNameError(ScpDzoneError, KeyError):
-    """A name (formulation, built-in scenario, solver) is not registered."""
+    """A name (formulation, built-in scenario, solver) is not registered.
 
-    def __init__(self, kind: str, name: str, known: list[str]):
-        self.kind, self.name, self.known = kind, name, list(known)
-        super().__init__(f"unknown {kind} {name!r}; known: {', '.join(sorted(known))}")
+    ``hint``, when given, ends the line (e.g. how to register a plugin's formulation).
+    """
+
+    def __init__(self, kind: str, name: str, known: list[str], hint: str | None = None):
+        self.kind, self.name, self.known, self.hint = kind, name, list(known), hint
+        tail = f"; {hint}" if hint else ""
+        super().__init__(f"unknown {kind} {name!r}; known: {', '.join(sorted(known))}{tail}")
 
     def __str__(self) -> str:  # KeyError would quote the whole message
         return self.args[0]

@@ -8,8 +8,9 @@ Run them with ``scp-dzone study run NAME`` or from Python::
 
 Modules: :mod:`~scp_dzone.studies.study` (the model, cell keys), :mod:`.backends`
 (this process, a local pool or Dask), :mod:`.runner` (resumable shards, the folder),
-:mod:`.tables` (Markdown, LaTeX, CSV), :mod:`.metrics` (metrics of a closed-loop run), the
-studies :mod:`.tightness`, :mod:`.paper`, :mod:`.compare`, :mod:`.performance`,
+:mod:`.tables` (Markdown, LaTeX, CSV), :mod:`.metrics` (metrics of a closed-loop run),
+:mod:`.variants` (a formulation with its settings as one text), the studies
+:mod:`.tightness`, :mod:`.paper`, :mod:`.compare`, :mod:`.performance`,
 :mod:`.resilience` and :mod:`.registry`. Names are imported lazily so that the
 ``scp-dzone`` command line loads this package's CLI without the studies.
 """

@@ -12,6 +12,12 @@ scipy.stats, pandas) takes 1.0–1.4 s, as long as two or three closed-loop cell
 workers are therefore forked where fork is safe (Linux), inheriting the imported modules,
 and spawned elsewhere (macOS, Windows); local Dask workers import the toolkit while the
 cluster starts (``preload``). The numbers are in ``benchmarks/NOTES.md``.
+
+Plugins (:func:`scp_dzone.problem.registry.load_plugins`) travel with every task:
+:func:`execute_cell` imports them before running its cell, once per worker process (a
+forked worker has them already, a spawned, forkserver or Dask worker imports them on its
+first cell), so a formulation registered by a plugin is found in any worker. A plugin that
+cannot be imported in a worker fails that worker's cells with the one-line error.
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ import pandas as pd
 from threadpoolctl import threadpool_limits
 
 from scp_dzone.errors import MissingExtraError, SettingsError
+from scp_dzone.problem.registry import load_plugins
 
 from .study import Cell, Study
 
@@ -50,16 +57,20 @@ _THREAD_VARS = (
 )
 
 
-def execute_cell(study: Study, cell: Cell, key: str, pkg_version: str) -> pd.DataFrame:
+def execute_cell(
+    study: Study, cell: Cell, key: str, pkg_version: str, plugins: Sequence[str] = ()
+) -> pd.DataFrame:
     """Run one cell and return its shard; never raises for an error inside the cell.
 
-    A cell that raises gives one row with the cell parameters and ``error`` set to
+    ``plugins`` are imported first (once per process). A cell that raises, or whose
+    plugins cannot be imported, gives one row with the cell parameters and ``error`` set to
     ``"Type: message"`` (and ``traceback``). Every row gets the cell parameters (where the
     frame lacks them), ``study``, ``cell`` (the key), ``version``, ``scenario_hash`` (empty
     when the cell has no scenario), ``error`` (empty on success) and ``elapsed_s``.
     """
     t0 = time.perf_counter()
     try:
+        load_plugins(plugins)
         frame = study.run_cell(dict(cell))
         if not isinstance(frame, pd.DataFrame) or frame.empty:
             raise TypeError(f"run_cell returned {type(frame).__name__} without rows")
@@ -86,12 +97,15 @@ def execute_cell(study: Study, cell: Cell, key: str, pkg_version: str) -> pd.Dat
 class Backend:
     """Where the cells run: exactly one of ``jobs``, ``scheduler``, ``dask_workers``.
 
-    ``jobs`` defaults to the number of cores when nothing is given.
+    ``jobs`` defaults to the number of cores when nothing is given. ``start_method`` (a
+    :mod:`multiprocessing` start method: ``fork``, ``spawn``, ``forkserver``) starts the
+    local pool's workers; default ``fork`` on Linux, else ``spawn``.
     """
 
     jobs: int | None = None
     scheduler: str | None = None
     dask_workers: int | None = None
+    start_method: str | None = None
 
     def checked(self) -> Backend:
         given = [n for n in ("jobs", "scheduler", "dask_workers") if getattr(self, n) is not None]
@@ -102,8 +116,12 @@ class Backend:
             v = getattr(self, name)
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
                 raise SettingsError(f"--{name.replace('_', '-')}", v, "must be an integer >= 1")
+        methods = multiprocessing.get_all_start_methods()
+        if self.start_method is not None and self.start_method not in methods:
+            rule = f"must be one of {', '.join(methods)}"
+            raise SettingsError("start_method", self.start_method, rule)
         if not given:
-            return Backend(jobs=os.cpu_count() or 1)
+            return Backend(jobs=os.cpu_count() or 1, start_method=self.start_method)
         return self
 
     @property
@@ -129,14 +147,16 @@ def _single_thread_env() -> Iterator[None]:
 Task = tuple[str, Cell]
 
 
-def _start_method() -> str:
-    """``fork`` on Linux (no re-import per worker), else ``spawn``.
+def _start_method(chosen: str | None = None) -> str:
+    """``chosen``, else ``fork`` on Linux (no re-import per worker), else ``spawn``.
 
     macOS forbids forking a process that has used its system frameworks (and Python
     defaults to spawn there); Windows cannot fork. The workers are forked at the first
     submit, before the pool's manager thread starts; the parent's other threads then
     (tqdm's monitor, OpenBLAS's idle pool, which forks cleanly) hold no lock a worker uses.
     """
+    if chosen is not None:
+        return chosen
     return "fork" if sys.platform.startswith("linux") else "spawn"
 
 
@@ -150,12 +170,19 @@ def _one_blas_thread() -> None:
     threadpool_limits(limits=1)
 
 
-def _run_local(study: Study, tasks: Sequence[Task], jobs: int, ver: str) -> Iterator[pd.DataFrame]:
+def _run_local(
+    study: Study,
+    tasks: Sequence[Task],
+    backend: Backend,
+    ver: str,
+    plugins: Sequence[str],
+) -> Iterator[pd.DataFrame]:
+    jobs = backend.jobs
     if jobs == 1 or len(tasks) <= 1:
         for key, cell in tasks:
-            yield execute_cell(study, cell, key, ver)
+            yield execute_cell(study, cell, key, ver, plugins)
         return
-    ctx = multiprocessing.get_context(_start_method())
+    ctx = multiprocessing.get_context(_start_method(backend.start_method))
     # A spawned worker imports numpy after _single_thread_env has set the thread counts;
     # a forked one gets them from the initializer.
     with (
@@ -164,7 +191,7 @@ def _run_local(study: Study, tasks: Sequence[Task], jobs: int, ver: str) -> Iter
             max_workers=min(jobs, len(tasks)), mp_context=ctx, initializer=_one_blas_thread
         ) as pool,
     ):
-        futures = {pool.submit(execute_cell, study, c, k, ver): (k, c) for k, c in tasks}
+        futures = {pool.submit(execute_cell, study, c, k, ver, plugins): (k, c) for k, c in tasks}
         try:
             for fut in as_completed(futures):
                 key, cell = futures[fut]
@@ -208,11 +235,13 @@ def _dask_client(backend: Backend):
     return Client(cluster), cluster
 
 
-def _run_dask(study: Study, tasks: Sequence[Task], client, ver: str) -> Iterator[pd.DataFrame]:
+def _run_dask(
+    study: Study, tasks: Sequence[Task], client, ver: str, plugins: Sequence[str]
+) -> Iterator[pd.DataFrame]:
     from distributed import as_completed as dask_completed
 
     futures = {
-        client.submit(execute_cell, study, c, k, ver, key=f"{study.name}-{k}"): (k, c)
+        client.submit(execute_cell, study, c, k, ver, plugins, key=f"{study.name}-{k}"): (k, c)
         for k, c in tasks
     }
     try:
@@ -251,13 +280,17 @@ class Executor:
             return {"backend": "dask local cluster", "workers": b.dask_workers}
         if b.jobs == 1:
             return {"backend": "this process", "workers": 1}
-        return {"backend": f"local pool ({_start_method()})", "workers": b.jobs}
+        return {"backend": f"local pool ({_start_method(b.start_method)})", "workers": b.jobs}
 
-    def map(self, study: Study, tasks: Sequence[Task], version: str) -> Iterator[pd.DataFrame]:
-        """Each task's (key, cell) shard frame, in order of completion."""
+    def map(
+        self, study: Study, tasks: Sequence[Task], version: str, plugins: Sequence[str] = ()
+    ) -> Iterator[pd.DataFrame]:
+        """Each task's (key, cell) shard frame, in order of completion; every worker imports
+        ``plugins`` (:func:`scp_dzone.problem.registry.load_plugins`) before its cells."""
+        plugins = tuple(plugins)
         if self._client is not None:
-            return _run_dask(study, tasks, self._client, version)
-        return _run_local(study, tasks, self.backend.jobs, version)
+            return _run_dask(study, tasks, self._client, version, plugins)
+        return _run_local(study, tasks, self.backend, version, plugins)
 
     def close(self) -> None:
         if self._client is not None:

@@ -3,7 +3,8 @@
 Published to the core command line through the entry-point group ``scp_dzone.commands``
 (pyproject): :func:`add_parser` adds the subcommand, so ``scp_dzone`` never imports this
 layer. Bad names, grid keys or values and an unreachable scheduler raise the toolkit's
-typed errors (one line, exit 2); a study with failed cells exits 1.
+typed errors (one line, exit 2); a study with failed cells exits 1. ``--plugin MODULE``
+imports a plugin here (the core's ``main`` does, before the command) and in every worker.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from scp_dzone.cli import int_option
+from scp_dzone.cli import add_plugin_option, int_option
 
 __all__ = ["add_parser"]
 
@@ -125,6 +126,7 @@ def add_parser(subparsers) -> None:
         action="store_true",
         help="move an existing folder aside (NAME.previous-TIME), recompute all",
     )
+    add_plugin_option(s)
     s.set_defaults(func=cmd_run)
 
     s = sub.add_parser("table", help="re-render a study's tables from its results")
@@ -132,4 +134,5 @@ def add_parser(subparsers) -> None:
     s.add_argument("--out", default=None, help="folder (default out/studies/NAME[-quick])")
     s.add_argument("--quick", action="store_true", help="the quick run's default folder")
     s.add_argument("--format", choices=("md", "tex", "csv"), default="md")
+    add_plugin_option(s)
     s.set_defaults(func=cmd_table)

@@ -1,14 +1,16 @@
 """Studies ``formulations`` and ``tradeoff``: the price and the value of risk-awareness.
 
-``formulations`` runs named *variants* (a formulation with its settings, see
-:data:`VARIANTS`) on the mixed scenario, one sensing and one comm setting: mean trace,
-RMSE, max exact risk / ε, share of steps over ε, ms per step, SCP iterations, fallbacks.
-A variant whose formulation is not installed fails its cells with that error (recorded;
-the others run).
+``formulations`` runs *variants* (a registered formulation with its settings, a text such
+as ``multi-step:horizon=3``, see :mod:`~scp_dzone.studies.variants`; by default the named
+variants of :data:`~scp_dzone.studies.variants.VARIANTS`) on the mixed scenario, one
+sensing and one comm setting: mean trace, RMSE, max exact risk / ε, share of steps over ε,
+ms per step, SCP iterations, fallbacks. Its axis is ``variant``; ``--set formulation=…``
+names it too. A variant text is checked before any cell runs.
 
 ``tradeoff`` sweeps every zone's ε and Σ = σ²·I on a sensing and a comm scenario for
-``paper-baseline``, ``exact-integral`` and ``deterministic``: mean trace against the
-realised max risk, the curve of the price of safety.
+``paper-baseline``, ``exact-integral`` and ``deterministic`` (its ``formulation`` axis takes
+variant texts too): mean trace against the realised max risk, the curve of the price of
+safety.
 """
 
 from __future__ import annotations
@@ -23,20 +25,9 @@ from scp_dzone.errors import SettingsError
 
 from .metrics import simulation_row, with_zone_uncertainty
 from .study import Axes, Cell, Study
+from .variants import VARIANTS, parse_variant
 
 __all__ = ["FORMULATIONS", "TRADEOFF", "VARIANTS"]
-
-#: Variant name → (formulation, settings).
-VARIANTS: dict[str, tuple[str, dict]] = {
-    "paper-baseline": ("paper-baseline", {}),
-    "multi-step-H3": ("multi-step", {"horizon": 3}),
-    "multi-step-H5": ("multi-step", {"horizon": 5}),
-    "exact-integral": ("exact-integral", {}),
-    "information": ("paper-baseline", {"surrogate": "information"}),
-    "risk-neutral": ("risk-neutral", {}),
-    "deterministic": ("deterministic", {}),
-    "reference-nlp": ("reference-nlp", {}),
-}
 
 
 def _check_run(cell: Cell) -> None:
@@ -45,6 +36,11 @@ def _check_run(cell: Cell) -> None:
         v = cell[key]
         if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < low:
             raise SettingsError(f"--set {key}", v, f"must be an integer >= {low}")
+
+
+def _check_formulations(cell: Cell) -> None:
+    parse_variant(cell["variant"], field_name="--set variant")
+    _check_run(cell)
 
 
 def _formulations_axes(quick: bool) -> Axes:
@@ -57,23 +53,23 @@ def _formulations_axes(quick: bool) -> Axes:
 
 
 def run_formulations_cell(cell: Cell) -> pd.DataFrame:
-    """One closed-loop run of a variant."""
-    formulation, settings = VARIANTS[cell["variant"]]
+    """One closed-loop run of a variant (``formulation``: its formulation's name)."""
+    variant = parse_variant(cell["variant"], field_name="--set variant")
     row = simulation_row(
         load_scenario(cell["scenario"]),
-        formulation,
+        variant.formulation,
         steps=cell["steps"],
         seed=cell["seed"],
-        settings=settings,
+        settings=variant.settings,
     )
     return pd.DataFrame([row])
 
 
 def reduce_formulations(frames: Sequence[pd.DataFrame]) -> dict[str, pd.DataFrame]:
-    """Per scenario and variant, over seeds."""
+    """Per scenario and variant, over seeds; variants in the order of the grid."""
     df = pd.concat(frames, ignore_index=True)
     df["share_over"] = 1.0 - df["share_safe"]
-    order = {v: i for i, v in enumerate(VARIANTS)}
+    order = {v: i for i, v in enumerate(pd.unique(df["variant"]))}
     t = (
         df.groupby(["scenario", "variant"], sort=False)
         .agg(
@@ -106,6 +102,7 @@ def _tradeoff_axes(quick: bool) -> Axes:
 
 
 def _check_tradeoff(cell: Cell) -> None:
+    parse_variant(cell["formulation"])
     _check_run(cell)
     if not 0 < cell["eps"] < 1:
         raise SettingsError("--set eps", cell["eps"], "must lie in the open interval (0, 1)")
@@ -114,11 +111,16 @@ def _check_tradeoff(cell: Cell) -> None:
 
 
 def run_tradeoff_cell(cell: Cell) -> pd.DataFrame:
-    """One run with every zone's ε and Σ = σ²·I replaced."""
+    """One run with every zone's ε and Σ = σ²·I replaced; ``formulation`` is the variant's
+    text (its label)."""
+    variant = parse_variant(cell["formulation"])
     sc = with_zone_uncertainty(
         load_scenario(cell["scenario"]), eps=cell["eps"], sigma2=cell["sigma2"]
     )
-    row = simulation_row(sc, cell["formulation"], steps=cell["steps"], seed=cell["seed"])
+    row = simulation_row(
+        sc, variant.formulation, steps=cell["steps"], seed=cell["seed"], settings=variant.settings
+    )
+    row["formulation"] = variant.label
     return pd.DataFrame([row])
 
 
@@ -150,8 +152,8 @@ FORMULATIONS = Study(
     axes=_formulations_axes,
     run_cell=run_formulations_cell,
     reduce=reduce_formulations,
-    choices={"variant": tuple(VARIANTS)},
-    check=_check_run,
+    aliases={"formulation": "variant"},
+    check=_check_formulations,
     wall_clock=("median_ms", "p95_ms"),
 )
 

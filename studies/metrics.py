@@ -20,6 +20,8 @@ from scp_dzone import Scenario, SimulationResult, simulate
 from scp_dzone.results import plotting
 from scp_dzone.results.result import BENIGN_STATUSES, RISK_TOL
 
+from .variants import settings_columns
+
 __all__ = [
     "NOT_FALLBACK",
     "PAPER_SAMPLES",
@@ -150,9 +152,11 @@ def simulation_row(
     settings: dict[str, Any] | None = None,
     pairs: bool = False,
 ) -> dict[str, Any]:
-    """Simulate and return the run's metrics with ``formulation`` and ``scenario_hash``."""
+    """Simulate and return the run's metrics with ``formulation``, ``scenario_hash`` and the
+    settings in force (:func:`~scp_dzone.studies.variants.settings_columns`)."""
     run = simulate(scenario, formulation, steps=steps, seed=seed, **(settings or {}))
     row = {"formulation": formulation, "scenario_hash": scenario_hash(run.scenario)}
+    row.update(settings_columns(run))
     row.update(run_metrics(run, seed=seed))
     if pairs:
         row.update(pair_shares(run))

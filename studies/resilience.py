@@ -27,8 +27,10 @@ The full grid is 5 scenarios × 5 formulations × 2 ε × 200 draws of a persist
 10 000 runs of 60 steps, about 80 minutes on 2 cores; ``--set source=per-step`` or
 ``--set eps=…`` change it (each ε and source adds 5 000 runs).
 
-Axes: ``scenario``, ``formulation``, ``eps``, ``source``, ``steps``, ``seed`` (noise) and
-``source_seed`` (the draw; ≥ 200 draws in the full grid, 5 in the quick one).
+Axes: ``scenario``, ``formulation`` (a variant text: any registered formulation, with
+settings as ``NAME:KEY=VALUE``, :mod:`~scp_dzone.studies.variants`), ``eps``, ``source``,
+``steps``, ``seed`` (noise) and ``source_seed`` (the draw; ≥ 200 draws in the full grid, 5 in
+the quick one).
 """
 
 from __future__ import annotations
@@ -42,12 +44,13 @@ import numpy as np
 import pandas as pd
 from scipy.stats import beta
 
-from scp_dzone import Scenario, formulation_names, load_scenario, simulate
-from scp_dzone.errors import SettingsError, UnknownNameError
+from scp_dzone import Scenario, load_scenario, simulate
+from scp_dzone.errors import SettingsError
 from scp_dzone.scenario.model import SOURCE_MODES
 
 from .metrics import scenario_hash, with_zone_uncertainty
 from .study import Axes, Cell, Study
+from .variants import parse_variant, settings_columns
 
 __all__ = [
     "BUILTIN_SCENARIOS",
@@ -126,8 +129,7 @@ def _count(key: str, v, low: int) -> None:
 
 def _check(cell: Cell) -> None:
     load_scenario(cell["scenario"])
-    if cell["formulation"] not in formulation_names():
-        raise UnknownNameError("formulation", cell["formulation"], formulation_names())
+    parse_variant(cell["formulation"])
     for key, low in (("steps", 1), ("seed", 0), ("source_seed", 0)):
         _count(key, cell[key], low)
     if not 0 < cell["eps"] < 1:
@@ -171,16 +173,19 @@ def resilience_row(run) -> dict:
 
 
 def run_resilience_cell(cell: Cell) -> pd.DataFrame:
-    """One realised run of a formulation on a scenario with one source draw."""
+    """One realised run of a variant (``formulation``: its text) on a scenario with one
+    source draw."""
+    variant = parse_variant(cell["formulation"])
     sc = realised_scenario(load_scenario(cell["scenario"]), eps=cell["eps"], source=cell["source"])
     run = simulate(
         sc,
-        cell["formulation"],
+        variant.formulation,
         steps=cell["steps"],
         seed=cell["seed"],
         source_seed=cell["source_seed"],
+        **variant.settings,
     )
-    return pd.DataFrame([resilience_row(run)])
+    return pd.DataFrame([{**resilience_row(run), **settings_columns(run)}])
 
 
 def reduce_resilience(frames: Sequence[pd.DataFrame]) -> dict[str, pd.DataFrame]:
@@ -194,7 +199,10 @@ def reduce_resilience(frames: Sequence[pd.DataFrame]) -> dict[str, pd.DataFrame]
     """
     df = pd.concat(frames, ignore_index=True)
     keys = ["scenario", "formulation", "source", "eps"]
+    # The built-in formulations in their order, then other variants in the grid's order.
     order = {f: i for i, f in enumerate(FORMULATIONS)}
+    for f in pd.unique(df["formulation"]):
+        order.setdefault(f, len(order))
     out = []
     for kind in KINDS:
         if f"hits_{kind}" not in df.columns:
@@ -219,7 +227,7 @@ def reduce_resilience(frames: Sequence[pd.DataFrame]) -> dict[str, pd.DataFrame]
         t["ci_low"], t["ci_high"] = clopper_pearson(t["hits"], t["robot_steps"])
         out.append(t)
     t = pd.concat(out, ignore_index=True)
-    t = t.assign(rank=t["formulation"].map(order).fillna(len(order)))
+    t = t.assign(rank=t["formulation"].map(order))
     t = t.sort_values(["scenario", "kind", "source", "eps", "rank"]).drop(columns="rank")
     return {"resilience": t[list(TABLE_COLUMNS)].reset_index(drop=True)}
 

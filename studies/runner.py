@@ -5,8 +5,8 @@ default, or Dask); this process writes every shard.
 
 The output folder::
 
-    study.toml        grid, cells with their status, provenance, the last run's
-                      backend and timing (tomli-w)
+    study.toml        grid, cells with their status, provenance, the plugins, the
+                      last run's backend and timing (tomli-w)
     cells/KEY.parquet one shard per finished cell, KEY = cell_key(study, cell)
     results.parquet   every shard of the grid, concatenated in grid order
     table.md/.tex     every summary table; table.csv the main one, table-TITLE.csv the rest
@@ -38,6 +38,7 @@ import tomli_w
 from tqdm.auto import tqdm
 
 from scp_dzone.errors import SettingsError
+from scp_dzone.problem.registry import load_plugins, loaded_plugins
 from scp_dzone.results.runs import library_versions
 
 from .backends import Backend, Executor, execute_cell
@@ -88,7 +89,7 @@ def _toml_value(v: Any) -> Any:
 
 
 def _write_study_toml(
-    out: Path, study: Study, quick: bool, axes, cells, status, last_run=None
+    out: Path, study: Study, quick: bool, axes, cells, status, plugins, last_run=None
 ) -> None:
     now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
     doc = {
@@ -100,6 +101,7 @@ def _write_study_toml(
         "cells_failed": sum(s == "failed" for s in status.values()),
         "cells_missing": sum(s == "missing" for s in status.values()),
         "provenance": provenance(),
+        "plugins": list(plugins),
         **({"last_run": last_run} if last_run else {}),
         "axes": {k: [_toml_value(v) for v in vals] for k, vals in axes.items()},
         "cells": [
@@ -200,6 +202,7 @@ def run_study(
     backend: Backend | None = None,
     fresh: bool = False,
     progress: bool | None = None,
+    plugins: Sequence[str] | None = None,
 ) -> StudyRun:
     """Run the missing cells of a study's grid and write its folder (module docstring).
 
@@ -218,17 +221,25 @@ def run_study(
         Move an existing folder aside and recompute every cell.
     progress : bool, optional
         Progress bar; default: when stderr is a terminal.
+    plugins : sequence of str, optional
+        Plugin modules (dotted names or ``.py`` paths) to import here first
+        (:func:`scp_dzone.problem.registry.load_plugins`). Every plugin loaded in this
+        process, these and earlier ones (``--plugin``), is recorded in ``study.toml`` and
+        imported by every worker before its cells.
 
     Raises
     ------
     SettingsError
-        Bad grid, bad backend options or an unreachable scheduler, before any work.
+        Bad grid, a plugin that cannot be imported, bad backend options or an unreachable
+        scheduler, before any work.
     MissingExtraError
         A Dask backend without the extra ``dask``.
     """
     from scp_dzone import __version__ as pkg_version
 
     t_start = time.perf_counter()
+    load_plugins(plugins or ())
+    plugins = loaded_plugins()  # the grid's check may need their formulations
     axes, cells = study.grid(quick=quick, overrides=overrides, seeds=seeds)
     with Executor(backend) as executor:  # an unreachable scheduler fails here
         out = Path(out) if out is not None else default_out(study.name, quick)
@@ -247,7 +258,7 @@ def run_study(
                 shards[key] = frame
         todo = [(k, c) for k, c in keyed if k not in shards]
         status = {k: ("ok" if k in shards else "missing") for k, _ in keyed}
-        _write_study_toml(out, study, quick, axes, keyed, status)
+        _write_study_toml(out, study, quick, axes, keyed, status, plugins)
 
         hide = None if progress is None else not progress  # None: only on a terminal
         bar = tqdm(
@@ -261,7 +272,7 @@ def run_study(
         t_cells = time.perf_counter()
         timing["setup_s"] = round(t_cells - t_start, 3)
         try:
-            for frame in executor.map(study, todo, pkg_version):
+            for frame in executor.map(study, todo, pkg_version, plugins):
                 key = str(frame["cell"].iloc[0])
                 _write_shard(cells_dir, key, frame)
                 shards[key] = frame
@@ -270,7 +281,7 @@ def run_study(
         finally:
             bar.close()
             timing["cells_s"] = round(time.perf_counter() - t_cells, 3)
-            _write_study_toml(out, study, quick, axes, keyed, status, timing)
+            _write_study_toml(out, study, quick, axes, keyed, status, plugins, timing)
 
     results = pd.concat([shards[k] for k, _ in keyed], ignore_index=True)
     _atomic_write(out / "results.parquet", lambda p: results.to_parquet(p, index=False))

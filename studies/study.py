@@ -99,6 +99,9 @@ class Study:
     check : callable, optional
         ``check(cell)`` raises :class:`~scp_dzone.errors.SettingsError` for a bad cell;
         called on every cell before any work starts.
+    aliases : mapping
+        Other names ``--set`` accepts for an axis: alias → axis (``formulation`` for the
+        ``variant`` axis of the ``formulations`` study).
     wall_clock : tuple of str
         Result columns that measure wall time (they differ between identical runs).
     """
@@ -111,6 +114,7 @@ class Study:
     expand: Callable[[Axes], list[Cell]] = product_cells
     choices: Mapping[str, tuple[Any, ...]] = field(default_factory=dict)
     check: Callable[[Cell], None] | None = None
+    aliases: Mapping[str, str] = field(default_factory=dict)
     wall_clock: tuple[str, ...] = ()
 
     def grid(
@@ -127,7 +131,8 @@ class Study:
         quick : bool
             Start from the quick grid.
         overrides : mapping, optional
-            Axis name → replacement values (``--set key=v1,v2``).
+            Axis name (or one of its :attr:`aliases`) → replacement values
+            (``--set key=v1,v2``).
         seeds : int, optional
             Replace the ``seed`` axis by ``0, …, seeds − 1``.
 
@@ -138,10 +143,16 @@ class Study:
             without seeds given ``seeds``, or a cell the study's ``check`` refuses.
         """
         axes = dict(self.axes(quick))
-        for key, values in (overrides or {}).items():
+        replaced: dict[str, str] = {}
+        for name, values in (overrides or {}).items():
+            key = self.aliases.get(name, name)
             if key not in axes:
                 rule = f"is not an axis of study {self.name!r}; axes: {', '.join(axes)}"
-                raise SettingsError("--set", key, rule)
+                raise SettingsError("--set", name, rule)
+            if key in replaced:
+                rule = f"names the axis {key!r} as --set {replaced[key]} does; give one"
+                raise SettingsError("--set", name, rule)
+            replaced[key] = name
             axes[key] = self._checked_values(key, values, axes[key])
         if seeds is not None:
             if "seed" not in axes:
@@ -188,8 +199,30 @@ class Study:
         return tuple(out)
 
 
+def _split_values(raw: str) -> list[str]:
+    """``raw`` split at the commas outside brackets and quotes (``(1, 2),3`` is two values)."""
+    parts, depth, quote, start = [], 0, "", 0
+    for i, ch in enumerate(raw):
+        if quote:
+            quote = "" if ch == quote else quote
+        elif ch in "'\"":
+            quote = ch
+        elif ch in "([{":
+            depth += 1
+        elif ch in ")]}":
+            depth = max(depth - 1, 0)
+        elif ch == "," and depth == 0:
+            parts.append(raw[start:i])
+            start = i + 1
+    parts.append(raw[start:])
+    return parts
+
+
 def parse_grid_overrides(items: Sequence[str]) -> dict[str, tuple[Any, ...]]:
-    """``key=v1,v2`` strings to {key: (v1, v2)}; each value a Python literal or a string."""
+    """``key=v1,v2`` strings to {key: (v1, v2)}; each value a Python literal or a string.
+
+    Values are separated by the commas outside brackets and quotes, so a value may be a
+    tuple; a variant text such as ``multi-step:horizon=3`` is one string value."""
     out: dict[str, tuple[Any, ...]] = {}
     for item in items:
         key, sep, raw = item.partition("=")
@@ -199,7 +232,7 @@ def parse_grid_overrides(items: Sequence[str]) -> dict[str, tuple[Any, ...]]:
         if key in out:
             raise SettingsError("--set", key, "given twice; list all values in one --set")
         values = []
-        for text in raw.split(","):
+        for text in _split_values(raw):
             text = text.strip()
             try:
                 v = ast.literal_eval(text)

@@ -3,9 +3,10 @@
 A run folder holds the tidy frames of one closed-loop run (``robots``, ``targets``,
 ``steps``, ``risk`` as parquet), the scenario as run (``scenario.toml``), ``summary.json``
 and ``run.toml``: the formulation, every engine and formulation setting in force (defaults
-included), the noise levels, seed, steps, the realised-danger settings, and the versions of
-the package and of the numerical libraries. Those two TOML files are everything needed to
-rerun it (:func:`scp_dzone.loop.simulate.rerun`, ``scp-dzone run --from``).
+included), the noise levels, seed, steps, the realised-danger settings, the plugins the
+process had loaded (``--plugin``, :func:`scp_dzone.problem.registry.load_plugins`), and the
+versions of the package and of the numerical libraries. Those two TOML files are everything
+needed to rerun it (:func:`scp_dzone.loop.simulate.rerun`, ``scp-dzone run --from``).
 
 Rules that keep results from being lost or clobbered, all checked before a simulation
 starts (:func:`check_output_dir`):
@@ -41,6 +42,7 @@ from typing import Any
 import tomli_w
 
 from scp_dzone.errors import SettingsError
+from scp_dzone.problem.registry import loaded_plugins
 
 __all__ = [
     "DANGER_DEFAULTS",
@@ -144,6 +146,11 @@ class RunRecord:
     danger : mapping
         ``danger, source, sensor_failure, source_seed`` of the run (:data:`DANGER_DEFAULTS`
         when absent, as in a ``run.toml`` written before realised danger existed).
+    plugins : tuple of str
+        The plugins loaded in the process that made the run (resolved ``.py`` paths or
+        module names, :func:`~scp_dzone.problem.registry.loaded_plugins` by default): what a
+        rerun must load again (``--plugin``) when the formulation is one of theirs. Empty
+        when absent from ``run.toml``.
     """
 
     formulation: str
@@ -155,6 +162,7 @@ class RunRecord:
     actuation_noise: float = 0.0
     versions: Mapping[str, str] = field(default_factory=library_versions)
     danger: Mapping[str, Any] = field(default_factory=lambda: dict(DANGER_DEFAULTS))
+    plugins: tuple[str, ...] = field(default_factory=lambda: tuple(loaded_plugins()))
 
     @property
     def in_force(self) -> dict[str, Any]:
@@ -196,6 +204,7 @@ class RunRecord:
             "settings": dict(self.settings),
             "versions": dict(self.versions),
             "danger": dict(self.danger),
+            "plugins": list(self.plugins),
         }
 
     @classmethod
@@ -231,6 +240,10 @@ class RunRecord:
         for key, default in DANGER_DEFAULTS.items():
             if key in danger:
                 values["danger"][key] = entry(key, type(default), danger)
+        plugins = d.get("plugins", [])
+        if not isinstance(plugins, list) or not all(isinstance(p, str) for p in plugins):
+            raise SettingsError(f"{source}: plugins", plugins, "must be an array of strings")
+        values["plugins"] = tuple(plugins)
         return cls(**values)
 
     def version_differences(self) -> list[str]:
