@@ -1,10 +1,10 @@
 """Figure ``risk-models``: which risk models keep their promise under which truth, and the cost.
 
 Reads the ``risk-models`` study's ``results.parquet`` (one row per cell; columns named by the
-constants below): ``scenario``, ``variant``, ``truth``, ``eps``, ``max_p_over_eps`` (the
-largest exact risk over the ε the variant enforces, over executed steps), ``mean_trace``.
-Draws are pooled per (variant, truth, ε) over the scenarios: the worst ratio and the mean
-trace relative to ``paper-baseline``'s.
+constants below): ``scenario``, ``formulation`` (a variant text), ``truth``, ``eps``,
+``max_p_over_eps`` (the largest exact risk over the ε the variant enforces, over executed steps),
+``mean_trace``. Draws are pooled per (variant, truth, ε) over the scenarios: the worst ratio and the
+mean trace relative to ``paper-baseline``'s.
 
 Left: the worst exact risk over the enforced ε per variant (bars) and truth (groups), on a
 log scale, with the promise at 1 (above it the promise is broken). Right: the mean trace
@@ -19,16 +19,16 @@ import numpy as np
 import pandas as pd
 
 from scp_dzone.errors import SettingsError
-from scp_dzone.studies.risk_models import TRUTHS, VARIANTS
+from scp_dzone.studies.risk_models import FORMULATIONS, TRUTHS
 
 from . import sources, style
 
 __all__ = ["COLUMNS", "NAME", "REQUIRED", "data", "make"]
 
 NAME = "risk-models"
-REQUIRED = ("scenario", "variant", "truth", "eps", "max_p_over_eps", "mean_trace")
+REQUIRED = ("scenario", "formulation", "truth", "eps", "max_p_over_eps", "mean_trace")
 #: Columns of :func:`data`.
-COLUMNS = ("variant", "truth", "eps", "worst_ratio", "trace_vs_paper", "cells")
+COLUMNS = ("formulation", "truth", "eps", "worst_ratio", "trace_vs_paper", "cells")
 
 
 def data(results: str | Path | pd.DataFrame | None = None, *, quick: bool = False) -> pd.DataFrame:
@@ -37,7 +37,7 @@ def data(results: str | Path | pd.DataFrame | None = None, *, quick: bool = Fals
     Returns
     -------
     DataFrame
-        ``variant, truth, eps``, ``worst_ratio`` (largest exact risk over the enforced ε),
+        ``formulation, truth, eps``, ``worst_ratio`` (largest exact risk over the enforced ε),
         ``trace_vs_paper`` (mean trace over ``paper-baseline``'s at the same truth and ε),
         ``cells``.
     """
@@ -45,13 +45,13 @@ def data(results: str | Path | pd.DataFrame | None = None, *, quick: bool = Fals
     missing = [c for c in REQUIRED if c not in f.columns]
     if missing:
         raise SettingsError("results", f"columns {sorted(f.columns)}", f"must include {missing}")
-    g = f.groupby(["variant", "truth", "eps"], sort=False)
+    g = f.groupby(["formulation", "truth", "eps"], sort=False)
     out = g.agg(
         worst_ratio=("max_p_over_eps", "max"),
         mean_trace=("mean_trace", "mean"),
         cells=("mean_trace", "size"),
     ).reset_index()
-    paper = out[out["variant"] == "paper-baseline"].set_index(["truth", "eps"])["mean_trace"]
+    paper = out[out["formulation"] == "paper-baseline"].set_index(["truth", "eps"])["mean_trace"]
     base = paper.reindex(pd.MultiIndex.from_frame(out[["truth", "eps"]])).to_numpy()
     out["trace_vs_paper"] = out["mean_trace"] / base
     return out[list(COLUMNS)]
@@ -62,9 +62,10 @@ def make(
 ) -> list[Path]:
     """Write ``risk-models.png`` and ``.pdf`` into ``out_dir``."""
     frame = data(results, quick=quick)
-    variants = [v for v in VARIANTS if v in set(frame["variant"])]
+    variants = list(dict.fromkeys([*FORMULATIONS, *frame["formulation"]]))
+    variants = [v for v in variants if v in set(frame["formulation"])]
     truths = [t for t in TRUTHS if t in set(frame["truth"])]
-    worst = frame.groupby(["variant", "truth"])["worst_ratio"].max()
+    worst = frame.groupby(["formulation", "truth"])["worst_ratio"].max()
     width = 0.8 / max(len(truths), 1)
     with style.figure(10.0, 3.8, 1, 2) as (fig, axes):
         ax, cost = axes[0]
@@ -80,7 +81,7 @@ def make(
         ax.set_title("Promise under the true source")
         ax.legend(fontsize=7, title="truth", title_fontsize=7)
         ax.grid(True, axis="y", alpha=0.25)
-        gauss = frame[frame["truth"] == truths[0]].groupby("variant")["trace_vs_paper"].mean()
+        gauss = frame[frame["truth"] == truths[0]].groupby("formulation")["trace_vs_paper"].mean()
         cost.bar(x, [gauss.get(v, np.nan) for v in variants], 0.6, color="0.55")
         cost.axhline(1.0, color="0.2", lw=1.0, ls="--")
         cost.set_xticks(x, variants, rotation=25, ha="right")

@@ -1,20 +1,19 @@
 """Study ``risk-models``: which risk models keep their promise under which truth, at what cost.
 
-Each cell is one closed-loop run of a risk model (:data:`VARIANTS`: the paper's Gaussian
-quantile, the exact integral, Cantelli's distribution-free bound, the Bonferroni joint
-promise with an equal or an iterative split, and ``risk-neutral``) on a sensing, a comm or
-the mixed built-in with every zone's ε set to the cell's ``eps``, while the zones' TRUE
-sources follow the cell's ``truth`` (:data:`TRUTHS`): the Gaussian the planner assumes, a
-Student-t with ν = 3 or a two-component Gaussian mixture, both of the same mean and
-covariance, so the planner sees exactly the same problem. The sources are drawn afresh at
-every step (``danger = "observe"``, ``source = "per-step"``), so each robot-step is an
-independent trial of the exact risk under the truth.
+Each cell is one closed-loop run of a risk model (:data:`FORMULATIONS`, variant texts: the paper's
+Gaussian quantile, the exact integral, Cantelli's distribution-free bound, the Bonferroni joint
+promise with an equal or an iterative split, and ``risk-neutral``) on a sensing, a comm or the mixed
+built-in with every zone's ε set to the cell's ``eps``, while the zones' TRUE sources follow the
+cell's ``truth`` (:data:`TRUTHS`): the Gaussian the planner assumes, a Student-t with ν = 3 or a
+two-component Gaussian mixture, both of the same mean and covariance, so the planner sees exactly
+the same problem. The sources are drawn afresh at every step (``danger = "observe"``, ``source =
+"per-step"``), so each robot-step is an independent trial of the exact risk under the truth.
 
 Per cell (:func:`risk_models_row`) over the executed steps: the largest exact risk over
 the ε the formulation enforces (``max_p_over_eps``; > 1 breaks its promise) and over the
 scenario's ε, the largest union risk of a robot over its zones, the robot-steps inside a
 true zone, mean trace and fallbacks. :func:`reduce_risk_models` pools the draws per
-scenario × truth × ε × variant: whether the promise was kept on every step, the failure
+scenario × truth × ε × formulation: whether the promise was kept on every step, the failure
 frequency per robot-step with its Clopper–Pearson 95 % interval, and the trace against the
 paper's formulation's in the same cell.
 """
@@ -28,24 +27,33 @@ from dataclasses import replace
 import numpy as np
 import pandas as pd
 
-from scp_dzone import Scenario, formulation_names, load_scenario, parse_scenario, simulate
+from scp_dzone import Scenario, load_scenario, parse_scenario, simulate
 from scp_dzone.errors import SettingsError, UnknownNameError
 from scp_dzone.results.result import RISK_TOL
 
 from .metrics import clopper_pearson, scenario_hash, with_zone_uncertainty
 from .study import Axes, Cell, Study
+from .variants import parse_variant
 
-__all__ = ["STUDY", "TRUTHS", "VARIANTS", "reduce_risk_models", "risk_models_row", "with_truth"]
+__all__ = [
+    "FORMULATIONS",
+    "STUDY",
+    "TRUTHS",
+    "reduce_risk_models",
+    "risk_models_row",
+    "with_truth",
+]
 
-#: Variant → (formulation, settings), in table order.
-VARIANTS: dict[str, tuple[str, dict]] = {
-    "paper-baseline": ("paper-baseline", {}),
-    "exact-integral": ("exact-integral", {}),
-    "cantelli": ("cantelli", {}),
-    "bonferroni": ("bonferroni", {}),
-    "bonferroni-iterative": ("bonferroni", {"allocation": "iterative"}),
-    "risk-neutral": ("risk-neutral", {}),
-}
+#: The risk models compared, as variant texts (:mod:`~scp_dzone.studies.variants`), in
+#: table order; ``--set formulation=…`` takes any registered formulation with settings.
+FORMULATIONS = (
+    "paper-baseline",
+    "exact-integral",
+    "cantelli",
+    "bonferroni",
+    "bonferroni:allocation=iterative",
+    "risk-neutral",
+)
 #: The true source distributions, each of the zone's mean and covariance.
 TRUTHS = ("gaussian", "student-t", "mixture")
 #: Degrees of freedom of the heavy-tailed truth.
@@ -58,7 +66,7 @@ MIXTURE_SPREAD = 0.8
 def _axes(quick: bool) -> Axes:
     return {
         "scenario": ("paper-sensing-1", "paper-comm-1", "paper-mixed"),
-        "variant": tuple(VARIANTS),
+        "formulation": FORMULATIONS,
         "truth": TRUTHS,
         "eps": (0.05,) if quick else (0.01, 0.05, 0.3),
         "steps": (10,) if quick else (30,),
@@ -69,10 +77,7 @@ def _axes(quick: bool) -> Axes:
 
 def _check(cell: Cell) -> None:
     load_scenario(cell["scenario"])
-    if cell["variant"] not in VARIANTS:
-        raise UnknownNameError("variant", cell["variant"], list(VARIANTS))
-    if VARIANTS[cell["variant"]][0] not in formulation_names():
-        raise UnknownNameError("formulation", VARIANTS[cell["variant"]][0], formulation_names())
+    parse_variant(cell["formulation"])
     if cell["truth"] not in TRUTHS:
         raise UnknownNameError("truth", cell["truth"], list(TRUTHS))
     if not 0 < cell["eps"] < 1:
@@ -130,14 +135,14 @@ def run_risk_models_cell(cell: Cell) -> pd.DataFrame:
     sc = with_zone_uncertainty(load_scenario(cell["scenario"]), eps=cell["eps"])
     sim = replace(sc.simulation, danger="observe", source="per-step")
     sc = with_truth(sc.replace(simulation=sim), cell["truth"])
-    formulation, settings = VARIANTS[cell["variant"]]
+    variant = parse_variant(cell["formulation"])
     run = simulate(
         sc,
-        formulation,
+        variant.formulation,
         steps=cell["steps"],
         seed=cell["seed"],
         source_seed=cell["source_seed"],
-        **settings,
+        **variant.settings,
     )
     return pd.DataFrame([risk_models_row(run)])
 
@@ -147,7 +152,7 @@ TABLE_COLUMNS = (
     "scenario",
     "truth",
     "eps",
-    "variant",
+    "formulation",
     "kept",
     "max_p_over_eps",
     "max_p_over_eps_scenario",
@@ -162,17 +167,17 @@ TABLE_COLUMNS = (
 
 
 def reduce_risk_models(frames: Sequence[pd.DataFrame]) -> dict[str, pd.DataFrame]:
-    """One row per scenario × truth × ε × variant (draws pooled), and the verdicts.
+    """One row per scenario × truth × ε × formulation (draws pooled), and the verdicts.
 
     ``risk-models``: ``kept`` (no executed step over the enforced ε, to the engine's
     tolerance), the largest exact risk over the enforced and over the scenario's ε, the
     largest union risk, the failure ``frequency`` per robot-step with ``ci_low``/``ci_high``,
     ``mean_trace`` and ``trace_vs_paper`` (over ``paper-baseline``'s in the same scenario,
-    truth and ε). ``promise-kept``: per variant and truth, in how many of its cells the
+    truth and ε). ``promise-kept``: per formulation and truth, in how many of its cells the
     promise held.
     """
     df = pd.concat(frames, ignore_index=True)
-    keys = ["scenario", "truth", "eps", "variant"]
+    keys = ["scenario", "truth", "eps", "formulation"]
     t = (
         df.groupby(keys, sort=False)
         .agg(
@@ -190,18 +195,19 @@ def reduce_risk_models(frames: Sequence[pd.DataFrame]) -> dict[str, pd.DataFrame
     t["kept"] = t["broken"] == 0
     t["frequency"] = t["hits"] / t["robot_steps"]
     t["ci_low"], t["ci_high"] = clopper_pearson(t["hits"], t["robot_steps"])
-    paper = t[t["variant"] == "paper-baseline"].set_index(keys[:3])["mean_trace"]
+    paper = t[t["formulation"] == "paper-baseline"].set_index(keys[:3])["mean_trace"]
     t["trace_vs_paper"] = (
         t["mean_trace"] / paper.reindex(pd.MultiIndex.from_frame(t[keys[:3]])).to_numpy()
     )
-    order = {v: i for i, v in enumerate(VARIANTS)}
-    t = t.assign(rank=t["variant"].map(order)).sort_values([*keys[:3], "rank"])
+    # The compared models in their order, then other variants in the grid's order.
+    order = {v: i for i, v in enumerate(dict.fromkeys([*FORMULATIONS, *t["formulation"]]))}
+    t = t.assign(rank=t["formulation"].map(order)).sort_values([*keys[:3], "rank"])
     table = t[list(TABLE_COLUMNS)].reset_index(drop=True)
     kept = (
-        table.groupby(["variant", "truth"], sort=False)["kept"]
+        table.groupby(["formulation", "truth"], sort=False)["kept"]
         .agg(lambda k: f"{int(k.sum())}/{len(k)}")
         .unstack("truth")
-        .reindex(index=[v for v in VARIANTS if v in set(table["variant"])])
+        .reindex(index=list(dict.fromkeys(table["formulation"])))
         .reset_index()
     )
     return {"risk-models": table, "promise-kept": kept}
@@ -213,6 +219,6 @@ STUDY = Study(
     axes=_axes,
     run_cell=run_risk_models_cell,
     reduce=reduce_risk_models,
-    choices={"truth": TRUTHS, "variant": tuple(VARIANTS)},
+    choices={"truth": TRUTHS},
     check=_check,
 )
