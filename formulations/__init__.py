@@ -3,9 +3,9 @@
 ``REGISTRY`` maps a name to its class; it is published to :mod:`scp_dzone.problem.registry` as the
 entry point ``scp_dzone.formulations: builtin`` (pyproject), so that
 ``scp_dzone.Planner(scenario, formulation=NAME)`` finds it without the core importing this
-layer. Add a formulation by deriving from :class:`scp_dzone.problem.formulation.Formulation` and
-calling :func:`register` (also at run time: the registry is read on every lookup).
-``reference-nlp`` is registered too: a peer planner, not a formulation.
+layer. Every entry is a :class:`scp_dzone.problem.formulation.Formulation` (``reference-nlp``
+too: its engine is IPOPT instead of SCP). Add one by deriving from that class and calling
+:func:`register` (also at run time: the registry is read on every lookup).
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ The peer every SCP formulation is compared against (``docs/maths/scp.md``): the 
 
 with a(x) = (μ − x)/‖μ − x‖ evaluated at the *candidate* (not frozen), so aᵀ(μ − x) = ‖μ − x‖.
 The rows follow :func:`scp_dzone.problem.restriction.row_layout` (for M = 1 the single comm row has
-j = i, c* = 0), so :meth:`NLPProblem.evaluate` reuses
+j = i, c* = 0), so :meth:`ReferenceNLP.evaluate` reuses
 :func:`~scp_dzone.problem.restriction.row_margins`.
 
 Details that keep the NLP the paper's problem:
@@ -38,14 +38,14 @@ Details that keep the NLP the paper's problem:
   on the conservative side. Inside √(aᵀΣa) the same guard adds DISTANCE_GUARD²·Tr(Σ)/2 to
   vᵀΣv, so γ stays smooth on the mean too.
 
-It is a peer of the SCP planner, not a formulation: :class:`ReferenceNLP` is a
-:class:`~scp_dzone.loop.planner.Planner` (same ``plan``/``PlanStep``/``settings_in_force``,
-same recovery: a failed IPOPT solve falls back to the escape or zero control) whose engine
-is :func:`ipopt_engine` on the problem :class:`NLPProblem` (true values and the decision's
-shape; no convex model). ``Planner(scenario, formulation="reference-nlp")`` returns one.
-The solver is built once per scenario shape in :meth:`NLPProblem.build`, every per-step
-datum (x, ẑ, P⁻) being an NLP parameter; :func:`ipopt_engine` only calls it. CasADi is
-an optional extra (``pip install 'scp_dzone[reference]'``), imported when the model is built.
+It is a formulation whose engine is not SCP: :class:`ReferenceNLP` supplies the true values
+(:meth:`ReferenceNLP.evaluate`) and, as its model, the IPOPT solver (:class:`NLPModel`, built
+once per scenario shape in :meth:`ReferenceNLP.build`, every per-step datum (x, ẑ, P⁻) being an
+NLP parameter), and its :meth:`~ReferenceNLP.engine` is :func:`ipopt_engine`, which only calls
+that solver; nothing is linearised. The planner treats it like any other formulation (same
+``PlanStep``, ``settings_in_force``, recovery: a failed IPOPT solve falls back to the escape or
+zero control). CasADi is an optional extra (``pip install 'scp_dzone[reference]'``), imported
+when the model is built.
 """
 
 from __future__ import annotations
@@ -61,17 +61,15 @@ from scp_dzone import sensing
 from scp_dzone.engine.iterate import Evaluation, SCPResult
 from scp_dzone.engine.settings import SCPSettings
 from scp_dzone.errors import MissingExtraError, SettingsError
-from scp_dzone.loop.planner import Planner, planner_defaults, split_settings
-from scp_dzone.problem.formulation import Decision, unknown_setting
+from scp_dzone.problem.formulation import Engine, Formulation
 from scp_dzone.problem.guards import GuardLayout, guard_layout, guard_violation
 from scp_dzone.problem.restriction import RowLayout, row_layout, row_margins, violation
 from scp_dzone.problem.step import StepState, paper_objective
-from scp_dzone.scenario import Scenario, load_scenario
+from scp_dzone.scenario import Scenario
 
 __all__ = [
     "DISTANCE_GUARD",
     "NLPModel",
-    "NLPProblem",
     "ReferenceNLP",
     "ReferenceNLPSettings",
     "ipopt_engine",
@@ -242,17 +240,29 @@ def _guard_exprs(x1: list, guards: GuardLayout | None) -> list:
     return rows
 
 
-class NLPProblem(Decision):
-    """The original one-step NLP of eq. opt_approx: its IPOPT model and its true values.
+class ReferenceNLP(Formulation):
+    """The original one-step NLP of eq. opt_approx solved by IPOPT (module docstring).
 
-    The decision is the controls u (M, 2) (the :class:`~scp_dzone.problem.formulation.Decision`
-    defaults with H = 1).
+    The decision is the controls u (M, 2) (the
+    :class:`~scp_dzone.problem.formulation.Formulation` defaults with H = 1); the model is
+    an :class:`NLPModel` and the engine :func:`ipopt_engine`. Of the engine settings only
+    ``infeasible`` acts (the planner's escape control before the solve).
     """
+
+    name = "reference-nlp"
+    Settings = ReferenceNLPSettings
+    #: Every executed step satisfies the deterministic rows with a = a(x), which imply the
+    #: chance constraints (``docs/maths/halfspace.md``).
+    risk_aware = True
 
     def __init__(self, scenario: Scenario, settings: ReferenceNLPSettings):
         super().__init__(scenario, settings)
         self.layout = row_layout(scenario)
         self.guards = guard_layout(scenario)
+
+    def engine(self) -> Engine:
+        """:func:`ipopt_engine`: IPOPT on the model of :meth:`build`, in place of SCP."""
+        return ipopt_engine
 
     def build(self, scenario: Scenario) -> NLPModel:
         """Build the IPOPT solver for the scenario's shape (all step data are parameters).
@@ -360,7 +370,7 @@ class NLPProblem(Decision):
 
 
 def ipopt_engine(
-    problem: NLPProblem,
+    problem: ReferenceNLP,
     model: NLPModel,
     state: StepState,
     iterate0: np.ndarray,
@@ -421,36 +431,3 @@ def ipopt_engine(
         solvers_used=["IPOPT"] if ok else [],
         initial=initial,
     )
-
-
-class ReferenceNLP(Planner):
-    """The original one-step NLP of eq. opt_approx solved by IPOPT: a peer planner.
-
-    Parameters
-    ----------
-    scenario : Scenario, str or Path
-    formulation : ignored
-        Accepted so that ``Planner(scenario, formulation="reference-nlp")`` can hand over.
-    **settings
-        Fields of :class:`ReferenceNLPSettings`, and engine settings (only ``infeasible``
-        acts: the escape control before the solve).
-    """
-
-    name = "reference-nlp"
-    Settings = ReferenceNLPSettings
-    #: Every executed step satisfies the deterministic rows with a = a(x), which imply the
-    #: chance constraints (``docs/maths/halfspace.md``).
-    risk_aware = True
-
-    def __init__(self, scenario: Scenario | str, formulation: Any = None, **settings: Any):
-        self.scenario = load_scenario(scenario)
-        _, defaults = planner_defaults(self.scenario, type(self))
-        self.settings, own = split_settings(type(self), {**defaults, **settings})
-        allowed = [f.name for f in ReferenceNLPSettings.__dataclass_fields__.values()]
-        for key, value in own.items():
-            if key not in allowed:
-                raise unknown_setting(self.name, key, value, allowed)
-        self.formulation = NLPProblem(self.scenario, ReferenceNLPSettings(**own))
-        self._engine = ipopt_engine
-        self._model = None
-        self._previous = None

@@ -26,6 +26,7 @@ import pandas as pd
 
 from scp_dzone.engine.iterate import Evaluation, SCPResult
 from scp_dzone.engine.settings import SCPSettings
+from scp_dzone.errors import SettingsError
 from scp_dzone.maths import kernels, risk
 from scp_dzone.problem.registry import resolve_formulation
 from scp_dzone.problem.step import StepState, next_positions, paper_objective
@@ -171,11 +172,30 @@ def split_settings(cls: type, settings: Mapping[str, Any]) -> tuple[SCPSettings,
 
 
 def plain_settings(obj: Any) -> dict[str, Any]:
-    """A settings dataclass as plain TOML values: tuples become lists; a field left at
-    ``None`` (derived from the scenario, e.g. ``radius_init``) is omitted, since TOML has no
-    null and omitting it gives the same default back."""
-    values = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in values.items() if v is not None}
+    """A settings dataclass as plain TOML values: tuples become lists, and a setting at
+    None is left out.
+
+    A setting may default to None (a value derived from the scenario, such as the engine's
+    ``radius_init``, or a formulation's own). TOML has no null, so such a setting is
+    recorded by its absence: a rerun passes the recorded settings only, and the one left
+    out takes its default, None, again. A setting at None whose default is not None could
+    not be restored that way, so it is refused.
+
+    Raises
+    ------
+    SettingsError
+        For a setting at None whose default is not None.
+    """
+    plain = {}
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if value is None:
+            if f.default is not None:  # also without a default: nothing would restore it
+                rule = "cannot be recorded (TOML has no null): only a default of None can"
+                raise SettingsError(f.name, value, rule)
+            continue
+        plain[f.name] = list(value) if isinstance(value, tuple) else value
+    return plain
 
 
 class Planner:
@@ -188,8 +208,8 @@ class Planner:
     formulation : str or class, optional
         Registered name (see :func:`scp_dzone.problem.registry.formulation_names`) or a formulation
         class; default the scenario's ``planner.formulation``, else ``"paper-baseline"``.
-        A name registered for a peer solver (``"reference-nlp"``) gives that planner, which
-        has the same interface.
+        Every one is a :class:`~scp_dzone.problem.formulation.Formulation`, solved by the
+        engine it names (``"reference-nlp"``: IPOPT in place of SCP).
     **settings
         Engine settings (fields of :class:`~scp_dzone.engine.settings.SCPSettings`) and formulation
         settings, by name; they override the scenario's ``planner.settings``.
@@ -203,13 +223,6 @@ class Planner:
     >>> step.u.shape
     (3, 2)
     """
-
-    def __new__(cls, scenario: Any = None, formulation: str | type | None = None, **settings):
-        if cls is Planner:
-            chosen, _ = planner_defaults(load_scenario(scenario), formulation)
-            if issubclass(chosen, Planner):  # a peer solver with the same interface
-                return super().__new__(chosen)  # Python then runs chosen.__init__
-        return super().__new__(cls)
 
     def __init__(
         self, scenario: Scenario | str, formulation: str | type | None = None, **settings: Any
@@ -241,7 +254,8 @@ class Planner:
 
     @property
     def model(self):
-        """The convex model, built on first use and then reused (one shape per planner)."""
+        """The formulation's model (the convex model, for SCP), built on first use and then
+        reused (one shape per planner)."""
         if self._model is None:
             self._model = self.formulation.build(self.scenario)
         return self._model

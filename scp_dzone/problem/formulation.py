@@ -1,38 +1,11 @@
-"""The formulation contract: what a pluggable formulation supplies to the SCP engine.
+"""The formulation contract, stated once: the docstring of
+:class:`~scp_dzone.problem.formulation.Formulation`.
 
-A formulation of the one-step (or H-step) problem supplies three things (``docs/design.md``, "The
-formulation contract"):
-
-(a) :meth:`Formulation.evaluate` — its true (non-convex) objective and constraint
-    violations at an iterate, as an :class:`~scp_dzone.engine.iterate.Evaluation` (a subclass with
-    typed fields for what it computed on the way). The engine trusts only this: the SCP
-    ratio test compares true and predicted decrease of objective + W·violation. ``at`` is
-    the linearisation the candidate was found with (None at the start), so state that a
-    formulation keeps from one linearisation to the next (for instance the kept
-    directions of :func:`~scp_dzone.problem.restriction.linearize_rows`) travels in it.
-(b) :meth:`Formulation.linearize` — a typed linearisation at an iterate: a dataclass of
-    its own (subclass of :class:`~scp_dzone.engine.iterate.Linearization`) with the fields the
-    model's
-    blocks read.
-(c) :meth:`Formulation.build` — the DPP convex model, built once per problem shape from
-    the blocks of :mod:`scp_dzone.engine.blocks` and
-    :class:`scp_dzone.problem.restriction.DangerRows`.
-    The blocks load their parameters from (b) and own the trust region; a formulation
-    writes no parameter and no radius.
-
-The decision's shape is the stage-major stack of the controls, (H·M, 2); the defaults of
-:meth:`Decision.initial_iterate`, :meth:`Decision.control` and
-:meth:`Decision.iterate_from_control` are right for every H (:attr:`Decision.horizon`, 1
-unless a formulation plans several stages).
-
-Behaviour shared by several formulations wraps the engine instead of replacing it:
-:meth:`Formulation.engine` returns the function that solves one step (default
-:func:`run_scp`), and a formulation returns a wrapper of it (e.g.
-:class:`scp_dzone.problem.certify.CertifyOrFallback`).
-
-Settings are a keyword-only dataclass (:attr:`Formulation.Settings`) whose ``__post_init__``
-raises :class:`~scp_dzone.errors.SettingsError`; :attr:`Formulation.risk_aware` says whether
-every executed step keeps the exact risk ≤ ε (the conservativeness guarantee).
+Besides the base class, this module holds what the contract refers to: ``Engine``, the type of
+the function that solves one step, ``(formulation, model, state, iterate0, settings) ->
+SCPResult``; :func:`run_scp`, the plain SCP engine; :class:`NoSettings`, the settings of a
+formulation without any; and :func:`unknown_setting`, the one-line error for a key that is
+nobody's setting.
 """
 
 from __future__ import annotations
@@ -51,10 +24,11 @@ from scp_dzone.errors import SettingsError
 from scp_dzone.problem.step import StepState, next_positions
 from scp_dzone.scenario import Scenario
 
-__all__ = ["Decision", "Engine", "Formulation", "NoSettings", "run_scp", "unknown_setting"]
+__all__ = ["Engine", "Formulation", "NoSettings", "run_scp", "unknown_setting"]
 
 #: Solves one planning step: (formulation, model, state, iterate0, engine settings) → result.
-Engine = Callable[[Any, ConvexModel, StepState, np.ndarray, SCPSettings], SCPResult]
+#: ``model`` is what the formulation's ``build`` returned (a ConvexModel for SCP).
+Engine = Callable[[Any, Any, StepState, np.ndarray, SCPSettings], SCPResult]
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -85,66 +59,93 @@ def run_scp(
     )
 
 
-class Decision:
-    """The decision's shape: the stage-major stack of the controls, (H·M, 2).
+class Formulation:
+    """A pluggable formulation of one planning step; this docstring is the contract.
 
-    Shared by the formulations and the peer solvers: what the planner needs to start a
-    step, execute its first control and fall back to a given control.
-    """
+    A formulation is the part of a planner that knows the problem; the engine knows only
+    the method. :class:`~scp_dzone.loop.planner.Planner` makes one from keyword settings
+    (:meth:`from_settings`) and builds its model once (:meth:`build`); at every step it
+    asks it for the first iterate, solves with the function :meth:`engine` returns and
+    executes the first stage of the result. Every formulation is used this way, whatever
+    its engine: the registry (:mod:`scp_dzone.problem.registry`) holds only subclasses of
+    this class.
 
-    def __init__(self, scenario: Scenario, settings: Any):
-        self.scenario = scenario
-        self.settings = settings
+    **The decision.** An iterate is the stage-major stack of the controls, shape (H·M, 2)
+    with H = :attr:`horizon`. The defaults of :meth:`initial_iterate` (u = 0),
+    :meth:`stages`, :meth:`path`, :meth:`control` and :meth:`iterate_from_control` are
+    right for every H; a receding-horizon formulation overrides :meth:`initial_iterate` to
+    start from its previous plan.
 
-    @property
-    def horizon(self) -> int:
-        """H, the number of planned control stages."""
-        return 1
+    **What a formulation supplies to the SCP engine** (:func:`run_scp`):
 
-    def stages(self, iterate: np.ndarray) -> np.ndarray:
-        """The controls of every stage, (H, M, 2)."""
-        return np.asarray(iterate, dtype=float).reshape(self.horizon, self.scenario.M, 2)
+    1. :meth:`evaluate` → an :class:`~scp_dzone.engine.iterate.Evaluation` subclass: the
+       true, non-convex objective and constraint violations at an iterate, with typed
+       fields for what was computed on the way. The engine's ratio test trusts only this;
+       the planner also evaluates its fallback steps with it. ``at`` is the linearisation
+       the candidate was found with (None at the start), so state that a formulation keeps
+       from one linearisation to the next (the kept directions of
+       :func:`~scp_dzone.problem.restriction.linearize_rows`) travels in it.
+    2. :meth:`linearize` → a :class:`~scp_dzone.engine.iterate.Linearization` subclass: a
+       frozen dataclass with exactly the fields its model's blocks read (no dictionary of
+       keys).
+    3. :meth:`build` → a DPP :class:`~scp_dzone.engine.model.ConvexModel` from the shared
+       blocks of :mod:`scp_dzone.engine.blocks` and
+       :class:`~scp_dzone.problem.restriction.DangerRows`, built once per problem shape
+       (the planner calls it once and reuses the model at every step). The blocks own
+       their variables and parameters and load them from (2); the trust region is a
+       block, so a formulation writes no parameter and no radius.
 
-    def path(self, state: StepState, iterate: np.ndarray) -> np.ndarray:
-        """Positions x_{t+1} … x_{t+H}, (H, M, 2), under the dynamics."""
-        U = self.stages(iterate)
-        X, x = np.empty(U.shape), state.x
-        for h in range(U.shape[0]):
-            x = X[h] = next_positions(self.scenario, x, U[h])
-        return X
+    **The engine.** :meth:`engine` returns the function that solves one step, of type
+    ``Engine``: ``(formulation, model, state, iterate0, settings) -> SCPResult``, where
+    ``model`` is what :meth:`build` returned; :func:`run_scp` by default. Behaviour shared
+    by several formulations wraps the engine instead of replacing it (``exact-integral``
+    returns a :class:`~scp_dzone.problem.certify.CertifyOrFallback`). A formulation may
+    also replace it (``reference-nlp`` returns its IPOPT solve); it then supplies what its
+    engine calls: :meth:`build` returns that engine's model, :meth:`linearize` may be left
+    out, and :meth:`evaluate` is still needed. An engine never raises for solver trouble:
+    it returns the status ``"solver_failed"`` and the planner falls back to the escape or
+    zero control.
 
-    def initial_iterate(self, state: StepState, previous: Any) -> np.ndarray:
-        """u = 0: feasible whenever the current position is (with Φ = I), which keeps the
-        restriction conservative from the start."""
-        return np.zeros((self.horizon * self.scenario.M, 2))
+    Parameters
+    ----------
+    scenario : Scenario
+        The problem's data; its shape fixes the model's.
+    settings : object
+        An instance of :attr:`Settings`.
 
-    def control(self, iterate: np.ndarray) -> np.ndarray:
-        """The controls to execute now (the first stage), (M, 2)."""
-        return self.stages(iterate)[0]
-
-    def iterate_from_control(self, u: np.ndarray) -> np.ndarray:
-        """An iterate whose first control is ``u`` and later ones zero (for fallbacks)."""
-        it = np.zeros((self.horizon * self.scenario.M, 2))
-        it[: self.scenario.M] = np.asarray(u, dtype=float).reshape(self.scenario.M, 2)
-        return it
-
-    def next_positions(self, state: StepState, u: np.ndarray) -> np.ndarray:
-        return next_positions(self.scenario, state.x, u)
-
-
-class Formulation(Decision):
-    """Base class of the pluggable formulations (the contract is the module docstring).
-
-    Subclasses set :attr:`name` (the registry key), :attr:`Settings`, :attr:`risk_aware`,
-    and implement :meth:`evaluate`, :meth:`linearize` and :meth:`build`.
+    Attributes
+    ----------
+    name : str
+        The registry key (class attribute).
+    Settings : type
+        The formulation's own settings (class attribute): a frozen keyword-only dataclass
+        whose ``__post_init__`` raises :class:`~scp_dzone.errors.SettingsError` for a bad
+        value (:class:`NoSettings` without any). The planner routes keyword settings by
+        name, the engine's (:class:`~scp_dzone.engine.settings.SCPSettings`) to the engine
+        and the rest here; an unknown key is the error of :func:`unknown_setting`. A
+        setting may default to None (a value derived from the scenario, say): TOML has no
+        null, so ``run.toml`` leaves it out and a rerun restores it as None, its default
+        (:func:`~scp_dzone.loop.planner.plain_settings`).
+    risk_aware : bool
+        The promise that every step the planner executes from a feasible start keeps the
+        exact risk of every robot in every zone at most its ε (class attribute; the
+        conservativeness guarantee, checked by the tests on instances built to make the
+        constraints bind). False for a baseline that ignores Σ or the zones.
+    horizon : int
+        H, the number of planned control stages: 1 unless the formulation plans several.
     """
 
     name: ClassVar[str] = ""
     Settings: ClassVar[type] = NoSettings
     risk_aware: ClassVar[bool] = False
 
+    def __init__(self, scenario: Scenario, settings: Any):
+        self.scenario = scenario
+        self.settings = settings
+
     @classmethod
     def setting_names(cls) -> list[str]:
+        """The fields of :attr:`Settings`."""
         return [f.name for f in dataclasses.fields(cls.Settings)]
 
     @classmethod
@@ -171,9 +172,48 @@ class Formulation(Decision):
         raise NotImplementedError
 
     def build(self, scenario: Scenario) -> ConvexModel:
-        """The DPP convex model for the scenario's shape, from blocks."""
+        """The DPP convex model for the scenario's shape, from blocks (or the model of the
+        formulation's own engine)."""
         raise NotImplementedError
 
     def engine(self) -> Engine:
-        """How one step is solved: the plain SCP engine unless a wrapper is returned."""
+        """How one step is solved: the plain SCP engine unless a wrapper or a replacement
+        is returned."""
         return run_scp
+
+    # -- the decision ----------------------------------------------------------------
+    @property
+    def horizon(self) -> int:
+        """H, the number of planned control stages."""
+        return 1
+
+    def stages(self, iterate: np.ndarray) -> np.ndarray:
+        """The controls of every stage, (H, M, 2)."""
+        return np.asarray(iterate, dtype=float).reshape(self.horizon, self.scenario.M, 2)
+
+    def path(self, state: StepState, iterate: np.ndarray) -> np.ndarray:
+        """Positions x_{t+1} … x_{t+H}, (H, M, 2), under the dynamics."""
+        U = self.stages(iterate)
+        X, x = np.empty(U.shape), state.x
+        for h in range(U.shape[0]):
+            x = X[h] = next_positions(self.scenario, x, U[h])
+        return X
+
+    def initial_iterate(self, state: StepState, previous: Any) -> np.ndarray:
+        """u = 0: feasible whenever the current position is (with Φ = I), which keeps the
+        restriction conservative from the start (``previous``: the last PlanStep or None)."""
+        return np.zeros((self.horizon * self.scenario.M, 2))
+
+    def control(self, iterate: np.ndarray) -> np.ndarray:
+        """The controls to execute now (the first stage), (M, 2)."""
+        return self.stages(iterate)[0]
+
+    def iterate_from_control(self, u: np.ndarray) -> np.ndarray:
+        """An iterate whose first control is ``u`` and later ones zero (for fallbacks)."""
+        it = np.zeros((self.horizon * self.scenario.M, 2))
+        it[: self.scenario.M] = np.asarray(u, dtype=float).reshape(self.scenario.M, 2)
+        return it
+
+    def next_positions(self, state: StepState, u: np.ndarray) -> np.ndarray:
+        """Positions after the controls ``u`` (M, 2) under the dynamics."""
+        return next_positions(self.scenario, state.x, u)

@@ -26,7 +26,7 @@ e.g. probit rows of the exact probability.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import cvxpy as cp
 import numpy as np
@@ -118,6 +118,16 @@ class RowLayout:
         """The same rows with γ = 0: the nominal zones (the source and jammer at their
         means), ignoring Σ."""
         return replace(self, quantile=np.zeros_like(self.quantile))
+
+    def empty(self) -> RowLayout:
+        """No rows: every per-row array of this layout with none of its rows (the layout of
+        a formulation without danger constraints)."""
+        per_row = {
+            f.name: getattr(self, f.name)[:0]
+            for f in fields(self)
+            if f.init and isinstance(getattr(self, f.name), np.ndarray)
+        }
+        return replace(self, **per_row, n_sensing=0)
 
 
 def row_layout(scenario: Scenario) -> RowLayout:

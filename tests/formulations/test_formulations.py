@@ -14,7 +14,9 @@ from hypothesis import HealthCheck, given, settings
 import scp_dzone as sd
 from scp_dzone.cli import main
 from scp_dzone.loop.planner import paper_objective
+from scp_dzone.problem.formulation import Formulation
 from scp_dzone.problem.registry import formulation_class
+from scp_dzone.problem.restriction import row_layout
 from scp_dzone.testing.instances import (
     OK,
     bench_scenario,
@@ -32,7 +34,8 @@ from tests.tolerances import (
 )
 
 NAMES = sd.formulation_names()
-SCP_NAMES = [n for n in NAMES if not issubclass(formulation_class(n), sd.Planner)]
+#: Solved by SCP: the formulations that linearise (reference-nlp's engine is IPOPT).
+SCP_NAMES = [n for n in NAMES if formulation_class(n).linearize is not Formulation.linearize]
 RISK_AWARE = [n for n in NAMES if formulation_class(n).risk_aware]
 #: IPOPT's tol (1e-10) and the SCP's tol_decrease (1e-7 relative) are both far below the
 #: 0.1 % asked for; the SCP ends within its trust-region tolerance of a KKT point.
@@ -49,7 +52,8 @@ def _casadi_or_skip(name: str) -> None:
 def test_registry_holds_the_baselines_and_declares_risk_awareness():
     assert {"paper-baseline", "multi-step", "exact-integral", "reference-nlp"} <= set(NAMES)
     assert {"risk-neutral", "deterministic"} <= set(NAMES)
-    for name in NAMES:
+    for name in NAMES:  # one kind of object: every entry is a Formulation
+        assert issubclass(formulation_class(name), Formulation)
         assert isinstance(formulation_class(name).risk_aware, bool)
     assert set(RISK_AWARE) == {"paper-baseline", "multi-step", "exact-integral", "reference-nlp"}
 
@@ -179,6 +183,30 @@ def test_risk_neutral_is_the_unconstrained_optimum_and_enters_the_zone():
     for name in RISK_AWARE:
         assert sd.Planner(with_zone, formulation=name).plan(*args).objective >= neutral.objective
     assert exact_risk_excess(with_zone, neutral.x_next) > 0.05
+
+
+def test_risk_neutral_is_the_baseline_with_no_danger_rows():
+    """risk-neutral has no danger rows (its model has no DangerRows block, its violations
+    are the guards' only) and plans what paper-baseline plans on the same scenario without
+    its zones: the baseline's objective model with no rows, to rounding."""
+    d = bench_scenario().to_dict()
+    d["robots"]["min_separation"] = 0.3  # a guard, which risk-neutral keeps
+    with_zones = sd.parse_scenario(d)
+    without = with_zones.replace(sensing_zones=(), comm_zones=())
+    assert row_layout(with_zones).n > 0 and row_layout(without).n == 0
+    for kw in ({}, {"effort": "squared"}, {"surrogate": "information"}):
+        neutral = sd.Planner(with_zones, formulation="risk-neutral", **kw)
+        base = sd.Planner(without, formulation="paper-baseline", **kw)
+        assert neutral.formulation.layout.n == 0 and base.formulation.layout.n == 0
+        assert "DangerRows" not in {type(b).__name__ for b in neutral.model.blocks}
+        # the guards' slacks only: one per pair of the three robots
+        assert neutral.model.slack.size == base.model.slack.size == 3
+        for x, z, P in feasible_states(with_zones, 4):
+            a, b = neutral.plan(x, z, P), base.plan(x, z, P)
+            assert a.status == b.status
+            np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-9)
+            assert a.objective == pytest.approx(b.objective, rel=1e-9, abs=0)
+            assert a.scp.evaluation.violation.size == b.scp.evaluation.violation.size
 
 
 def test_deterministic_keeps_the_nominal_radius_and_ignores_sigma():

@@ -13,11 +13,14 @@ import scp_dzone as sd  # noqa: E402
 from scp_dzone import sensing  # noqa: E402
 from scp_dzone.errors import MissingExtraError, SettingsError  # noqa: E402
 from scp_dzone.formulations.reference_nlp import (  # noqa: E402
-    NLPProblem,
+    NLPModel,
     ReferenceNLP,
     ReferenceNLPSettings,
+    ipopt_engine,
 )
 from scp_dzone.loop.planner import StepState, next_positions, paper_objective  # noqa: E402
+from scp_dzone.problem.formulation import Formulation  # noqa: E402
+from scp_dzone.problem.registry import formulation_class  # noqa: E402
 from scp_dzone.problem.restriction import row_margins  # noqa: E402
 from scp_dzone.testing.instances import identity_covariances, make_scenario  # noqa: E402
 from tests.tolerances import scp_vs_ipopt_tol, tightened_scp  # noqa: E402
@@ -41,7 +44,7 @@ def _random_step(rng, sc):
 @pytest.mark.parametrize("effort", ["norm", "squared"])
 def test_symbolic_objective_equals_sensing(effort):
     sc = sd.load_scenario("paper-mixed")
-    form = NLPProblem(sc, ReferenceNLPSettings(effort=effort))
+    form = ReferenceNLP(sc, ReferenceNLPSettings(effort=effort))
     model = form.build(sc)
     rng = np.random.default_rng(0)
     w1, w2 = sc.weights.trace, sc.weights.effort
@@ -68,7 +71,7 @@ def test_symbolic_rows_equal_row_margins(name):
         )
     else:
         sc = sd.load_scenario(name)
-    form = NLPProblem(sc, ReferenceNLPSettings())
+    form = ReferenceNLP(sc, ReferenceNLPSettings())
     model = form.build(sc)
     n = form.layout.n
     rng = np.random.default_rng(1)
@@ -146,13 +149,13 @@ def test_active_sensing_constraint_is_satisfied():
 
 def test_solver_is_built_once(monkeypatch):
     builds = []
-    original = NLPProblem.build
+    original = ReferenceNLP.build
 
     def counting(self, scenario):
         builds.append(scenario.name)
         return original(self, scenario)
 
-    monkeypatch.setattr(NLPProblem, "build", counting)
+    monkeypatch.setattr(ReferenceNLP, "build", counting)
     sc = sd.load_scenario("paper-mixed")
     planner = sd.Planner(sc, formulation="reference-nlp")
     P = identity_covariances(sc.N)
@@ -193,19 +196,23 @@ def test_bad_settings_are_one_line_errors(key, value):
 
 def test_missing_casadi_is_a_missing_extra_error(monkeypatch):
     sc = sd.load_scenario("paper-mixed")
-    form = NLPProblem(sc, ReferenceNLPSettings())
+    form = ReferenceNLP(sc, ReferenceNLPSettings())
     monkeypatch.setitem(sys.modules, "casadi", None)  # makes `import casadi` fail
     with pytest.raises(MissingExtraError, match=r"scp_dzone\[reference\]"):
         form.build(sc)
 
 
-def test_is_a_peer_planner_selected_by_name():
-    """reference-nlp is a Planner of its own (no convex model, no SCP hooks), selected by
-    name like a formulation, with the same interface and a full record of its settings."""
+def test_is_a_formulation_whose_engine_is_ipopt():
+    """reference-nlp is a formulation like the others (registered as one, planned by the
+    Planner itself), whose engine() replaces SCP by IPOPT and whose model is the NLP; the
+    planner records its settings in full."""
+    assert formulation_class("reference-nlp") is ReferenceNLP
+    assert issubclass(ReferenceNLP, Formulation)
     sc = sd.load_scenario("paper-mixed")
     planner = sd.Planner(sc, formulation="reference-nlp", tol=1e-8)
-    assert isinstance(planner, ReferenceNLP) and isinstance(planner, sd.Planner)
-    assert planner.name == "reference-nlp" and not hasattr(planner.formulation, "linearize")
+    assert type(planner) is sd.Planner and isinstance(planner.formulation, ReferenceNLP)
+    assert planner.name == "reference-nlp" and planner.formulation.engine() is ipopt_engine
+    assert isinstance(planner.model, NLPModel)
     record = planner.settings_in_force()
     assert record["formulation"] == "reference-nlp"
     assert record["settings"] == {

@@ -4,6 +4,9 @@ error for an unknown setting."""
 
 from __future__ import annotations
 
+import dataclasses
+import tomllib
+
 import numpy as np
 import pytest
 import tomli_w
@@ -12,6 +15,9 @@ import scp_dzone as sd
 from scp_dzone import formulations
 from scp_dzone.engine.settings import SCPSettings
 from scp_dzone.formulations.risk_neutral import RiskNeutral
+from scp_dzone.formulations.tracking import TrackingSettings
+from scp_dzone.loop.planner import plain_settings
+from scp_dzone.loop.simulate import prepare_rerun
 from scp_dzone.testing.instances import bench_scenario, feasible_states, make_scenario
 
 
@@ -19,6 +25,21 @@ class _Renamed(RiskNeutral):
     """A formulation defined in a running process (a copy of risk-neutral)."""
 
     name = "renamed-for-test"
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class _WithNoneSettings(TrackingSettings):
+    """risk-neutral's settings and one that defaults to None (derived, say, from the
+    scenario)."""
+
+    label: str | None = None
+
+
+class _WithNone(RiskNeutral):
+    """A formulation with a setting that defaults to None."""
+
+    name = "with-none-for-test"
+    Settings = _WithNoneSettings
 
 
 def test_register_at_run_time_is_seen_at_once():
@@ -108,3 +129,43 @@ def test_unknown_setting_lists_the_engine_and_formulation_keys():
         assert key in msg
     with pytest.raises(sd.SettingsError, match=r"engine settings: .*infeasible"):
         sd.Planner(bench_scenario(), formulation="reference-nlp", curvature="none")
+
+
+@pytest.mark.parametrize("label", [None, "given"])
+def test_a_setting_that_defaults_to_none_is_recorded_by_its_absence_and_restored(label, tmp_path):
+    """TOML has no null: a setting at None is left out of the settings in force and of
+    run.toml, and the rerun restores it as None; a value given is recorded and restored."""
+    sc = bench_scenario()
+    kw = {} if label is None else {"label": label}
+    formulations.register(_WithNone)
+    try:
+        planner = sd.Planner(sc, formulation=_WithNone.name, **kw)
+        assert planner.formulation.settings.label == label
+        in_force = planner.settings_in_force()
+        assert ("label" in in_force["settings"]) == (label is not None)
+        run = sd.simulate(sc, _WithNone.name, steps=1, seed=0, **kw)
+        folder = run.save(tmp_path / "run")
+        written = tomllib.loads((folder / "run.toml").read_text())["settings"]
+        assert written == in_force["settings"] and written.get("label") == label
+        again = prepare_rerun(folder).planner
+        assert again.formulation.settings == planner.formulation.settings
+        assert again.formulation.settings.label == label
+        assert again.settings_in_force() == in_force
+    finally:
+        del formulations.REGISTRY[_WithNone.name]
+
+
+def test_a_setting_at_none_is_recorded_only_when_none_is_its_default():
+    """Left out, a setting takes its default on a rerun: a None that is not the default
+    could not be restored, so recording it is a one-line error naming the setting."""
+
+    @dataclasses.dataclass(frozen=True, kw_only=True)
+    class Loose:
+        level: int | None = 3
+        derived: float | None = None
+
+    assert plain_settings(Loose()) == {"level": 3}
+    assert plain_settings(Loose(derived=0.5)) == {"level": 3, "derived": 0.5}
+    with pytest.raises(sd.SettingsError, match=r"^level = None: cannot be recorded") as err:
+        plain_settings(Loose(level=None))
+    assert "\n" not in str(err.value)

@@ -15,13 +15,15 @@ from hypothesis import strategies as st
 
 import scp_dzone as sd
 from scp_dzone.errors import ScenarioError
+from scp_dzone.problem.formulation import Formulation
 from scp_dzone.problem.guards import guard_layout, guard_values
 from scp_dzone.problem.registry import formulation_class
 from scp_dzone.problem.restriction import row_layout
 from scp_dzone.testing.instances import identity_covariances, make_scenario
 
 NAMES = sd.formulation_names()
-SCP_NAMES = [n for n in NAMES if not issubclass(formulation_class(n), sd.Planner)]
+#: Solved by SCP: the formulations that linearise (reference-nlp's engine is IPOPT).
+SCP_NAMES = [n for n in NAMES if formulation_class(n).linearize is not Formulation.linearize]
 #: IPOPT's tol (1e-10) and the SCP's tol_decrease (1e-7 relative) are both far below the
 #: 0.1 % asked for.
 AGREE = 1e-3
