@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 import scp_dzone as sd
 from scp_dzone import risk
 from scp_dzone.loop import planner
+from scp_dzone.testing.checks import FEASIBLE_STATUSES
 
 __all__ = [
     "BASE",
@@ -31,8 +32,8 @@ __all__ = [
     "random_instance",
 ]
 
-#: Statuses of a plan that ended feasible.
-OK = ("optimal", "max_iterations", "radius_min")
+#: Statuses of a plan that ended feasible (those of the contract checks).
+OK = FEASIBLE_STATUSES
 
 BASE = {
     "name": "tiny",
@@ -85,13 +86,15 @@ def bench_scenario(M: int = 3, N: int = 3, seed: int = 0) -> sd.Scenario:
     return sd.parse_scenario(d)
 
 
-def feasible_states(sc: sd.Scenario, count: int, seed: int = 1):
-    """Random states (x, z_hat, P) whose robots satisfy every deterministic constraint."""
+def feasible_states(sc: sd.Scenario, count: int, seed: int = 1, rows=None):
+    """Random states (x, z_hat, P) whose robots satisfy every deterministic constraint:
+    the danger rows ``rows`` (a formulation's own, e.g. ``planner.formulation.promise().rows``;
+    default the scenario's rows with the paper's Gaussian margin)."""
     rng = np.random.default_rng(seed)
     out = []
     while len(out) < count:
         x = rng.uniform(-3, 3, (sc.M, 2))
-        if planner.escape_control(sc, x)[1].any():
+        if planner.escape_control(sc, x, rows)[1].any():
             continue
         z = np.stack([t.start for t in sc.targets]) + rng.normal(0, 0.3, (sc.N, 2))
         P = np.repeat(np.eye(2)[None], sc.N, axis=0) * rng.uniform(0.3, 1.5)
@@ -99,10 +102,14 @@ def feasible_states(sc: sd.Scenario, count: int, seed: int = 1):
     return out
 
 
-def random_instance(rng: np.random.Generator):
+def random_instance(rng: np.random.Generator, formulation=None):
     """A feasible instance built to make the danger constraints bind: targets sit inside or
     beside the zones and every robot starts just outside a zone's deterministic margin, so
-    the unconstrained step would enter it. Returns (scenario, z_hat, P) or None."""
+    the unconstrained step would enter it. Returns (scenario, z_hat, P) or None.
+
+    ``formulation`` (a name or class): the start must satisfy that formulation's own rows
+    (its ``promise()``: its risk model and the ε it enforces), not the scenario's rows
+    with the paper's margin; the draws from ``rng`` are the same either way."""
     M = int(rng.integers(1, 4))
     L = int(rng.integers(0, 3))
     K = int(rng.integers(0, 2)) if M > 1 else 0
@@ -152,25 +159,40 @@ def random_instance(rng: np.random.Generator):
             sensing_zones=zones,
             comm_zones=comm,
         )
-        if not planner.escape_control(sc, x)[1].any():
+        if not planner.escape_control(sc, x, _rows(sc, formulation))[1].any():
             return sc, z_hat, identity_covariances(N, rng.uniform(0.2, 2.0))
     return None
 
 
+def _rows(sc: sd.Scenario, formulation):
+    """The danger rows of ``formulation`` on ``sc`` (None: the scenario's paper rows)."""
+    if formulation is None:
+        return None
+    form = sd.Planner(sc, formulation=formulation).formulation
+    promise = form.promise() if hasattr(form, "promise") else None
+    return None if promise is None else promise.rows
+
+
 @st.composite
-def feasible_instances(draw):
-    """Hypothesis wrapper of :func:`random_instance` (shrinks over the seed)."""
-    inst = random_instance(np.random.default_rng(draw(st.integers(0, 2**32 - 1))))
+def feasible_instances(draw, formulation=None):
+    """Hypothesis wrapper of :func:`random_instance` (shrinks over the seed); ``formulation``
+    as there."""
+    seed = draw(st.integers(0, 2**32 - 1))
+    inst = random_instance(np.random.default_rng(seed), formulation)
     assume(inst is not None)
     return inst
 
 
-def exact_risk_excess(sc, x1) -> float:
-    """max over robots and zones of exact P − ε at positions x1 (ε per robot)."""
+def exact_risk_excess(sc, x1, promise=None) -> float:
+    """max over robots and zones of exact P − ε at positions x1 (ε per robot): the zone's
+    own ε, or the one ``promise`` (a formulation's :class:`~scp_dzone.problem.risk_model.Promise`)
+    enforces there."""
     worst = -np.inf
-    for z in sc.sensing_zones:
-        worst = max(worst, np.max(risk.sensing_probability(x1, z.mean, z.cov, z.radius) - z.eps))
-    for z in sc.comm_zones:
+    for k, z in enumerate(sc.sensing_zones):
+        eps = z.eps if promise is None else promise.eps_of("sensing", k, sc.M)
+        worst = max(worst, np.max(risk.sensing_probability(x1, z.mean, z.cov, z.radius) - eps))
+    for k, z in enumerate(sc.comm_zones):
+        eps = z.eps if promise is None else promise.eps_of("comm", k, sc.M)
         p = risk.jamming_probability(x1, z.mean, z.cov, z.delta, sc.robots.comm_range)
-        worst = max(worst, np.max(p - z.eps))
+        worst = max(worst, np.max(p - eps))
     return worst

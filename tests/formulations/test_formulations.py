@@ -1,8 +1,11 @@
 """Every registered formulation against the contract: parametrised, not copied.
 
-DPP and built once; risk-aware ⇒ exact risk ≤ ε at every accepted iterate on the
-binding-instance generator; the equivalences where two problems coincide; agreement with
-``reference-nlp`` where their problems coincide; the two baselines on the command line.
+DPP and built once; risk-aware ⇒ exact risk ≤ the ε it promises at every accepted iterate
+on the binding-instance generator, started inside the formulation's own rows; the
+equivalences where two problems coincide; agreement with ``reference-nlp`` where their
+problems coincide; the two baselines on the command line. Every expectation comes from the
+class (``risk_aware``, ``promise()``); the contract checks of :mod:`scp_dzone.testing.checks`
+run over every registered formulation in ``test_contract_checks.py``.
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import scp_dzone as sd
 from scp_dzone.cli import main
@@ -51,7 +55,6 @@ def test_registry_holds_the_baselines_and_declares_risk_awareness():
     assert {"risk-neutral", "deterministic"} <= set(NAMES)
     for name in NAMES:
         assert isinstance(formulation_class(name).risk_aware, bool)
-    assert set(RISK_AWARE) == {"paper-baseline", "multi-step", "exact-integral", "reference-nlp"}
 
 
 @pytest.mark.parametrize("name", SCP_NAMES)
@@ -64,7 +67,8 @@ def test_model_is_dpp_and_built_once(name, monkeypatch):
     planner = sd.Planner(sc, formulation=name)
     model = planner.model
     assert model.problem.is_dpp()
-    for x, z, P in feasible_states(sc, 2):
+    promise = planner.formulation.promise()  # start inside its own rows
+    for x, z, P in feasible_states(sc, 2, rows=None if promise is None else promise.rows):
         assert planner.plan(x, z, P).status in OK
     assert planner.model is model and len(builds) == 1
 
@@ -78,23 +82,23 @@ def _accepted_positions(planner, step, state):
 
 @pytest.mark.parametrize("name", RISK_AWARE)
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(inst=feasible_instances())
-def test_risk_aware_keeps_exact_risk_below_eps(name, inst):
-    """From a feasible start: every accepted iterate the formulation reports feasible (for
-    the restrictions, every accepted iterate) and the executed step have exact P ≤ ε."""
+@given(data=st.data())
+def test_risk_aware_keeps_exact_risk_below_eps(name, data):
+    """From a start inside the formulation's own rows: every accepted iterate it reports
+    feasible and the executed step have exact P ≤ the ε its promise enforces."""
     _casadi_or_skip(name)
-    sc, z_hat, P = inst
+    sc, z_hat, P = data.draw(feasible_instances(name), label="instance")
     planner = sd.Planner(sc, formulation=name)
+    form = planner.formulation
+    promise = getattr(form, "promise", lambda: None)()  # None: the scenario's own ε
     step = planner.plan(sc.robots.start, z_hat, P)
     assert step.status in (*OK, "fallback-baseline")
-    assert exact_risk_excess(sc, step.x_next) <= RISK_TOL
+    assert exact_risk_excess(sc, step.x_next, promise) <= RISK_TOL
     state = sd.StepState.from_arrays(sc, sc.robots.start, z_hat, P)
-    form = planner.formulation
-    restriction = name in ("paper-baseline", "multi-step")
     for it in step.scp.path:
-        if restriction or form.evaluate(state, it).total_violation == 0:
+        if form.evaluate(state, it).total_violation == 0:
             for x in form.path(state, it):
-                assert exact_risk_excess(sc, x) <= RISK_TOL
+                assert exact_risk_excess(sc, x, promise) <= RISK_TOL
 
 
 EQUIVALENT = [

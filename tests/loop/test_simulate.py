@@ -653,7 +653,12 @@ def test_settings_in_force_hold_every_field_and_rebuild_the_same_planner(name):
     engine_fields = {
         f for f in SCPSettings.field_names() if getattr(planner.settings, f) is not None
     }
-    own_fields = {f.name for f in dataclasses.fields(formulation_class(name).Settings)}
+    # A field left at None (derived, e.g. bonferroni's joint_eps) is omitted, as the engine's.
+    own_fields = {
+        f.name
+        for f in dataclasses.fields(formulation_class(name).Settings)
+        if getattr(planner.formulation.settings, f.name) is not None
+    }
     assert in_force["formulation"] == name
     assert set(in_force["engine"]) == engine_fields and set(in_force["settings"]) == own_fields
     record = prepare(sc, name, steps=1).record
