@@ -35,18 +35,7 @@ from tests import tolerances
 CLASSES = [formulation_class(name) for name in formulation_names()]
 
 
-def _expected_failures(cls: type) -> dict[str, str]:
-    """A peer planner (a Planner subclass, not a Formulation) is checked like any class; its
-    problem object has no ``promise()``, so the risk check cannot know the ε it enforces."""
-    if issubclass(cls, sd.Planner):
-        return {
-            "risk-below-eps": "a peer Planner whose problem object has no promise(): the rows "
-            "and ε it enforces are not stated (reference-nlp until it is a Formulation)"
-        }
-    return {}
-
-
-@parametrize_with_checks(CLASSES, expected_failed_checks=_expected_failures)
+@parametrize_with_checks(CLASSES)
 def test_every_registered_formulation_meets_the_contract(formulation, check):
     try:
         check(formulation)
