@@ -1,8 +1,10 @@
 """Realised danger: the true sources drawn, sensors failed and robots jammed in the loop.
 
 The planner knows each zone's source only as N(μ, Σ); in ``[simulation] danger = "observe"``
-or ``"realised"`` the simulator also draws where the source truly is and records what it
-does to each robot (Sec. Simulations of the paper defines both events):
+or ``"realised"`` the simulator also draws where the source truly is, from the zone's true
+distribution (``zone.source``: Gaussian by default, or a Student-t or a Gaussian mixture of
+the same moments), and records what it does to each robot (Sec. Simulations of the paper
+defines both events):
 
 - sensing zone l: robot i is *inside* when ‖x_S − x_i‖ ≤ r_l (the disk of eq.
   integral_prob_typeI), and its sensor then fails;
@@ -48,18 +50,18 @@ def zone_names(scenario) -> list[str]:
     ]
 
 
-def _sqrt_cov(cov: np.ndarray) -> np.ndarray:
-    """A square root L (L Lᵀ = Σ) that also exists for a singular Σ (eigenvalues clipped)."""
-    w, V = np.linalg.eigh(np.asarray(cov, dtype=float))
-    return V * np.sqrt(np.clip(w, 0.0, None))
-
-
 def source_path(scenario, source_seed: int, steps: int, *, source: str = "per-run") -> np.ndarray:
     """The true source of every zone at every step 0…steps, shape (steps + 1, Z, 2).
 
-    Zones in :func:`zone_names` order. ``"per-run"``: one draw x = μ + L w, w ~ N(0, I),
-    repeated at every step; ``"per-step"``: steps + 1 independent draws, step by step. The
-    generator is ``default_rng(SeedSequence(source_seed))`` and nothing else uses it.
+    Zones in :func:`zone_names` order, each drawn from its ``zone.source``
+    (:mod:`scp_dzone.maths.sources`). ``"per-run"``: one draw, repeated at every step;
+    ``"per-step"``: steps + 1 independent draws, step by step. The generator is
+    ``default_rng(SeedSequence(source_seed))`` and nothing else uses it. It first gives the
+    standard normals w ~ N(0, I) of every zone in one call; a Gaussian zone is x = μ + L w
+    (L the eigen square root of Σ), and only then, zone by zone, does a Student-t zone draw
+    its χ² mixing variables and a mixture zone its components
+    (:meth:`~scp_dzone.maths.sources.Gaussian.from_normal`), so Gaussian zones draw as they
+    did before other distributions existed.
     """
     zones = (*scenario.sensing_zones, *scenario.comm_zones)
     rng = np.random.default_rng(np.random.SeedSequence(source_seed))
@@ -67,7 +69,7 @@ def source_path(scenario, source_seed: int, steps: int, *, source: str = "per-ru
     w = rng.standard_normal((n, len(zones), 2))
     out = np.empty((n, len(zones), 2))
     for z, zone in enumerate(zones):
-        out[:, z] = np.asarray(zone.mean, dtype=float) + w[:, z] @ _sqrt_cov(zone.cov).T
+        out[:, z] = zone.source.from_normal(w[:, z], rng)
     return np.repeat(out, steps + 1, axis=0) if source == "per-run" else out
 
 

@@ -91,18 +91,20 @@ def _zone_risk(scenario: Scenario, x: np.ndarray) -> list[tuple]:
     zone; eps is each robot's own bound.
 
     The margin is g of eq. type_I_determin or h of eq. type_II_determin at the paper's
-    direction a = (μ − x)/‖μ − x‖; margin ≥ 0 implies probability ≤ ε.
+    direction a = (μ − x)/‖μ − x‖; margin ≥ 0 implies probability ≤ ε for a Gaussian source.
+    The probability is under the zone's true distribution ``zn.source``
+    (:mod:`scp_dzone.maths.sources`); the margin, as the planner's, uses only μ and Σ.
     """
     out = []
     for i, zn in enumerate(scenario.sensing_zones):
-        p = risk.sensing_probability(x, zn.mean, zn.cov, zn.radius)
+        p = risk.sensing_probability(x, zn.mean, zn.cov, zn.radius, source=zn.source)
         g = risk.sensing_margin(x, zn.mean, zn.cov, zn.radius, zn.eps)
         out.append((f"sensing_{i}", "sensing", f"p_sensing_{i}", p, zn.eps, g))
     if scenario.comm_zones:
         c_max = scenario.robots.comm_range
         c_star = risk.comm_radius(x, c_max)
         for i, zn in enumerate(scenario.comm_zones):
-            p = risk.jamming_probability(x, zn.mean, zn.cov, zn.delta, c_max)
+            p = risk.jamming_probability(x, zn.mean, zn.cov, zn.delta, c_max, source=zn.source)
             h = risk.comm_margin(x, c_star, zn.mean, zn.cov, zn.delta, zn.eps)
             out.append((f"comm_{i}", "comm", f"p_jamming_{i}", p, zn.eps, h))
     return out
@@ -110,7 +112,7 @@ def _zone_risk(scenario: Scenario, x: np.ndarray) -> list[tuple]:
 
 _ROBOT_COLS = ("step", "robot", "x", "y", "ux", "uy")
 _TARGET_COLS = ("step", "target", "x", "y", "x_hat", "y_hat", "P_xx", "P_xy", "P_yy")
-_RISK_COLS = ("step", "robot", "zone", "kind", "probability", "eps", "margin")
+_RISK_COLS = ("step", "robot", "zone", "kind", "distribution", "probability", "eps", "margin")
 _STEP_COLS = (
     "objective",
     "iterations",
@@ -138,6 +140,11 @@ class _Recorder:
         self.targets: list[dict[str, Any]] = []
         self.risk: list[dict[str, Any]] = []
         self.steps: list[dict[str, Any]] = []
+        # The risk frame's `distribution` column: each zone's true source law, by zone name.
+        zones = (*scenario.sensing_zones, *scenario.comm_zones)
+        self.law = {
+            name: z.source.name for name, z in zip(zone_names(scenario), zones, strict=True)
+        }
 
     def add(
         self, k: int, x, u, z, z_hat, P, step: PlanStep | None, danger: DangerStep | None = None
@@ -146,7 +153,8 @@ class _Recorder:
         rob = _cols(_ROBOT_COLS, (np.full(M, k), np.arange(M), *x.T, *u.T))
         for zone, kind, col, p, eps, margin in _zone_risk(self.sc, x):
             rob[col] = p
-            values = (np.full(M, k), np.arange(M), [zone] * M, [kind] * M, p, eps, margin)
+            law = [self.law[zone]] * M
+            values = (np.full(M, k), np.arange(M), [zone] * M, [kind] * M, law, p, eps, margin)
             self.risk.append(_cols(_RISK_COLS, values))
         if danger is not None:
             for zone, inside in zip(zone_names(self.sc), danger.inside.T, strict=True):

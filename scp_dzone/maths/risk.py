@@ -6,7 +6,8 @@ w = x_S − x ~ N(μ − x, Σ) (eq. integral_prob_typeI, comm_prob_integrate).
 probability exactly (``docs/maths/disk.md``). The paper's deterministic reformulations (eq.
 type_I_determin, type_II_determin) are :func:`sensing_margin` and :func:`comm_margin`;
 :func:`halfspace_probability` is the tangent bound they rest on (eq. prob_ub_typeI). Monte Carlo is
-kept as the paper's estimator.
+kept as the paper's estimator. The exact probabilities also take a true source that is not
+Gaussian but has the moments μ, Σ (:mod:`scp_dzone.maths.sources`).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from scp_dzone.errors import SettingsError
 from scp_dzone.maths import kernels
 from scp_dzone.maths.checks import covariance, nonzero_unit, positive, show, vec2
 from scp_dzone.maths.disk import disk_probability, disk_probability_unchecked
+from scp_dzone.maths.sources import moments_agree
 
 __all__ = [
     "comm_margin",
@@ -169,22 +171,44 @@ def comm_radius(X, c_max):
     return kernels.comm_radius_unchecked(X, positive("c_max", c_max, allow_inf=True))
 
 
-def sensing_probability(x, mu, Sigma, radius):
+def _check_source(source, mu, Sigma):
+    """``source`` must have the moments μ, Σ the caller passed (to 1e-9)."""
+    for name, moment, given in (("mu", source.mean, mu), ("Sigma", source.cov, Sigma)):
+        if not moments_agree(moment, given):
+            rule = f"its moment {show(moment)} must equal {name} = {show(given)} (to 1e-9)"
+            raise SettingsError("source", source.name, rule)
+
+
+def sensing_probability(x, mu, Sigma, radius, *, source=None):
     """Exact P(x ∈ S) = P(‖x_S − x‖ ≤ r), x_S ~ N(μ, Σ), i.e. w ~ N(μ − x, Σ).
 
     eq. integral_prob_typeI; arguments as in :func:`sensing_margin`, result shape (...).
+    With ``source`` (a distribution of :mod:`scp_dzone.maths.sources` whose mean and
+    covariance are μ (2,) and Σ (2, 2), to 1e-9) x_S follows ``source`` instead; without
+    it the result is that of the Gaussian, bit for bit.
     """
+    if source is not None:
+        _check_source(source, mu, Sigma)
+        return source.disk_probability(x, radius)
     d = vec2("mu", mu) - vec2("x", x)
     return disk_probability_unchecked(d, covariance("Sigma", Sigma), positive("radius", radius))
 
 
-def jamming_probability(X, mu, Sigma, delta, c_max):
+def jamming_probability(X, mu, Sigma, delta, c_max, *, source=None):
     """Exact P(‖x_C − x_i‖ < δ·c*_i) for every robot i (eq. comm_prob_integrate, max_dist).
 
     X (M, 2) robots, jammer N(μ, Σ), ratio δ₂ > 0, range c_max; returns shape (M,), 0 where
     c*_i = 0 (no teammate, nothing to jam). The paper's strict < gives the same probability.
+    ``source``: the jammer's true distribution, as in :func:`sensing_probability`.
     """
     c_star = comm_radius(X, c_max)
+    if source is not None:
+        _check_source(source, mu, Sigma)
+        rad = positive("delta", delta) * c_star
+        P, pos = np.zeros(rad.shape), rad > 0
+        if np.any(pos):
+            P[pos] = source.disk_probability(vec2("X", X)[pos], rad[pos])
+        return P
     d = vec2("mu", mu) - np.asarray(X, dtype=float)
     S, rad = covariance("Sigma", Sigma), positive("delta", delta) * c_star
     shape = np.broadcast_shapes(d.shape[:-1], np.shape(S[0]), rad.shape)

@@ -88,7 +88,9 @@ class SimulationResult:
         ``solve_ms`` is wall-clock time, the only column that differs between reruns.
     risk : DataFrame
         Long form, one row per step × robot × zone: ``step, robot, zone, kind,
-        probability, eps, margin`` (margin: g or h of eqs. type_I_determin / type_II_determin).
+        distribution, probability, eps, margin`` (distribution: the zone's true source law,
+        under which the probability is exact; margin: g or h of eqs. type_I_determin /
+        type_II_determin).
     settings : dict
         Planner settings passed by keyword.
     record : RunRecord, optional
@@ -461,6 +463,9 @@ class SimulationResult:
         text = (out / "scenario.toml").read_text(encoding="utf-8")
         scenario = parse_scenario(tomllib.loads(text), source=str(out / "scenario.toml"))
         frames = {name: pd.read_parquet(out / f"{name}.parquet") for name in FRAMES}
+        if "distribution" not in frames["risk"]:  # saved before other laws existed: Gaussian
+            r = frames["risk"]
+            r.insert(r.columns.get_loc("kind") + 1, "distribution", ["gaussian"] * len(r))
         return cls(
             scenario=scenario,
             formulation=record.formulation,

@@ -19,8 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from scp_dzone.errors import ScenarioError, UnknownNameError
+from scp_dzone.errors import MISSING, ScenarioError, SettingsError, UnknownNameError
 from scp_dzone.maths.sensing import SensorModel
+from scp_dzone.maths.sources import DISTRIBUTIONS, MOMENT_TOL, Mixture, moments_agree
 from scp_dzone.scenario.model import (
     DANGER_MODES,
     FAILURE_MODES,
@@ -58,6 +59,9 @@ __all__ = [
 
 MOTIONS = tuple(MOTION_FIELDS)
 
+#: The keys of a zone's ``distribution = "mixture"``.
+_MIXTURE_KEYS = ("weights", "means", "covs")
+
 #: Default sensing standoff of a scenario ([sensor] min_range): distances enter the sensor
 #: model as sqrt(d² + m²) (scp_dzone.maths.sensing). The bearing information ∝ 1/d² is otherwise
 #: unbounded, the planner parks each robot on its target's estimate, and there the EKF's
@@ -70,11 +74,83 @@ SCENARIO_MIN_RANGE = 0.3
 # --------------------------------------------------------------------------- parsing
 
 
-def _zone_common(t: Table, M: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    mean = t.vector("mean", 2)
-    cov = t.covariance("cov")
+def _zone_common(t: Table, M: int) -> dict[str, Any]:
+    """The fields every zone has: its true source (:func:`_zone_source`), mean, cov, eps."""
+    source = _zone_source(t)
     eps = t.per_robot("eps", M, rule="open01")
-    return mean, cov, eps
+    return {**source, "eps": eps}
+
+
+def _zone_source(t: Table) -> dict[str, Any]:
+    """``mean``, ``cov`` and the true source's ``distribution`` with its parameters.
+
+    A mixture's ``mean`` and ``cov`` may be left out (they are its moments); given, they
+    must equal the moments to 1e-9. Parameters of another distribution are errors.
+    """
+    distribution = _choice(t, "distribution", DISTRIBUTIONS)
+    out: dict[str, Any] = {"distribution": distribution}
+    needs = {"student-t": ("dof",), "mixture": _MIXTURE_KEYS}.get(distribution, ())
+    for key in needs:
+        if key not in t.data:
+            t.fail(key, MISSING, f'required for distribution = "{distribution}"')
+    if distribution == "student-t":
+        out["dof"] = t.number("dof", rule="finite")
+        if not out["dof"] > 2:
+            t.fail("dof", out["dof"], "must be > 2 (the Student-t's covariance exists only then)")
+    elif (dof := t.raw("dof", required=False)) is not None:
+        t.fail("dof", dof, 'only for distribution = "student-t"')
+    if distribution != "mixture":
+        for key in _MIXTURE_KEYS:
+            v = t.raw(key, required=False)
+            if v is not None:
+                t.fail(key, v, 'only for distribution = "mixture"')
+        return {"mean": t.vector("mean", 2), "cov": t.covariance("cov"), **out}
+    mix = _mixture(t)
+    out.update(weights=mix.weights, means=mix.means, covs=mix.covs)
+    for key, moment, reader in (
+        ("mean", mix.mean, lambda sub: sub.vector("mean", 2)),
+        ("cov", mix.cov, lambda sub: sub.covariance("cov")),
+    ):
+        given = t.raw(key, required=False)
+        if given is None:
+            out[key] = frozen_array(moment)
+            continue
+        value = reader(Table({key: given}, t.path, t.source))
+        if not moments_agree(value, moment):
+            rule = f"must equal the mixture's {key} {moment.tolist()} (to 1e-9), or be left out"
+            t.fail(key, value.tolist(), rule)
+        out[key] = value
+    return out
+
+
+def _mixture(t: Table) -> Mixture:
+    """The mixture of ``weights``, ``means`` (K rows) and ``covs`` (K matrices), checked."""
+    v = t.data.get("means")
+    if v is not None and not (
+        isinstance(v, list) and v and all(isinstance(row, list) and len(row) == 2 for row in v)
+    ):
+        t.fail("means", v, "must be a list of K >= 1 [x, y] rows, one per component")
+    means = t.matrix("means", cols=2)
+    K = len(means)
+    v = t.data.get("weights")
+    if v is not None and not (isinstance(v, list) and len(v) == K):
+        t.fail("weights", v, f"must be a list of K = {K} numbers, one per row of means")
+    weights = t.vector("weights", K)
+    if not np.all(weights > 0):
+        t.fail("weights", weights.tolist(), "must be > 0 each")
+    if abs(float(weights.sum()) - 1.0) > MOMENT_TOL:
+        t.fail(
+            "weights", weights.tolist(), f"must sum to 1 (to 1e-9), not {float(weights.sum())!r}"
+        )
+    v = t.raw("covs", required=True)
+    if not (isinstance(v, list) and len(v) == K):
+        t.fail("covs", v, f"must be a list of K = {K} 2 x 2 matrices, one per row of means")
+    sub = Table({f"covs[{k}]": c for k, c in enumerate(v)}, t.path, t.source)
+    covs = frozen_array([sub.covariance(f"covs[{k}]") for k in range(K)])
+    try:
+        return Mixture(weights, means, covs)
+    except SettingsError as exc:  # e.g. a component beyond the condition number limit
+        t.fail(exc.field, exc.value, exc.rule)
 
 
 def _parse_target(t: Table) -> Target:
@@ -197,15 +273,13 @@ def parse_scenario(
     M = start.shape[0]
     sensing = []
     for t in top.array_of_tables("sensing_zones", minimum=0):
-        mean, cov, eps = _zone_common(t, M)
-        sensing.append(
-            SensingZone(mean=mean, cov=cov, radius=t.number("radius", rule="positive"), eps=eps)
-        )
+        common = _zone_common(t, M)
+        sensing.append(SensingZone(**common, radius=t.number("radius", rule="positive")))
         t.done()
     comm = []
     for t in top.array_of_tables("comm_zones", minimum=0):
-        mean, cov, eps = _zone_common(t, M)
-        comm.append(CommZone(mean=mean, cov=cov, delta=t.number("delta", rule="positive"), eps=eps))
+        common = _zone_common(t, M)
+        comm.append(CommZone(**common, delta=t.number("delta", rule="positive")))
         t.done()
     if comm and comm_range is None:
         rt.fail("comm_range", None, "required when comm_zones exist (c_max of eq. max_dist)")

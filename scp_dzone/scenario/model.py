@@ -4,9 +4,10 @@
 module holds the types, their value equality (ndarray fields compare by value) and the way
 back to TOML. The TOML written by :meth:`Scenario.to_toml` is derived from the dataclass
 fields, so a field added to a dataclass is written without further code; the schema's key
-names are the field names. Two spellings differ from a plain field dump: a target writes only
+names are the field names. Three spellings differ from a plain field dump: a target writes only
 the fields of its motion (:data:`MOTION_FIELDS`; a circle's ``start`` follows from its
-``phase``), and a zone's per-robot ``eps`` is written as one number when all robots share it.
+``phase``), a zone's per-robot ``eps`` is written as one number when all robots share it, and
+a zone's default ``distribution = "gaussian"`` is not written.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, is_dataclass, replace
+from functools import cached_property
 from types import MappingProxyType
 from typing import Any
 
@@ -22,6 +24,7 @@ import tomli_w
 
 from scp_dzone.errors import ScenarioError
 from scp_dzone.maths.sensing import SensorModel
+from scp_dzone.maths.sources import Gaussian, Mixture, StudentT
 
 __all__ = [
     "DANGER_MODES",
@@ -188,31 +191,65 @@ class Target(_ValueEquality):
         return self.start if self.initial_mean is None else self.initial_mean
 
 
+def _true_source(zone: SensingZone | CommZone) -> Gaussian | StudentT | Mixture:
+    """The distribution the true source is drawn from and the exact risk is computed under
+    (:mod:`scp_dzone.maths.sources`); the planner sees only ``mean`` and ``cov``.
+
+    ``"gaussian"``: N(mean, cov); ``"student-t"``: the t with ``dof`` of covariance ``cov``;
+    ``"mixture"``: Σ_k ``weights[k]`` N(``means[k]``, ``covs[k]``), whose moments ``mean``
+    and ``cov`` are (to 1e-9).
+    """
+    if zone.distribution == "student-t":
+        return StudentT(zone.mean, zone.cov, zone.dof)
+    if zone.distribution == "mixture":
+        return Mixture(zone.weights, zone.means, zone.covs)
+    return Gaussian(zone.mean, zone.cov)
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class SensingZone(_ValueEquality):
-    """Sensing danger zone: source x_S ~ N(mean, cov), clearance ``radius`` (r_l), risk ``eps``
-    (ε₁ of eq. prob_dist_small, one value per robot).
+    """Sensing danger zone: source x_S with mean ``mean`` and covariance ``cov`` (the
+    planner's N(mean, cov)), clearance ``radius`` (r_l), risk ``eps`` (ε₁ of eq.
+    prob_dist_small, one value per robot).
 
     ``eps`` may be given as a number or M numbers; inside a :class:`Scenario` it is always a
     read-only float array of shape (M,): entry i bounds robot i's risk.
+
+    ``distribution`` (one of :data:`~scp_dzone.maths.sources.DISTRIBUTIONS`) is the true
+    source's law, with ``dof`` for ``"student-t"`` and ``weights``, ``means`` (K, 2), ``covs``
+    (K, 2, 2) for ``"mixture"`` (None otherwise); :attr:`source` is the distribution object.
     """
 
     mean: np.ndarray
     cov: np.ndarray
     radius: float
     eps: np.ndarray
+    distribution: str = "gaussian"
+    dof: float | None = None
+    weights: np.ndarray | None = None
+    means: np.ndarray | None = None
+    covs: np.ndarray | None = None
+
+    source = cached_property(_true_source)
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class CommZone(_ValueEquality):
-    """Communication danger zone: jammer x_C ~ N(mean, cov), distance ratio ``delta``
-    (δ₂ of eq. comm_constraint_chance), risk ``eps`` (ε₂, one value per robot; see
-    :class:`SensingZone`)."""
+    """Communication danger zone: jammer x_C with mean ``mean`` and covariance ``cov``,
+    distance ratio ``delta`` (δ₂ of eq. comm_constraint_chance), risk ``eps`` (ε₂, one value
+    per robot); the true jammer's law as in :class:`SensingZone`."""
 
     mean: np.ndarray
     cov: np.ndarray
     delta: float
     eps: np.ndarray
+    distribution: str = "gaussian"
+    dof: float | None = None
+    weights: np.ndarray | None = None
+    means: np.ndarray | None = None
+    covs: np.ndarray | None = None
+
+    source = cached_property(_true_source)
 
 
 def _plain(v: Any, where: str) -> Any:
@@ -374,6 +411,8 @@ def _table(obj: Any) -> dict[str, Any]:
         v = getattr(obj, name)
         if v is None or (isinstance(v, tuple) and not v):
             continue
+        if name == "distribution" and v == "gaussian":
+            continue  # the default truth: written as before
         if name == "eps" and np.ndim(v) == 1 and np.all(v == v[0]):
             v = v[0]  # one ε for every robot: written as a number, as users write it
         if is_dataclass(v):

@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 
 import scp_dzone as sd
 from scp_dzone.maths.sensing import SensorModel
+from scp_dzone.maths.sources import DISTRIBUTIONS
 from scp_dzone.scenario import model as scenario_model
 from scp_dzone.scenario.model import (
     CommZone,
@@ -99,6 +100,30 @@ def _per_robot_eps(M: int) -> st.SearchStrategy:
     return st.one_of(_eps, st.lists(_eps, min_size=M, max_size=M))
 
 
+#: A zone's true source law; :func:`_with_law` keeps the keys of one law (a mixture of the
+#: first len(weights) means and covs, its mean and cov left out: they are its moments).
+_LAW = {
+    "distribution": st.sampled_from(DISTRIBUTIONS),
+    "dof": _num(2.01, 100.0),
+    "weights": st.lists(_num(0.05, 1.0), min_size=1, max_size=3),
+    "means": st.lists(_point(), min_size=3, max_size=3),
+    "covs": st.lists(_cov(), min_size=3, max_size=3),
+}
+
+
+def _with_law(zone: dict[str, typing.Any], law: str) -> dict[str, typing.Any]:
+    z = {k: v for k, v in zone.items() if k not in _LAW}
+    z["distribution"] = law
+    if law == "student-t":
+        z["dof"] = zone["dof"]
+    if law == "mixture":
+        K, total = len(zone["weights"]), sum(zone["weights"])
+        del z["mean"], z["cov"]
+        z["weights"] = [w / total for w in zone["weights"]]
+        z["means"], z["covs"] = zone["means"][:K], zone["covs"][:K]
+    return z
+
+
 #: One generator per field: a strategy, or a function of the robot count M for the
 #: entries whose shape depends on it. Tables are built from these in :func:`_scenario`.
 GENERATORS: dict[type, dict[str, typing.Any]] = {
@@ -153,8 +178,15 @@ GENERATORS: dict[type, dict[str, typing.Any]] = {
         "cov": _cov(),
         "radius": _num(0.05, 3.0),
         "eps": _per_robot_eps,
+        **_LAW,
     },
-    CommZone: {"mean": _point(), "cov": _cov(), "delta": _num(0.01, 2.0), "eps": _per_robot_eps},
+    CommZone: {
+        "mean": _point(),
+        "cov": _cov(),
+        "delta": _num(0.01, 2.0),
+        "eps": _per_robot_eps,
+        **_LAW,
+    },
     Dynamics: {"Phi": _matrix, "Lambda": _matrix},
     Simulation: {
         "seed": st.integers(1, 2**40),
@@ -195,7 +227,7 @@ def _target(draw, motion: str) -> dict[str, typing.Any]:
 @st.composite
 def _scenario(draw) -> dict[str, typing.Any]:
     """A scenario dictionary with every field of every table set (both motions, both zone
-    kinds, per-robot ε, a [planner] table)."""
+    kinds, every source law, per-robot ε, a [planner] table)."""
     M = draw(st.integers(1, 4))
     d = draw(_table(Scenario, M))
     for key, cls in (("robots", Robots), ("estimator", Estimator), ("sensor", SensorModel)):
@@ -208,8 +240,10 @@ def _scenario(draw) -> dict[str, typing.Any]:
         *draw(st.lists(st.sampled_from(["circle"]), max_size=2)),
     ]
     d["targets"] = [draw(_target(m)) for m in motions]
-    d["sensing_zones"] = draw(st.lists(_table(SensingZone, M), min_size=1, max_size=3))
-    d["comm_zones"] = draw(st.lists(_table(CommZone, M), min_size=1, max_size=2))
+    for key, cls in (("sensing_zones", SensingZone), ("comm_zones", CommZone)):
+        zones = draw(st.lists(_table(cls, M), min_size=2, max_size=3))
+        laws = ["student-t", "mixture", *(z["distribution"] for z in zones[2:])]
+        d[key] = [_with_law(z, law) for z, law in zip(zones, laws, strict=True)]
     if M > 1:  # ε per robot, not all equal, in at least one zone
         d["sensing_zones"][0]["eps"] = [0.05 + 0.9 * i / (M - 1) for i in range(M)]
     p = draw(_table(PlannerDefaults, M))
