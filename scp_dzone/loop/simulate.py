@@ -98,6 +98,8 @@ def _zone_risk(scenario: Scenario, x: np.ndarray, promise: Promise | None) -> li
     a = (μ − x)/‖μ − x‖ (g of eq. type_I_determin, h of eq. type_II_determin with the
     formulation's risk model); margin ≥ 0 implies probability ≤ eps for the sources the
     risk model admits. Without a promise the margin is the paper's Gaussian one.
+    The probability is under the zone's true distribution ``zn.source``
+    (:mod:`scp_dzone.maths.sources`); the margins, as the planner's, use only μ and Σ.
     """
     M, out = scenario.M, []
     rows = None if promise is None else promise.rows
@@ -112,7 +114,7 @@ def _zone_risk(scenario: Scenario, x: np.ndarray, promise: Promise | None) -> li
         return promise.eps_of(kind, index, M), least
 
     for i, zn in enumerate(scenario.sensing_zones):
-        p = risk.sensing_probability(x, zn.mean, zn.cov, zn.radius)
+        p = risk.sensing_probability(x, zn.mean, zn.cov, zn.radius, source=zn.source)
         eps, g = enforced(
             "sensing",
             i,
@@ -124,7 +126,7 @@ def _zone_risk(scenario: Scenario, x: np.ndarray, promise: Promise | None) -> li
         c_max = scenario.robots.comm_range
         c_star = risk.comm_radius(x, c_max)
         for i, zn in enumerate(scenario.comm_zones):
-            p = risk.jamming_probability(x, zn.mean, zn.cov, zn.delta, c_max)
+            p = risk.jamming_probability(x, zn.mean, zn.cov, zn.delta, c_max, source=zn.source)
             eps, h = enforced(
                 "comm",
                 i,
@@ -142,6 +144,7 @@ _RISK_COLS = (
     "robot",
     "zone",
     "kind",
+    "distribution",
     "probability",
     "eps",
     "eps_scenario",
@@ -178,6 +181,11 @@ class _Recorder:
         self.targets: list[dict[str, Any]] = []
         self.risk: list[dict[str, Any]] = []
         self.steps: list[dict[str, Any]] = []
+        # The risk frame's `distribution` column: each zone's true source law, by zone name.
+        zones = (*scenario.sensing_zones, *scenario.comm_zones)
+        self.law = {
+            name: z.source.name for name, z in zip(zone_names(scenario), zones, strict=True)
+        }
 
     def add(
         self, k: int, x, u, z, z_hat, P, step: PlanStep | None, danger: DangerStep | None = None
@@ -192,7 +200,8 @@ class _Recorder:
         eps_any = np.full(M, np.nan) if joint is None else joint
         for zone, kind, col, p, eps, eps_sc, margin in zones:
             rob[col] = p
-            values = (np.full(M, k), np.arange(M), [zone] * M, [kind] * M, p, eps, eps_sc)
+            law = [self.law[zone]] * M
+            values = (np.full(M, k), np.arange(M), [zone] * M, [kind] * M, law, p, eps, eps_sc)
             self.risk.append(_cols(_RISK_COLS, (*values, margin, p_any, eps_any)))
         if danger is not None:
             for zone, inside in zip(zone_names(self.sc), danger.inside.T, strict=True):

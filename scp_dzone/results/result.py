@@ -88,11 +88,12 @@ class SimulationResult:
         ``solve_ms`` is wall-clock time, the only column that differs between reruns.
     risk : DataFrame
         Long form, one row per step × robot × zone: ``step, robot, zone, kind,
-        probability`` (exact), ``eps`` (the ε the formulation enforces for that zone and
-        robot), ``eps_scenario`` (the zone's own), ``margin`` (the least margin of the
-        formulation's rows there: g or h of eqs. type_I_determin / type_II_determin with its
-        risk model), ``p_any`` (the robot's union risk over its zones) and ``eps_any`` (ε_i
-        of a joint per-robot promise, NaN when there is none).
+        distribution`` (the zone's true source law), ``probability`` (exact under it),
+        ``eps`` (the ε the formulation enforces for that zone and robot), ``eps_scenario``
+        (the zone's own), ``margin`` (the least margin of the formulation's rows there: g or
+        h of eqs. type_I_determin / type_II_determin with its risk model), ``p_any`` (the
+        robot's union risk over its zones) and ``eps_any`` (ε_i of a joint per-robot
+        promise, NaN when there is none).
     settings : dict
         Planner settings passed by keyword.
     record : RunRecord, optional
@@ -507,6 +508,9 @@ class SimulationResult:
         text = (out / "scenario.toml").read_text(encoding="utf-8")
         scenario = parse_scenario(tomllib.loads(text), source=str(out / "scenario.toml"))
         frames = {name: pd.read_parquet(out / f"{name}.parquet") for name in FRAMES}
+        if "distribution" not in frames["risk"]:  # saved before other laws existed: Gaussian
+            r = frames["risk"]
+            r.insert(r.columns.get_loc("kind") + 1, "distribution", ["gaussian"] * len(r))
         return cls(
             scenario=scenario,
             formulation=record.formulation,
