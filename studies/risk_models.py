@@ -9,12 +9,12 @@ two-component Gaussian mixture, both of the same mean and covariance, so the pla
 the same problem. The sources are drawn afresh at every step (``danger = "observe"``, ``source =
 "per-step"``), so each robot-step is an independent trial of the exact risk under the truth.
 
-Per cell (:func:`risk_models_row`) over the executed steps: the largest exact risk over
-the ε the formulation enforces (``max_p_over_eps``; > 1 breaks its promise) and over the
-scenario's ε, the largest union risk of a robot over its zones, the robot-steps inside a
-true zone, mean trace and fallbacks. :func:`reduce_risk_models` pools the draws per
-scenario × truth × ε × formulation: whether the promise was kept on every step, the failure
-frequency per robot-step with its Clopper–Pearson 95 % interval, and the trace against the
+Per cell (:func:`risk_models_row`) over the executed steps: the largest exact risk over the ε the
+formulation enforces (``max_p_over_eps``; > 1 breaks its promise; for a joint per-robot promise the
+union risk over ε_i) and over the scenario's ε, the largest union risk of a robot over its zones,
+the robot-steps inside a true zone, mean trace and fallbacks. :func:`reduce_risk_models` pools the
+draws per scenario × truth × ε × formulation: whether the promise was kept on every step, the
+failure frequency per robot-step with its Clopper–Pearson 95 % interval, and the trace against the
 paper's formulation's in the same cell.
 """
 
@@ -113,15 +113,28 @@ def with_truth(scenario: Scenario, truth: str) -> Scenario:
 
 
 def risk_models_row(run) -> dict:
-    """The metrics of one run (module docstring)."""
+    """The metrics of one run (module docstring).
+
+    A joint promise (``eps_any`` set, e.g. ``bonferroni``) is judged by the union risk of
+    each robot against its ε_i, as the formulation states it; its per-zone shares are the
+    means, not the promise. A per-zone promise is judged zone by zone.
+    """
     risk = run.risk[run.risk["step"] > 0]
     rob = run.robots[run.robots["step"] > 0]
     inside = [c for c in rob.columns if c.startswith("inside_")]
+    joint = bool(risk["eps_any"].notna().all()) if len(risk) else False
+    if joint:
+        per = risk.drop_duplicates(["step", "robot"])
+        p, eps = per["p_any"], per["eps_any"]
+    else:
+        p, eps = risk["probability"], risk["eps"]
+    ratio, over = p / eps, p > eps + RISK_TOL
     return {
         "scenario_hash": scenario_hash(run.scenario),
-        "max_p_over_eps": float((risk["probability"] / risk["eps"]).max()),
+        "promise": "joint" if joint else "per zone",
+        "max_p_over_eps": float(ratio.max()),
         "max_p_over_eps_scenario": float((risk["probability"] / risk["eps_scenario"]).max()),
-        "broken_steps": int((risk["probability"] > risk["eps"] + RISK_TOL).sum()),
+        "broken_steps": int(over.sum()),
         "max_p_any": float(risk["p_any"].max()),
         "robot_steps": len(rob),
         "hits": int(rob[inside].any(axis=1).sum()) if inside else 0,
@@ -153,6 +166,7 @@ TABLE_COLUMNS = (
     "truth",
     "eps",
     "formulation",
+    "promise",
     "kept",
     "max_p_over_eps",
     "max_p_over_eps_scenario",
@@ -181,6 +195,7 @@ def reduce_risk_models(frames: Sequence[pd.DataFrame]) -> dict[str, pd.DataFrame
     t = (
         df.groupby(keys, sort=False)
         .agg(
+            promise=("promise", "first"),
             max_p_over_eps=("max_p_over_eps", "max"),
             max_p_over_eps_scenario=("max_p_over_eps_scenario", "max"),
             broken=("broken_steps", "sum"),
