@@ -8,7 +8,7 @@ mean trace relative to ``paper-baseline``'s.
 
 Left: the worst exact risk over the enforced ε per variant (bars) and truth (groups), on a
 log scale, with the promise at 1 (above it the promise is broken). Right: the mean trace
-over ``paper-baseline``'s under the Gaussian truth, the price of each risk model.
+over ``paper-baseline``'s under the Gaussian truth (points), the price of each risk model.
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ def make(
     truths = [t for t in TRUTHS if t in set(frame["truth"])]
     worst = frame.groupby(["formulation", "truth"])["worst_ratio"].max()
     width = 0.8 / max(len(truths), 1)
-    with style.figure(10.0, 3.8, 1, 2) as (fig, axes):
+    with style.figure(10.0, 4.3, 1, 2) as (fig, axes):
         ax, cost = axes[0]
         x = np.arange(len(variants))
         for n, truth in enumerate(truths):
@@ -79,10 +79,12 @@ def make(
         ax.set_xticks(x, variants, rotation=25, ha="right")
         ax.set_ylabel("worst exact risk / enforced ε")
         ax.set_title("Promise under the true source")
-        ax.legend(fontsize=7, title="truth", title_fontsize=7)
+        handles, labels = ax.get_legend_handles_labels()
+        fig.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=7, title="truth")
         ax.grid(True, axis="y", alpha=0.25)
         gauss = frame[frame["truth"] == truths[0]].groupby("formulation")["trace_vs_paper"].mean()
-        cost.bar(x, [gauss.get(v, np.nan) for v in variants], 0.6, color="0.55")
+        # Points, not bars: the differences are a few per cent around 1.
+        cost.plot(x, [gauss.get(v, np.nan) for v in variants], "o", color="0.3", ms=6)
         cost.axhline(1.0, color="0.2", lw=1.0, ls="--")
         cost.set_xticks(x, variants, rotation=25, ha="right")
         cost.set_ylabel("mean trace / paper-baseline's")
