@@ -1,6 +1,6 @@
 """An animation of one run, from its run folder: ``scp-dzone animate RUN_DIR``.
 
-Each frame is :func:`scp_dzone.results.plotting.plot_trajectories` at one step, with fading
+Each frame is :func:`scp_dzone.reporting.plotting.plot_trajectories` at one step, with fading
 trails, over limits fixed for the whole run. Written as a GIF with matplotlib's
 ``PillowWriter`` (Pillow ships with matplotlib), or as an MP4 when ffmpeg is on PATH.
 """
@@ -12,7 +12,7 @@ from pathlib import Path
 
 from scp_dzone.errors import SettingsError
 from scp_dzone.loop.simulate import SimulationResult
-from scp_dzone.results.runs import RUN_FILE
+from scp_dzone.reporting.runs import RUN_FILE
 
 from . import style
 from .trajectories import view_limits
@@ -62,7 +62,7 @@ def animate(
     ----------
     run_dir : str or Path
         A folder written by ``scp-dzone run`` (or
-        :meth:`~scp_dzone.results.result.SimulationResult.save`).
+        :meth:`~scp_dzone.reporting.result.SimulationResult.save`).
     out : str or Path, optional
         ``.gif`` or ``.mp4``; default :func:`default_output`.
     fps : int
@@ -73,7 +73,7 @@ def animate(
     import matplotlib.pyplot as plt
     from matplotlib.animation import FFMpegWriter, FuncAnimation, PillowWriter
 
-    from scp_dzone.results.plotting import legend_handles, plot_trajectories
+    from scp_dzone.reporting.plotting import legend_handles, plot_trajectories
 
     path = check_output(run_dir, out)
     res = SimulationResult.load(run_dir)

@@ -24,7 +24,7 @@ import pandas as pd
 from scipy.optimize import brentq
 
 from scp_dzone import risk
-from scp_dzone.results.plotting import SENSING_COLOR, draw_density
+from scp_dzone.reporting.plotting import SENSING_COLOR, draw_density
 
 from . import style
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from scp_dzone.cli import add_plugin_option, int_option
 from scp_dzone.errors import SettingsError, UnknownNameError
-from scp_dzone.results.runs import RUN_FILE
+from scp_dzone.reporting.runs import RUN_FILE
 
 from . import FIGURES, RUN_FIGURES, STUDY_FIGURES, figure_module, make_figure, sources
 

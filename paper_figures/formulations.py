@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from scp_dzone.errors import SettingsError
-from scp_dzone.results.plotting import TRACE_LABEL
+from scp_dzone.reporting.plotting import TRACE_LABEL
 
 from . import sources, style
 

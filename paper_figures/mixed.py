@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from scp_dzone.results.plotting import (
+from scp_dzone.reporting.plotting import (
     COMM_COLOR,
     SENSING_COLOR,
     TRACE_LABEL,

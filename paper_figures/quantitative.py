@@ -5,7 +5,7 @@ after the filter's first updates; the prior is off scale), (b) their
 probability of sensor failure, (c) the trace for the three comm settings, (d) their
 probability of jamming. Each risk panel draws the exact probability, maximum over robots
 (the quantity the chance constraint bounds for every robot), and the paper's metric
-(1000 source draws, averaged over robots: :func:`scp_dzone.results.plotting.paper_risk_metric`);
+(1000 source draws, averaged over robots: :func:`scp_dzone.reporting.plotting.paper_risk_metric`);
 ε of each setting is dotted in the setting's colour.
 """
 
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from scp_dzone.results.plotting import TRACE_LABEL, paper_risk_metric
+from scp_dzone.reporting.plotting import TRACE_LABEL, paper_risk_metric
 
 from . import sources, style
 from .trajectories import setting_label

@@ -3,7 +3,7 @@
 Every figure reads through the two functions here, so that pointing the figures at other
 data (the ``paper-sensing`` / ``paper-comm`` study outputs, say) changes this module only.
 
-- :func:`load_runs` returns one :class:`~scp_dzone.results.result.SimulationResult` per
+- :func:`load_runs` returns one :class:`~scp_dzone.reporting.result.SimulationResult` per
   scenario name: taken from a mapping given by the caller (results or run folders), read
   from ``RESULTS/NAME/`` (a folder written by ``scp-dzone run NAME --out RESULTS/NAME``),
   or simulated with ``paper-baseline`` when no results are given (``quick``: fewer steps).
@@ -22,7 +22,7 @@ import pandas as pd
 
 from scp_dzone.errors import SettingsError
 from scp_dzone.loop.simulate import SimulationResult, simulate
-from scp_dzone.results.runs import RUN_FILE
+from scp_dzone.reporting.runs import RUN_FILE
 from scp_dzone.scenario import load_scenario
 from scp_dzone.studies.registry import get_study
 from scp_dzone.studies.runner import run_study

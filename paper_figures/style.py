@@ -1,8 +1,8 @@
-"""The shared look of the paper figures, built on :mod:`scp_dzone.results.plotting`.
+"""The shared look of the paper figures, built on :mod:`scp_dzone.reporting.plotting`.
 
 The robot, target and zone colours, the density hues and the trace label come from the
-core (:mod:`scp_dzone.results.plotting`), so a run's own figures and the paper's agree. This module
-adds what only the multi-panel figures need: one colour per compared setting or
+core (:mod:`scp_dzone.reporting.plotting`), so a run's own figures and the paper's agree. This
+module adds what only the multi-panel figures need: one colour per compared setting or
 formulation (Paul Tol's *bright* scheme, colour-blind safe), the rc settings of a
 publication figure (mathtext, font sizes, no top/right spines), the figure sizes, and
 :func:`save`, which writes PNG and PDF side by side.
@@ -14,7 +14,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from scp_dzone.results.plotting import (
+from scp_dzone.reporting.plotting import (
     COMM_COLOR,
     DENSITY_CMAPS,
     ROBOT_COLORS,

@@ -2,7 +2,7 @@
 
 One row per setting (scenario), one column per moment of the run: robots and targets with
 their recent trails (fading into the past), the source density with its mean, and the
-clearance as a dotted circle (:func:`scp_dzone.results.plotting.plot_trajectories`). All panels
+clearance as a dotted circle (:func:`scp_dzone.reporting.plotting.plot_trajectories`). All panels
 of a row share their limits, so the moments compare. The figures ``sensing-trajectories``
 and ``comm-trajectories`` are this layout on the sensing and the comm settings.
 """
@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from scp_dzone.results.plotting import eps_text, legend_handles, plot_trajectories
+from scp_dzone.reporting.plotting import eps_text, legend_handles, plot_trajectories
 
 from . import sources, style
 

@@ -15,7 +15,7 @@ Its names, each defined in a subpackage: :class:`~scp_dzone.loop.planner.Planner
 :func:`~scp_dzone.scenario.load.builtin_scenarios`,
 :func:`~scp_dzone.problem.registry.formulation_names`,
 :func:`~scp_dzone.loop.simulate.simulate`, :func:`~scp_dzone.loop.simulate.rerun`,
-:class:`~scp_dzone.results.result.SimulationResult`, the modules :mod:`~scp_dzone.maths.risk`
+:class:`~scp_dzone.reporting.result.SimulationResult`, the modules :mod:`~scp_dzone.maths.risk`
 and :mod:`~scp_dzone.maths.sensing`, and the errors of :mod:`scp_dzone.errors`.
 """
 
@@ -79,11 +79,11 @@ _MOVED = {
     "guards": "scp_dzone.problem.guards",
     "kernels": "scp_dzone.maths.kernels",
     "planner": "scp_dzone.loop.planner",
-    "plotting": "scp_dzone.results.plotting",
+    "plotting": "scp_dzone.reporting.plotting",
     "registry": "scp_dzone.problem.registry",
     "restriction": "scp_dzone.problem.restriction",
-    "result": "scp_dzone.results.result",
-    "runs": "scp_dzone.results.runs",
+    "result": "scp_dzone.reporting.result",
+    "runs": "scp_dzone.reporting.runs",
     "scenario_model": "scp_dzone.scenario.model",
     "scp": "scp_dzone.engine.scp",
     "validation": "scp_dzone.scenario.validation",

@@ -8,7 +8,7 @@ follow-up's ``exp*.yaml`` by file type).
 
 A user error — bad scenario file, unknown name, bad setting, an output folder that would
 lose or clobber a result — prints one line ``scp-dzone: error: …`` and exits with code 2,
-before any simulation starts (the folder rules are in :mod:`scp_dzone.results.runs`).
+before any simulation starts (the folder rules are in :mod:`scp_dzone.reporting.runs`).
 
 Plugins: ``--plugin MODULE`` (on ``run``, ``show``, ``formulations``, ``study run/table``,
 ``figures``; repeatable) and the environment variable ``SCP_DZONE_PLUGINS`` (separated by
@@ -32,7 +32,7 @@ import numpy as np
 
 from scp_dzone.errors import MissingExtraError, ScpDzoneError, SettingsError
 from scp_dzone.problem.registry import ENV_VAR, load_plugins, plugins_from_env
-from scp_dzone.results.runs import (
+from scp_dzone.reporting.runs import (
     DEFAULT_RUNS_DIR,
     check_output_dir,
     default_run_dir,
@@ -232,7 +232,7 @@ def _check_rerun_formulation(source: Path) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from scp_dzone.loop.simulate import prepare, prepare_rerun
-    from scp_dzone.results.result import SimulationResult, frames_differ
+    from scp_dzone.reporting.result import SimulationResult, frames_differ
 
     if args.from_dir is None:
         if args.scenario is None:

@@ -1,6 +1,6 @@
 """Metrics of a closed-loop run, computed from its tidy frames, for the simulation studies.
 
-:func:`run_metrics` turns a :class:`~scp_dzone.results.result.SimulationResult` into one flat row:
+:func:`run_metrics` turns a :class:`~scp_dzone.reporting.result.SimulationResult` into one flat row:
 tracking quality (trace, estimate RMSE, NEES), risk (the exact maximum and the paper's
 1000-sample metric), geometry (minimum distance to each kind of zone mean, which pairs of
 robots stay within communication range) and cost (ms per step, SCP iterations,
@@ -18,8 +18,8 @@ import numpy as np
 from scipy.stats import beta
 
 from scp_dzone import Scenario, SimulationResult, simulate
-from scp_dzone.results import plotting
-from scp_dzone.results.result import BENIGN_STATUSES, RISK_TOL
+from scp_dzone.reporting import plotting
+from scp_dzone.reporting.result import BENIGN_STATUSES, RISK_TOL
 
 from .variants import settings_columns
 
@@ -94,7 +94,8 @@ def _positions(run: SimulationResult) -> np.ndarray:
 def paper_risk_metric(run: SimulationResult, seed: int) -> dict[str, np.ndarray]:
     """The paper's risk estimate per executed step, averaged over robots, per zone: zone
     name (``sensing_l`` / ``comm_k``) → array (T,), from
-    :func:`scp_dzone.results.plotting.paper_risk_metric` (:data:`PAPER_SAMPLES` draws per step)."""
+    :func:`scp_dzone.reporting.plotting.paper_risk_metric` (:data:`PAPER_SAMPLES` draws per
+    step)."""
     m = plotting.paper_risk_metric(run, samples=PAPER_SAMPLES, seed=seed)
     m = m[m["step"] > 0].sort_values("step")
     return {zone: g["p_paper"].to_numpy() for zone, g in m.groupby("zone", sort=False)}

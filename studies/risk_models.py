@@ -29,7 +29,7 @@ import pandas as pd
 
 from scp_dzone import Scenario, load_scenario, parse_scenario, simulate
 from scp_dzone.errors import SettingsError, UnknownNameError
-from scp_dzone.results.result import RISK_TOL
+from scp_dzone.reporting.result import RISK_TOL
 
 from .metrics import clopper_pearson, scenario_hash, with_zone_uncertainty
 from .study import Axes, Cell, Study

@@ -39,7 +39,7 @@ from tqdm.auto import tqdm
 
 from scp_dzone.errors import SettingsError
 from scp_dzone.problem.registry import load_plugins, loaded_plugins
-from scp_dzone.results.runs import library_versions
+from scp_dzone.reporting.runs import library_versions
 
 from .backends import Backend, Executor, execute_cell
 from .study import Study, cell_key
@@ -53,7 +53,7 @@ META_COLUMNS = ("study", "cell", "version", "scenario_hash", "error", "elapsed_s
 
 
 def provenance() -> dict[str, str]:
-    """The versions a run records (:func:`scp_dzone.results.runs.library_versions`), and the
+    """The versions a run records (:func:`scp_dzone.reporting.runs.library_versions`), and the
     platform."""
     return {**library_versions(), "platform": platform.platform()}
 

@@ -151,7 +151,7 @@ def parse_variant(text: Any, *, field_name: str = "--set formulation") -> Varian
 def settings_columns(run) -> dict[str, str]:
     """The settings a run had in force, as frame columns: ``settings`` (the formulation's
     own, defaults included) and ``engine`` (every engine setting), each as canonical JSON,
-    and ``settings_hash`` (:attr:`~scp_dzone.results.runs.RunRecord.settings_hash`)."""
+    and ``settings_hash`` (:attr:`~scp_dzone.reporting.runs.RunRecord.settings_hash`)."""
     record = run.record
 
     def text(d) -> str:

@@ -23,7 +23,7 @@ ORDER = [
     "scenario",
     "engine",
     "problem",
-    "results",
+    "reporting",
     "loop",
     "cli",
     "testing",

@@ -1,7 +1,7 @@
 """The closed-loop simulator: plan, move, measure, update, for a number of steps.
 
 ``simulate(scenario, formulation, steps=..., seed=...)`` runs the receding-horizon loop of the paper
-(Sec. Simulations) and returns a :class:`~scp_dzone.results.result.SimulationResult`: tidy
+(Sec. Simulations) and returns a :class:`~scp_dzone.reporting.result.SimulationResult`: tidy
 DataFrames of the robots, the targets, the per-step planner record and the exact risk of every robot
 in every danger zone, with summary properties on top (cvxportfolio's backtest-result pattern).
 
@@ -31,7 +31,7 @@ come from a fourth stream of their own, seeded by ``[simulation] source_seed``
 
 :func:`prepare` does every check of a run without simulating (a caller can then check its
 output folder before the long work); :func:`rerun` runs a saved run folder again from its
-``scenario.toml`` and ``run.toml`` (:mod:`scp_dzone.results.runs`), with identical frames on the
+``scenario.toml`` and ``run.toml`` (:mod:`scp_dzone.reporting.runs`), with identical frames on the
 same machine except the wall-clock ``solve_ms``.
 """
 
@@ -55,8 +55,8 @@ from scp_dzone.loop.planner import Planner, PlanStep, next_positions
 from scp_dzone.maths import ekf, risk
 from scp_dzone.problem.restriction import row_margins
 from scp_dzone.problem.risk_model import Promise
-from scp_dzone.results.result import RISK_TOL, SimulationResult, frames_differ
-from scp_dzone.results.runs import DANGER_DEFAULTS, RunRecord, read_run_record
+from scp_dzone.reporting.result import RISK_TOL, SimulationResult, frames_differ
+from scp_dzone.reporting.runs import DANGER_DEFAULTS, RunRecord, read_run_record
 from scp_dzone.scenario import Scenario, load_scenario
 
 __all__ = [
@@ -294,8 +294,8 @@ def prepare(
     """Validate everything a run needs, without simulating (arguments of :func:`simulate`).
 
     Every user error (scenario, steps, seed, noise, planner settings) is raised here, so a
-    caller can also check its output folder (:func:`scp_dzone.results.runs.check_output_dir`, with
-    :func:`scp_dzone.results.runs.default_run_dir` of ``record``) before the long work starts.
+    caller can also check its output folder (:func:`scp_dzone.reporting.runs.check_output_dir`, with
+    :func:`scp_dzone.reporting.runs.default_run_dir` of ``record``) before the long work starts.
 
     Returns
     -------

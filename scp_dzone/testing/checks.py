@@ -66,8 +66,8 @@ from scp_dzone.problem.formulation import Formulation, run_scp
 from scp_dzone.problem.restriction import FEASIBILITY_TOL, RowLayout, row_margins
 from scp_dzone.problem.risk_model import Promise
 from scp_dzone.problem.step import StepState, next_positions
-from scp_dzone.results.result import BENIGN_STATUSES
-from scp_dzone.results.result import RISK_TOL as DISK_RISK_TOL
+from scp_dzone.reporting.result import BENIGN_STATUSES
+from scp_dzone.reporting.result import RISK_TOL as DISK_RISK_TOL
 from scp_dzone.scenario import Scenario, parse_scenario
 
 __all__ = [

@@ -16,7 +16,7 @@ import pytest
 import scp_dzone as sd
 from scp_dzone.cli import main
 from scp_dzone.loop.simulate import RunSetup
-from scp_dzone.results.runs import read_run_record
+from scp_dzone.reporting.runs import read_run_record
 
 FIXTURES = Path(__file__).parents[1] / "fixtures"
 

@@ -21,7 +21,7 @@ from scp_dzone.problem.registry import (
     plugin_module_name,
     plugin_of,
 )
-from scp_dzone.results.runs import read_run_record
+from scp_dzone.reporting.runs import read_run_record
 from tests.plugin_support import PLUGIN_FORMULATION
 
 

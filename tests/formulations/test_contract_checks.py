@@ -27,7 +27,7 @@ from scp_dzone.maths import risk
 from scp_dzone.problem.registry import formulation_class, formulation_names
 from scp_dzone.problem.restriction import row_layout, row_margins
 from scp_dzone.problem.risk_model import Promise, RiskModel
-from scp_dzone.results import result
+from scp_dzone.reporting import result
 from scp_dzone.testing import check_formulation, formulation_checks, parametrize_with_checks
 from scp_dzone.testing.checks import RISK_TOL, check_risk, risk_instances
 from tests import tolerances

@@ -22,8 +22,8 @@ from scp_dzone.cli import main
 from scp_dzone.errors import ScenarioError, SettingsError
 from scp_dzone.loop import danger
 from scp_dzone.maths import kernels
-from scp_dzone.results.result import frames_differ
-from scp_dzone.results.runs import settings_hash
+from scp_dzone.reporting.result import frames_differ
+from scp_dzone.reporting.runs import settings_hash
 from scp_dzone.scenario.model import FAILURE_MODES
 from tests.conftest import make_scenario
 

@@ -13,7 +13,7 @@ import pytest
 
 import scp_dzone as sd
 import scp_dzone.engine.scp
-import scp_dzone.results.result
+import scp_dzone.reporting.result
 from scp_dzone import risk
 from scp_dzone.engine.settings import SCPSettings
 from scp_dzone.errors import SettingsError
@@ -27,8 +27,8 @@ from scp_dzone.loop.simulate import (
     simulate,
 )
 from scp_dzone.problem.registry import formulation_class, formulation_names
-from scp_dzone.results import plotting
-from scp_dzone.results.runs import read_run_record
+from scp_dzone.reporting import plotting
+from scp_dzone.reporting.runs import read_run_record
 from tests.conftest import make_scenario
 
 matplotlib.use("Agg")  # tests are headless
@@ -722,7 +722,7 @@ def test_interrupted_save_leaves_no_folder_that_looks_complete(mixed, tmp_path, 
     def crash(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(scp_dzone.results.result, "write_run_toml", crash)
+    monkeypatch.setattr(scp_dzone.reporting.result, "write_run_toml", crash)
     with pytest.raises(KeyboardInterrupt):
         mixed.save(tmp_path / "run")
     assert list(tmp_path.iterdir()) == []  # neither the folder nor its temporary

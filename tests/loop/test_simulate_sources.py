@@ -12,7 +12,7 @@ import scp_dzone as sd
 from scp_dzone.loop import danger
 from scp_dzone.maths import risk
 from scp_dzone.maths.sources import Mixture, StudentT
-from scp_dzone.results.result import frames_differ
+from scp_dzone.reporting.result import frames_differ
 from tests.conftest import make_scenario
 
 COV = [[0.04, 0.01], [0.01, 0.02]]

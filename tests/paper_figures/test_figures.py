@@ -28,7 +28,7 @@ from scp_dzone.paper_figures import (
     trajectories,
 )
 from scp_dzone.paper_figures.animate import FRAME, FRAME_DPI
-from scp_dzone.results import plotting
+from scp_dzone.reporting import plotting
 from tests.paper_figures.helpers import assert_image
 
 # Exact probabilities are accurate to 1e-10 (``docs/maths/disk.md``); the simulator counts a

@@ -23,7 +23,7 @@ from scp_dzone.loop.planner import escape_control
 from scp_dzone.maths import risk
 from scp_dzone.problem.restriction import row_layout, row_margins
 from scp_dzone.problem.risk_model import GAUSSIAN, Promise
-from scp_dzone.results.result import RISK_TOL
+from scp_dzone.reporting.result import RISK_TOL
 
 
 def test_rows_know_zone_robot_and_the_eps_they_enforce():

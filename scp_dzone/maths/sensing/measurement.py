@@ -41,7 +41,7 @@ line of sight, ``(d/ρ)²/R_θ⁻¹``, gives bearing information ``R_θ⁻¹/d²
 does not vanish at the nadir: the information is then not differentiable there, and its
 strongly state-dependent azimuth noise left the iterated filter overconfident even on targets
 that follow the filter's own random walk (the measured filter consistency,
-`docs/results/filter-consistency.md`).
+`docs/measured/filter-consistency.md`).
 
 This module's default ``m = MIN_RANGE`` = 1e-3 is a numerical floor (the planar sensor up to a
 relative ``m²/ρ²``, 4e-4 at ρ = 0.05); scenarios default to ``m = 0.3``

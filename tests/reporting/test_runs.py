@@ -6,9 +6,9 @@ import re
 
 import pytest
 
-import scp_dzone.results.runs as runs
+import scp_dzone.reporting.runs as runs
 from scp_dzone.errors import SettingsError
-from scp_dzone.results.runs import (
+from scp_dzone.reporting.runs import (
     RUN_FILE,
     RunRecord,
     check_output_dir,

@@ -8,7 +8,7 @@ in vermillion, comm zones in blue, mathtext labels, ε and Σ written on every z
 shown by trails that fade into the past.
 
 Every plotting function takes a run (:class:`RunFrames`: a
-:class:`~scp_dzone.results.result.SimulationResult` or anything with its frames) and an
+:class:`~scp_dzone.reporting.result.SimulationResult` or anything with its frames) and an
 optional Axes, and returns the Axes it drew on. ``matplotlib.pyplot`` is imported inside
 the functions and the backend is never forced: an interactive session keeps its backend,
 and a headless one (no display, e.g. the CLI) gets matplotlib's automatic non-interactive
@@ -56,7 +56,7 @@ __all__ = [
 
 
 class RunFrames(Protocol):
-    """What the figures read: a :class:`~scp_dzone.results.result.SimulationResult`, or any object
+    """What the figures read: a :class:`~scp_dzone.reporting.result.SimulationResult`, or any object
     with its scenario and tidy frames (so this module does not import the simulator)."""
 
     scenario: Scenario

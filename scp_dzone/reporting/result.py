@@ -4,7 +4,7 @@
 record, exact risk) with summary properties on top (cvxportfolio's backtest-result
 pattern): traces, estimate RMSE and NEES, the worst risk per zone (telling a start inside a
 zone from a violation), the true fallbacks apart from benign events. :meth:`~SimulationResult.save`
-and :meth:`~SimulationResult.load` write and read a run folder (:mod:`scp_dzone.results.runs`).
+and :meth:`~SimulationResult.load` write and read a run folder (:mod:`scp_dzone.reporting.runs`).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from scp_dzone.errors import SettingsError
-from scp_dzone.results.runs import (
+from scp_dzone.reporting.runs import (
     RUN_FILE,
     RunRecord,
     read_run_record,
@@ -442,7 +442,7 @@ class SimulationResult:
         and ``run.toml`` last.
 
         The files are written into a temporary sibling and moved into place
-        (:func:`scp_dzone.results.runs.write_run_folder`), so an interrupted save never leaves a
+        (:func:`scp_dzone.reporting.runs.write_run_folder`), so an interrupted save never leaves a
         folder that looks complete.
 
         Parameters
@@ -453,8 +453,8 @@ class SimulationResult:
             Allow replacing the run files of a non-empty folder (other files stay).
         figure : bool
             Also draw the trajectories (:meth:`plot`), the trace and the risk per robot
-            (:func:`scp_dzone.results.plotting.plot_trace`,
-            :func:`~scp_dzone.results.plotting.plot_risk`).
+            (:func:`scp_dzone.reporting.plotting.plot_trace`,
+            :func:`~scp_dzone.reporting.plotting.plot_risk`).
 
         Returns
         -------
@@ -481,7 +481,7 @@ class SimulationResult:
             if figure:
                 import matplotlib.pyplot as plt
 
-                from scp_dzone.results import plotting
+                from scp_dzone.reporting import plotting
 
                 drawn = [self.plot(path=folder / "trajectories.png")]
                 for name, draw in (("trace", plotting.plot_trace), ("risk", plotting.plot_risk)):
@@ -520,9 +520,9 @@ class SimulationResult:
         )
 
     def plot(self, ax=None, path: str | Path | None = None):
-        """Trajectories and zones (:func:`scp_dzone.results.plotting.plot_trajectories`), saved to
-        ``path`` if given (:func:`scp_dzone.results.plotting.save_figure`); returns the Axes."""
-        from scp_dzone.results import plotting  # matplotlib only when plotting
+        """Trajectories and zones (:func:`scp_dzone.reporting.plotting.plot_trajectories`), saved to
+        ``path`` if given (:func:`scp_dzone.reporting.plotting.save_figure`); returns the Axes."""
+        from scp_dzone.reporting import plotting  # matplotlib only when plotting
 
         ax = plotting.plot_trajectories(self, ax=ax)
         if path is not None:
