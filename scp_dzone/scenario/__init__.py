@@ -6,11 +6,17 @@
 ``config.json``) and :mod:`~scp_dzone.scenario.followup` (the follow-up's ``exp*.yaml``).
 The built-in TOML files live in ``scp_dzone/scenario/builtin``. Imports the mathematics.
 
-The names of :mod:`scp_dzone.scenario.load` are re-exported here.
+The types of :mod:`~scp_dzone.scenario.model` and the loaders of
+:mod:`~scp_dzone.scenario.load` are re-exported here.
 """
 
 from scp_dzone.scenario.load import (
     SCENARIO_MIN_RANGE,
+    builtin_scenarios,
+    load_scenario,
+    parse_scenario,
+)
+from scp_dzone.scenario.model import (
     CommZone,
     Dynamics,
     Estimator,
@@ -21,9 +27,6 @@ from scp_dzone.scenario.load import (
     Simulation,
     Target,
     Weights,
-    builtin_scenarios,
-    load_scenario,
-    parse_scenario,
 )
 
 __all__ = [

@@ -6,7 +6,7 @@ in the README; :func:`load_scenario` accepts a path or the name of a built-in sc
 (``scp_dzone/scenario/builtin/*.toml``). Every violation raises
 :class:`~scp_dzone.errors.ScenarioError`
 with the dotted field name, the value found and the rule. The types themselves live in
-:mod:`scp_dzone.scenario.model` and are re-exported here.
+:mod:`scp_dzone.scenario.model`; the package :mod:`scp_dzone.scenario` re-exports both.
 """
 
 from __future__ import annotations
@@ -41,21 +41,7 @@ from scp_dzone.scenario.model import (
 )
 from scp_dzone.scenario.validation import Table
 
-__all__ = [
-    "CommZone",
-    "Dynamics",
-    "Estimator",
-    "PlannerDefaults",
-    "Robots",
-    "Scenario",
-    "SensingZone",
-    "Simulation",
-    "Target",
-    "Weights",
-    "builtin_scenarios",
-    "load_scenario",
-    "parse_scenario",
-]
+__all__ = ["SCENARIO_MIN_RANGE", "builtin_scenarios", "load_scenario", "parse_scenario"]
 
 MOTIONS = tuple(MOTION_FIELDS)
 
