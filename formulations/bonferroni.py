@@ -66,7 +66,7 @@ class Bonferroni(PaperBaseline):
         eps = [z.eps for *_, z in zones] or [np.ones(scenario.M)]
         joint = settings.joint_eps
         self.eps_i = np.min(eps, axis=0) if joint is None else np.full(scenario.M, joint)
-        self.equal = self.shares = {(kind, k): self.eps_i / len(zones) for kind, k, _ in zones}
+        self.shares = {(kind, k): self.eps_i / len(zones) for kind, k, _ in zones}  # equal split
         super().__init__(scenario, settings)
 
     def enforced_eps(self, scenario):
