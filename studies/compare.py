@@ -15,7 +15,6 @@ safety.
 
 from __future__ import annotations
 
-import numbers
 from collections.abc import Sequence
 
 import pandas as pd
@@ -24,7 +23,7 @@ from scp_dzone import load_scenario
 from scp_dzone.errors import SettingsError
 
 from .metrics import simulation_row, with_zone_uncertainty
-from .study import Axes, Cell, Study
+from .study import Axes, Cell, Study, check_integers
 from .variants import VARIANTS, parse_variant
 
 __all__ = ["FORMULATIONS", "TRADEOFF", "VARIANTS"]
@@ -32,10 +31,7 @@ __all__ = ["FORMULATIONS", "TRADEOFF", "VARIANTS"]
 
 def _check_run(cell: Cell) -> None:
     load_scenario(cell["scenario"])
-    for key, low in (("steps", 1), ("seed", 0)):
-        v = cell[key]
-        if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < low:
-            raise SettingsError(f"--set {key}", v, f"must be an integer >= {low}")
+    check_integers(cell, {"steps": 1, "seed": 0})
 
 
 def _check_formulations(cell: Cell) -> None:

@@ -11,17 +11,16 @@ or a ``.toml`` path), ``formulation``, ``steps``, ``seed``.
 
 from __future__ import annotations
 
-import numbers
 from collections.abc import Sequence
 from functools import partial
 
 import pandas as pd
 
 from scp_dzone import formulation_names, load_scenario
-from scp_dzone.errors import SettingsError, UnknownNameError
+from scp_dzone.errors import UnknownNameError
 
 from .metrics import simulation_row
-from .study import Axes, Cell, Study
+from .study import Axes, Cell, Study, check_integers
 
 __all__ = ["COMM", "SENSING", "check_simulation_cell"]
 
@@ -34,10 +33,7 @@ def check_simulation_cell(cell: Cell) -> None:
     load_scenario(cell["scenario"])
     if "formulation" in cell and cell["formulation"] not in formulation_names():
         raise UnknownNameError("formulation", cell["formulation"], formulation_names())
-    for key, low in (("steps", 1), ("seed", 0)):
-        v = cell[key]
-        if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < low:
-            raise SettingsError(f"--set {key}", v, f"must be an integer >= {low}")
+    check_integers(cell, {"steps": 1, "seed": 0})
 
 
 def _axes(scenarios: tuple[str, ...], quick: bool) -> Axes:

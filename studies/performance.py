@@ -17,25 +17,17 @@ the least-squares fit ``median_ms ∝ (M·N·H)^b`` per number of zones.
 from __future__ import annotations
 
 import itertools
-import numbers
 from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
 
 from scp_dzone import Planner, load_scenario, parse_scenario, risk
-from scp_dzone.errors import SettingsError
 
 from .metrics import run_metrics, scenario_hash
-from .study import Axes, Cell, Study
+from .study import Axes, Cell, Study, check_integers
 
 __all__ = ["SCALING", "SOLVERS", "feasible_states", "scaling_scenario"]
-
-
-def _integer(cell: Cell, key: str, low: int) -> None:
-    v = cell[key]
-    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < low:
-        raise SettingsError(f"--set {key}", v, f"must be an integer >= {low}")
 
 
 def feasible_states(scenario, count: int, seed: int, spread: float = 0.6):
@@ -97,8 +89,7 @@ def _solvers_expand(axes: Axes) -> list[Cell]:
 
 
 def _solvers_check(cell: Cell) -> None:
-    _integer(cell, "states", 1)
-    _integer(cell, "seed", 0)
+    check_integers(cell, {"states": 1, "seed": 0})
 
 
 def run_solvers_cell(cell: Cell) -> pd.DataFrame:
@@ -214,8 +205,7 @@ def _scaling_axes(quick: bool) -> Axes:
 
 
 def _scaling_check(cell: Cell) -> None:
-    for key, low in (("M", 1), ("N", 1), ("zones", 0), ("H", 1), ("steps", 1), ("seed", 0)):
-        _integer(cell, key, low)
+    check_integers(cell, {"M": 1, "N": 1, "zones": 0, "H": 1, "steps": 1, "seed": 0})
 
 
 def run_scaling_cell(cell: Cell) -> pd.DataFrame:

@@ -36,7 +36,6 @@ the quick one).
 from __future__ import annotations
 
 import math
-import numbers
 from collections.abc import Sequence
 from dataclasses import replace
 
@@ -47,7 +46,7 @@ from scp_dzone.errors import SettingsError
 from scp_dzone.scenario.model import SOURCE_MODES
 
 from .metrics import clopper_pearson, scenario_hash, with_zone_uncertainty
-from .study import Axes, Cell, Study
+from .study import Axes, Cell, Study, check_integers
 from .variants import parse_variant, settings_columns
 
 __all__ = [
@@ -108,16 +107,10 @@ def _axes(quick: bool) -> Axes:
     }
 
 
-def _count(key: str, v, low: int) -> None:
-    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < low:
-        raise SettingsError(f"--set {key}", v, f"must be an integer >= {low}")
-
-
 def _check(cell: Cell) -> None:
     load_scenario(cell["scenario"])
     parse_variant(cell["formulation"])
-    for key, low in (("steps", 1), ("seed", 0), ("source_seed", 0)):
-        _count(key, cell[key], low)
+    check_integers(cell, {"steps": 1, "seed": 0, "source_seed": 0})
     if not 0 < cell["eps"] < 1:
         raise SettingsError("--set eps", cell["eps"], "must lie in the open interval (0, 1)")
     if cell["source"] not in SOURCE_MODES:

@@ -20,7 +20,6 @@ paper's formulation's in the same cell.
 
 from __future__ import annotations
 
-import numbers
 from collections.abc import Sequence
 from dataclasses import replace
 
@@ -32,7 +31,7 @@ from scp_dzone.errors import SettingsError, UnknownNameError
 from scp_dzone.reporting.result import RISK_TOL
 
 from .metrics import clopper_pearson, scenario_hash, with_zone_uncertainty
-from .study import Axes, Cell, Study
+from .study import Axes, Cell, Study, check_integers
 from .variants import parse_variant
 
 __all__ = [
@@ -82,10 +81,7 @@ def _check(cell: Cell) -> None:
         raise UnknownNameError("truth", cell["truth"], list(TRUTHS))
     if not 0 < cell["eps"] < 1:
         raise SettingsError("--set eps", cell["eps"], "must lie in the open interval (0, 1)")
-    for key, low in (("steps", 1), ("seed", 0), ("source_seed", 0)):
-        v = cell[key]
-        if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < low:
-            raise SettingsError(f"--set {key}", v, f"must be an integer >= {low}")
+    check_integers(cell, {"steps": 1, "seed": 0, "source_seed": 0})
 
 
 def _truth_of(zone: dict, truth: str) -> dict:

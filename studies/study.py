@@ -31,6 +31,7 @@ __all__ = [
     "Study",
     "canonical_json",
     "cell_key",
+    "check_integers",
     "parse_grid_overrides",
     "product_cells",
 ]
@@ -38,6 +39,15 @@ __all__ = [
 #: A cell: setting name → JSON scalar.
 Cell = dict[str, Any]
 Axes = dict[str, tuple[Any, ...]]
+
+
+def check_integers(cell: Cell, minimums: Mapping[str, int]) -> None:
+    """Each ``cell[key]`` an integer (not a bool) of at least ``minimums[key]``: the count
+    axes of a grid (steps, seeds, sizes), one line naming the ``--set`` key otherwise."""
+    for key, low in minimums.items():
+        v = cell[key]
+        if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < low:
+            raise SettingsError(f"--set {key}", v, f"must be an integer >= {low}")
 
 
 def canonical_json(obj: Any) -> str:
