@@ -77,6 +77,32 @@ class _Block:
         return self.matrix, b
 
 
+class _Fill:
+    """All of a solve's data, (A, b, P, q and the objective offset), as one sparse map of θ.
+
+    Rows: the entries of A (negated: cvxpy's convention is Ax + b in K, Clarabel's
+    Ax + s = b), b (the offsets summed per row), the upper-triangle entries of P, then q
+    and the offset d. One sparse product per solve then fills every array Clarabel takes
+    (the per-block products, the negation and the scatter of b cost more than the solve's
+    other Python together: ``benchmarks/NOTES.md``).
+    """
+
+    def __init__(self, A: _Block, P: _Block | None, q: sp.csr_matrix):
+        scatter = sp.csr_matrix(
+            (np.ones(A.b_rows.size), (A.b_rows, np.arange(A.b_rows.size))),
+            shape=(A.m, A.b_rows.size),
+        )
+        parts = [-A.mat[A.keep], scatter @ A.mat[A.split :]]
+        if P is not None:
+            parts.append(P.mat[P.keep])
+        parts.append(q)
+        self.R = sp.csr_matrix(sp.vstack(parts, format="csr"))
+        ends = np.cumsum([part.shape[0] for part in parts])
+        self.a, self.b = slice(0, ends[0]), slice(ends[0], ends[1])
+        self.p = slice(ends[1], ends[2]) if P is not None else None
+        self.q = slice(ends[-2], ends[-1])
+
+
 class ClarabelResolver:
     """Solve a compiled DPP problem repeatedly with new parameter values (see module doc).
 
@@ -108,6 +134,7 @@ class ClarabelResolver:
         )
         self.q = sp.csr_matrix(pp.q)  # (n + 1, n_theta): q and the objective offset d
         self.cones = dims_to_solver_cones(data[ConicSolver.DIMS])
+        self._fill = _Fill(self.A, self.P, self.q)
         self.columns = {v.id: (pp.var_id_to_col[v.id], v.size, v.shape) for v in variables}
         self.settings = clarabel.DefaultSettings()
         self.settings.verbose = False
@@ -127,11 +154,13 @@ class ClarabelResolver:
         return th
 
     def solve(self) -> Resolved:
-        th = self.theta()
-        A, b = self.A.apply(th)
-        A.data *= -1.0  # cvxpy's convention is Ax + b in K; Clarabel's Ax + s = b
-        qd = self.q @ th
-        P = self.P.apply(th)[0] if self.P is not None else self._P_empty
+        fill = self._fill
+        vals = fill.R @ self.theta()
+        A, P = self.A.matrix, self.P.matrix if self.P is not None else self._P_empty
+        A.data[:] = vals[fill.a]
+        if self.P is not None:
+            P.data[:] = vals[fill.p]
+        b, qd = vals[fill.b], vals[fill.q]
         solver = self._clarabel.DefaultSolver(P, qd[:-1], A, b, self.cones, self.settings)
         sol = solver.solve()
         status = _STATUS.get(str(sol.status), f"clarabel: {sol.status}")
