@@ -8,11 +8,12 @@ batched call that also evaluates the gradient itself.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["gradient_and_hessian", "psd_factor", "split_psd_factor"]
+__all__ = ["gradient_and_hessian", "psd_factor", "psd_factor_2x2", "split_psd_factor"]
 
 
 def gradient_and_hessian(
@@ -44,9 +45,35 @@ def gradient_and_hessian(
 
 
 def psd_factor(H: np.ndarray) -> np.ndarray:
-    """L with LᵀL = the PSD part of symmetric ``H`` (negative eigenvalues clipped to 0)."""
+    """L with LᵀL = the PSD part of symmetric ``H`` (negative eigenvalues clipped to 0).
+
+    Up to 2×2 in closed form (:func:`psd_factor_2x2`), else by ``numpy.linalg.eigh``: the
+    curvature split leaves blocks of one robot's two controls often enough for the
+    LAPACK call's overhead to show (``benchmarks/NOTES.md``).
+    """
+    n = H.shape[0]
+    if n == 2:
+        return psd_factor_2x2(H)
+    if n == 1:
+        return np.sqrt(np.maximum(H, 0.0))
     lam, V = np.linalg.eigh(H)
     return np.sqrt(np.clip(lam, 0.0, None))[:, None] * V.T
+
+
+def psd_factor_2x2(H: np.ndarray) -> np.ndarray:
+    """:func:`psd_factor` of a symmetric 2×2 ``H = [[a, b], [b, c]]`` in closed form.
+
+    Eigenvalues m ± r with m = (a + c)/2, r = √(((a − c)/2)² + b²); the eigenvector of
+    m + r is (cos θ, sin θ), θ = ½·atan2(2b, a − c), the other its normal. Rows ordered as
+    ``eigh``'s (ascending eigenvalues).
+    """
+    a, b, c = float(H[0, 0]), 0.5 * float(H[0, 1] + H[1, 0]), float(H[1, 1])
+    m, h = 0.5 * (a + c), 0.5 * (a - c)
+    r = math.hypot(h, b)
+    theta = 0.5 * math.atan2(b, h)
+    cos, sin = math.cos(theta), math.sin(theta)
+    lo, hi = math.sqrt(max(m - r, 0.0)), math.sqrt(max(m + r, 0.0))
+    return np.array([[-sin * lo, cos * lo], [cos * hi, sin * hi]])
 
 
 def split_psd_factor(H: np.ndarray, free: np.ndarray) -> np.ndarray:
@@ -61,7 +88,6 @@ def split_psd_factor(H: np.ndarray, free: np.ndarray) -> np.ndarray:
     free = np.asarray(free, dtype=bool).ravel()
     if free.all() or not free.any():
         return psd_factor(H)
-    L = np.zeros_like(H)
-    for idx in (np.flatnonzero(free), np.flatnonzero(~free)):
-        L[np.ix_(idx, idx)] = psd_factor(H[np.ix_(idx, idx)])
-    return L
+    # The PSD part of a block-diagonal matrix is that of each block: one eigh of H with
+    # its cross terms zeroed costs less than indexing out and factoring two blocks.
+    return psd_factor(np.where(free[:, None] == free[None, :], H, 0.0))

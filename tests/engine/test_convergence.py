@@ -7,6 +7,8 @@ import types
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 import scp_dzone as sd
 from scp_dzone.engine import scp
@@ -20,7 +22,12 @@ from scp_dzone.engine.blocks import (
     TrustRegion,
 )
 from scp_dzone.engine.decrement import newton_decrement
-from scp_dzone.formulations.curvature import gradient_and_hessian, psd_factor, split_psd_factor
+from scp_dzone.formulations.curvature import (
+    gradient_and_hessian,
+    psd_factor,
+    psd_factor_2x2,
+    split_psd_factor,
+)
 from scp_dzone.formulations.tracking import TrackingLinearization
 from scp_dzone.problem.step import StepState
 from scp_dzone.testing.instances import (
@@ -128,6 +135,22 @@ def test_a_plan_stopped_by_the_newton_test_would_be_confirmed_by_a_solve(seed):
         sol = scp.solve_once(model, "CLARABEL")
         merit = ev.merit(fast.settings.slack_penalty)
         assert merit - sol.value <= tol * max(1.0, abs(merit)) + value_bound(merit)
+
+
+@given(
+    a=st.floats(-1e3, 1e3),
+    b=st.floats(-1e3, 1e3),
+    c=st.floats(-1e3, 1e3),
+    scale=st.sampled_from([1e-8, 1.0, 1e4]),
+)
+def test_closed_form_2x2_factor_is_the_eigh_psd_part(a, b, c, scale):
+    """psd_factor_2x2 gives the PSD part V diag(max(λ, 0)) Vᵀ of numpy.linalg.eigh."""
+    H = scale * np.array([[a, b], [b, c]])
+    lam, V = np.linalg.eigh(H)
+    ref = (V * np.clip(lam, 0.0, None)) @ V.T
+    L = psd_factor_2x2(H)
+    np.testing.assert_allclose(L.T @ L, ref, rtol=0, atol=1e-12 * max(np.abs(H).max(), 1e-300))
+    np.testing.assert_array_equal(psd_factor(H), L)
 
 
 @pytest.mark.parametrize("seed", range(5))
