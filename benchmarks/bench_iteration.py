@@ -100,7 +100,8 @@ def _groups(states: int, horizon: bool):
 
 
 def measure(states: int, repeat: int, horizon: bool) -> dict:
-    """Per group and state, the best round's wall ms, Clarabel ms and convex solves."""
+    """Per group and state, the best round's wall ms, Clarabel ms, convex solves and the
+    plan's objective."""
     import scp_dzone as sd
 
     _instrument_clarabel()
@@ -112,7 +113,7 @@ def measure(states: int, repeat: int, horizon: bool) -> dict:
     for label, ps in planners.items():  # compile and warm outside the timing
         for p, c in zip(ps, groups[label][0], strict=True):
             p.plan(c.x, c.z_hat, c.P, warm_start=False)
-    out = {label: [[float("inf"), 0.0, 0] for _ in ps] for label, ps in planners.items()}
+    out = {label: [[float("inf"), 0.0, 0, 0.0] for _ in ps] for label, ps in planners.items()}
     for _ in range(repeat):  # interleaved rounds (near_zone.time_interleaved)
         for label, ps in planners.items():
             for k, (p, c) in enumerate(zip(ps, groups[label][0], strict=True)):
@@ -122,7 +123,7 @@ def measure(states: int, repeat: int, horizon: bool) -> dict:
                 step = p.plan(c.x, c.z_hat, c.P, warm_start=False)
                 ms = 1e3 * (time.perf_counter() - t0)
                 if ms < out[label][k][0]:
-                    out[label][k] = [ms, 1e3 * _Timed.total, step.iterations]
+                    out[label][k] = [ms, 1e3 * _Timed.total, step.iterations, step.objective]
     return out
 
 
@@ -157,6 +158,7 @@ def summary(rows: list) -> dict:
 
 
 def report(results: dict[str, dict]) -> None:
+    first = next(iter(results.values()))
     head = f"{'tree':<10} {'size':<8} {'plan ms':>8} {'solves':>6} {'clarabel':>9}"
     print(head + f" {'python':>8} {'py/clar':>8}   (per solve, medians over states)")
     for tree, res in results.items():
@@ -166,6 +168,12 @@ def report(results: dict[str, dict]) -> None:
                 f"{tree:<10} {label:<8} {s['plan_ms']:8.2f} {s['solves']:6.1f}"
                 f" {s['clarabel_ms']:9.3f} {s['python_ms']:8.3f} {s['ratio']:8.2f}"
             )
+        gap = max(
+            abs(a[3] - b[3]) / max(1.0, abs(b[3]))
+            for label in res
+            for a, b in zip(res[label], first[label], strict=True)
+        )
+        print(f"{tree:<10} largest objective difference to the first tree {gap:.1e} (relative)")
         big = sums["12x12"]["plan_ms"] / sums["3x3"]["plan_ms"]
         extra = f"{tree:<10} 12x12 / 3x3 plan time {big:.2f}×"
         if "6x6 H=5" in sums:

@@ -52,6 +52,7 @@ from scp_dzone.engine.blocks import (
 from scp_dzone.engine.decrement import BOX_TOL
 from scp_dzone.engine.iterate import Evaluation, Linearization
 from scp_dzone.errors import SettingsError
+from scp_dzone.maths import sensing
 from scp_dzone.problem.guards import GuardRows, GuardValues, guard_layout
 from scp_dzone.problem.restriction import RowLayout, Rows, linearize_rows
 from scp_dzone.problem.step import EFFORTS, StepState, tracking_objective
@@ -214,7 +215,11 @@ def linearize_trace(
     n_u = B.shape[0] // 2
     per_stage = s.curvature == "stage" and hz.H > 1
     gX = Hx = None
-    if s.curvature != "none":
+    if s.curvature != "none" and hz.H == 1:
+        # One stage: the analytic Hessian at the evaluation's posterior (no differences).
+        g1, H1 = sensing.posterior_trace_hessian(hz.X[0], state.z_hat, hz.P[0], sc.sensor)
+        gX, Hx = c_trace[0] * g1[None], c_trace[0] * H1
+    elif s.curvature != "none":
         gX, Hx = gradient_and_hessian(
             lambda X: path_gradient(
                 X, state.z_hat, state.P_prior, sc.estimator.process_noise, sc.sensor, c_trace

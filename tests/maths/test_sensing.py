@@ -27,8 +27,10 @@ from scp_dzone.maths.sensing import (
     measurement_jacobians,
     measurement_noise,
     noise_information,
+    posterior_covariance,
     posterior_trace,
     posterior_trace_and_grad,
+    posterior_trace_hessian,
     predict_covariance,
     weighted_information_gradient,
 )
@@ -84,6 +86,32 @@ def test_trace_gradient_matches_finite_differences(M, N, regime, seed):
     h = 1e-6 if regime == "near" else 1e-5
     fd = central_difference(lambda xx: posterior_trace(xx, z_hat, P_prior, SENSOR), x, h)
     assert relative_error(grad, fd) < 1e-6
+
+
+@pytest.mark.parametrize(("M", "N", "regime", "seed"), CASES)
+def test_trace_hessian_matches_differences_of_the_gradient(M, N, regime, seed):
+    """The analytic Hessian against central differences of the analytic gradient, on the
+    default sensor, one with a sensor height and distinct decays, and one of almost no height."""
+    rng = np.random.default_rng(7000 + 1000 * M + 100 * N + seed + len(regime))
+    x, z_hat, P_prior = configuration(rng, M, N, regime)
+    h = 1e-7 if regime == "near" else 1e-5
+    for sensor in (
+        SENSOR,
+        SensorModel(
+            range_peak=20.0, range_decay=0.3, bearing_peak=40.0, bearing_decay=0.1, min_range=0.4
+        ),
+        SensorModel(min_range=1e-6),
+    ):
+        P = posterior_covariance(x, z_hat, P_prior, sensor)
+        grad, hess = posterior_trace_hessian(x, z_hat, P, sensor)
+        _, ref = posterior_trace_and_grad(x, z_hat, P_prior, sensor)
+        np.testing.assert_allclose(grad, ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
+        fd = central_difference(
+            lambda xx, s=sensor: posterior_trace_and_grad(xx, z_hat, P_prior, s)[1], x, h
+        ).reshape(2 * M, 2 * M)
+        np.testing.assert_array_equal(hess, hess.T)
+        scale = np.abs(fd).max()
+        assert np.abs(hess - fd).max() <= 1e-5 * scale + 1e-12
 
 
 @pytest.mark.parametrize(("M", "N", "regime", "seed"), CASES[::2])

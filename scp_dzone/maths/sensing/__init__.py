@@ -24,6 +24,7 @@ from scp_dzone.maths.sensing.trace import (
     posterior_covariance,
     posterior_trace,
     posterior_trace_and_grad,
+    posterior_trace_hessian,
     predict_covariance,
     weighted_information_gradient,
 )
@@ -42,6 +43,7 @@ __all__ = [
     "posterior_covariance",
     "posterior_trace",
     "posterior_trace_and_grad",
+    "posterior_trace_hessian",
     "predict_covariance",
     "range_bearing",
     "weighted_information_gradient",

@@ -52,6 +52,7 @@ __all__ = [
     "posterior_covariance",
     "posterior_trace",
     "posterior_trace_and_grad",
+    "posterior_trace_hessian",
     "predict_covariance",
     "weighted_information_gradient",
 ]
@@ -381,3 +382,97 @@ def information_gradient(x: np.ndarray, z_hat: np.ndarray, sensor: SensorModel) 
         + gamma * pk * qa * qb
         + g * (J[:, None, :] * qb + qa * J[None, :, :])
     )
+
+
+def posterior_trace_hessian(
+    x: np.ndarray, z_hat: np.ndarray, P: np.ndarray, sensor: SensorModel
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gradient and Hessian of ``F = Σ_j Tr(Y_j(x)⁻¹)`` at one team ``x`` (M, 2), analytic.
+
+    ``P`` (N, 2, 2) is the posterior covariance Y(x)⁻¹ at ``x`` (what an evaluation at ``x``
+    has already computed, :func:`posterior_covariance`). With D_a = ∂I_ij/∂x_a (a = (i, k))
+    and W = P²,
+
+        ∂²F/∂x_a∂x_b = Σ_j 2 Tr(P D_a P D_b P) − δ_{i(a) i(b)} Σ_j ∇²ψ_ij,
+
+    where ψ(p) = Tr(W_j I_ij(p)) = f α + g β, α = pᵀWp, β = qᵀWq, has the pair Hessian
+
+        ∇²ψ = 2f W + 2g W̃ + 2φ (v pᵀ + p vᵀ) + 2γ (ṽ pᵀ + p ṽᵀ) + c I + κ ppᵀ,
+
+    v = Wp, W̃ = JᵀWJ, ṽ = W̃p, φ = f'/d, γ = g'/d, c = αφ + βγ (the gradient's), and
+    κ = α (f'' − φ)/d² + β (g'' − γ)/d² from f'' = f (s_f² + 2/d²), s_f = λ_d + 2/d, and
+    g'' = g (s_g² + 4/d²), s_g = λ_θ + 4/d (d the 3-D range, ∂d/∂p = p/d). One pass of
+    array expressions over the pairs, no finite differences.
+
+    Returns
+    -------
+    grad : ndarray (M, 2)
+    hess : ndarray (2M, 2M)
+        Coordinates in C order (robot, coordinate); symmetric.
+    """
+    px, py = offsets(x, z_hat)  # (M, N)
+    M, N = px.shape
+    d = np.sqrt(px * px + py * py + sensor.min_range**2)
+    f, g = noise_information(d, sensor)
+    inv_d = 1.0 / d
+    inv_d2 = inv_d * inv_d
+    f *= inv_d2
+    g *= inv_d2 * inv_d2
+    s_f, s_g = sensor.range_decay + 2.0 * inv_d, sensor.bearing_decay + 4.0 * inv_d
+    phi, gamma = -f * s_f * inv_d, -g * s_g * inv_d
+    # W = P² and W̃ = JᵀWJ per target, broadcast over robots.
+    p0, p1, p2 = P[:, 0, 0], P[:, 0, 1], P[:, 1, 1]
+    w0, w1, w2 = p0 * p0 + p1 * p1, p1 * (p0 + p2), p1 * p1 + p2 * p2
+    vx, vy = w0 * px + w1 * py, w1 * px + w2 * py  # v = W p
+    tx, ty = w2 * px - w1 * py, w0 * py - w1 * px  # ṽ = W̃ p
+    alpha, beta = px * vx + py * vy, px * tx + py * ty
+    c = alpha * phi + beta * gamma
+    grad = np.empty((M, 2))
+    grad[:, 0] = -(c * px + 2.0 * (f * vx + g * tx)).sum(axis=1)
+    grad[:, 1] = -(c * py + 2.0 * (f * vy + g * ty)).sum(axis=1)
+    kappa = (alpha * (f * (s_f * s_f + 2.0 * inv_d2 + s_f * inv_d))) * inv_d2 + (
+        beta * (g * (s_g * s_g + 4.0 * inv_d2 + s_g * inv_d))
+    ) * inv_d2
+    # Pair Hessians of ψ, entries (xx, xy, yy), summed over targets per robot.
+    hxx = 2.0 * (f * w0 + g * w2 + 2.0 * (phi * vx * px + gamma * tx * px)) + c + kappa * px * px
+    hyy = 2.0 * (f * w2 + g * w0 + 2.0 * (phi * vy * py + gamma * ty * py)) + c + kappa * py * py
+    hxy = (
+        2.0 * (f * w1 - g * w1 + phi * (vx * py + vy * px) + gamma * (tx * py + ty * px))
+        + kappa * px * py
+    )
+    # Entries (00, 01, 11) of D_a = ∂I/∂p_k, k = x, y (module docstring), (M, N) each:
+    # e_x pᵀ + p e_xᵀ = [[2px, py], [py, 0]], J e_x = (0, -1), and for k = y
+    # [[0, px], [px, 2py]], J e_y = (1, 0); with q = (py, -px).
+    a00 = phi * px * px + gamma * py * py
+    a01 = (phi - gamma) * px * py
+    a11 = phi * py * py + gamma * px * px
+    f2, g2, fg = 2.0 * f, 2.0 * g, f - g
+    x01 = a01 * px + fg * py
+    y01 = a01 * py + fg * px
+    D = np.stack(  # (k·entry, M, N): k = x, then y; entries 00, 01, 10, 11
+        (
+            a00 * px + f2 * px,
+            x01,
+            x01,
+            a11 * px + g2 * px,
+            a00 * py + g2 * py,
+            y01,
+            y01,
+            a11 * py + f2 * py,
+        )
+    )
+    D = D.reshape(2, 4, M, N).transpose(3, 2, 0, 1).reshape(N, 2 * M, 4)
+    # 2 Tr(P D_a P D_b P) = 2 vec(D_a)ᵀ (P² ⊗ P) vec(D_b), summed over targets: one product.
+    W = np.empty((N, 2, 2))
+    W[:, 0, 0], W[:, 1, 1], W[:, 0, 1], W[:, 1, 0] = w0, w2, w1, w1
+    K = (W[:, :, None, :, None] * P[:, None, :, None, :]).reshape(N, 4, 4)
+    KD = K @ D.transpose(0, 2, 1)  # (N, 4, n)
+    hess = 2.0 * (D.transpose(1, 0, 2).reshape(2 * M, 4 * N) @ KD.reshape(4 * N, 2 * M))
+    blocks = np.empty((M, 2, 2))
+    blocks[:, 0, 0], blocks[:, 1, 1] = hxx.sum(axis=1), hyy.sum(axis=1)
+    blocks[:, 0, 1] = blocks[:, 1, 0] = hxy.sum(axis=1)
+    idx = np.arange(M)
+    hess = hess.reshape(M, 2, M, 2)
+    hess[idx, :, idx, :] -= blocks
+    hess = hess.reshape(2 * M, 2 * M)
+    return grad, 0.5 * (hess + hess.T)
