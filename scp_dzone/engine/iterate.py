@@ -7,6 +7,7 @@ fields), :class:`SCPResult` the final iterate with the record of every convex so
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -30,8 +31,9 @@ class Evaluation:
     objective: float
     violation: np.ndarray
 
-    @property
+    @functools.cached_property
     def total_violation(self) -> float:
+        """Σ violation (asked several times per candidate by the engine: computed once)."""
         return float(np.sum(self.violation))
 
     def merit(self, penalty: float) -> float:

@@ -44,7 +44,7 @@ def unit_or_e1(v: np.ndarray) -> np.ndarray:
     On a zone's mean (v = μ − x = 0) the paper's direction is undefined; any fixed unit a
     gives a valid half-space bound, so e₁ is as good as any.
     """
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    n = np.sqrt(v[..., 0:1] * v[..., 0:1] + v[..., 1:2] * v[..., 1:2])  # ‖v‖, keepdims
     return np.where(n > DIRECTION_TOL, v / np.maximum(n, DIRECTION_TOL), _E1)
 
 

@@ -208,18 +208,19 @@ class Rows:
     margin: np.ndarray
 
 
-def _rows_for(layout: RowLayout, X: np.ndarray, a: np.ndarray, dist: np.ndarray):
+def _rows_for(layout: RowLayout, Xr: np.ndarray, a: np.ndarray, dist: np.ndarray):
+    """b, sel and the margins of every row with directions ``a`` (n, 2) at the rows' robot
+    positions ``Xr`` (n, 2) and pair distances ``dist`` (n,)."""
+    a0, a1 = a[:, 0], a[:, 1]
     gamma = kernels.tangent_gamma(a, layout.Sigma, layout.quantile)
     capped = layout.is_comm & (dist >= layout.c_max)
     sel = np.where(layout.is_comm & ~capped, layout.delta, 0.0)
     # The constant piece carries δ·c*_i with c* = capped_distance(dist, c_max) = c_max here.
-    b = (
-        np.einsum("ni,ni->n", a, layout.mu)
-        - layout.offset
-        - gamma
-        - np.where(capped, layout.delta * layout.c_max, 0.0)
-    )
-    margin = b - np.einsum("ni,ni->n", a, X[layout.robot]) - sel * dist
+    mu = layout.mu
+    b = a0 * mu[:, 0] + a1 * mu[:, 1] - layout.offset - gamma
+    if capped.any():
+        b -= np.where(capped, layout.delta * layout.c_max, 0.0)
+    margin = b - a0 * Xr[:, 0] - a1 * Xr[:, 1] - sel * dist
     return b, sel, margin
 
 
@@ -243,11 +244,13 @@ def linearize_rows(layout: RowLayout, X: np.ndarray, keep: np.ndarray | None = N
     -------
     Rows
     """
-    a = kernels.unit_or_e1(layout.mu - X[layout.robot])
-    dist = np.linalg.norm(X[layout.robot] - X[layout.mate], axis=1)
-    b, sel, margin = _rows_for(layout, X, a, dist)
-    if keep is not None and np.any(margin < 0):  # else no row could take the kept one
-        kb, ksel, kmargin = _rows_for(layout, X, keep, dist)
+    Xr = X[layout.robot]
+    a = kernels.unit_or_e1(layout.mu - Xr)
+    gap = Xr - X[layout.mate]
+    dist = np.sqrt(gap[:, 0] * gap[:, 0] + gap[:, 1] * gap[:, 1])
+    b, sel, margin = _rows_for(layout, Xr, a, dist)
+    if keep is not None and (margin < 0).any():  # else no row could take the kept one
+        kb, ksel, kmargin = _rows_for(layout, Xr, keep, dist)
         use = (margin < 0) & (kmargin >= 0)
         if use.any():
             a = np.where(use[:, None], keep, a)
@@ -304,19 +307,20 @@ class ElasticRows:
         mb.strict_constraints.append(lhs <= self.b)
         mb.elastic_terms.append(mb.penalty * cp.sum(self.slack))
         mb.elastic.append(self)
+        self._active = True
 
     @property
     def active(self) -> bool:
         """Whether the loaded iterate violates a row (a slack may be positive); before the
         first :meth:`load`, True."""
-        ub = self.slack_ub.value
-        return ub is None or bool(np.any(ub > 0.0))
+        return self._active
 
     def load(self, b: np.ndarray, margin: np.ndarray) -> None:
         """Right-hand sides ``b`` and the rows' margins b − lhs at the iterate."""
         violated = margin < -FEASIBILITY_TOL
         assign(self.b, np.where(violated, b, b + np.maximum(0.0, -margin)))
         assign(self.slack_ub, np.where(violated, SLACK_CAP, 0.0))
+        self._active = bool(violated.any())
 
 
 class DangerRows:
