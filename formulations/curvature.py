@@ -12,6 +12,7 @@ import math
 from collections.abc import Callable
 
 import numpy as np
+from scipy.linalg import lapack as _lapack
 
 __all__ = ["gradient_and_hessian", "psd_factor", "psd_factor_2x2", "split_psd_factor"]
 
@@ -56,7 +57,11 @@ def psd_factor(H: np.ndarray) -> np.ndarray:
         return psd_factor_2x2(H)
     if n == 1:
         return np.sqrt(np.maximum(H, 0.0))
-    lam, V = np.linalg.eigh(H)
+    # LAPACK's syevd, as numpy.linalg.eigh calls it, without that wrapper's checks (a
+    # third of the call at 6x6); numpy's call reports a failure.
+    lam, V, info = _lapack.dsyevd(H, compute_v=1, lower=1)
+    if info:
+        lam, V = np.linalg.eigh(H)
     return np.sqrt(np.clip(lam, 0.0, None))[:, None] * V.T
 
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from scipy.linalg import lapack as _lapack
 
 __all__ = ["newton_decrement"]
 
@@ -70,13 +71,15 @@ def newton_decrement(blocks: tuple[Any, ...], lin: Any, u_max: float) -> float |
     if not free.size:
         return 0.0
     rF = r[free]
-    try:
-        c = np.linalg.cholesky(K[np.ix_(free, free)])
-    except np.linalg.LinAlgError:  # not positive definite: no quadratic minimiser
+    # LAPACK's Cholesky factor and solve straight (numpy's wrappers are 20 of the 25 µs
+    # at 6 controls): δ = ½ rᵀ K⁻¹ r, and a K that is not positive definite (info > 0)
+    # has no quadratic minimiser.
+    c, info = _lapack.dpotrf(K[free[:, None], free], lower=1)
+    if info:
         return None
+    x, info = _lapack.dpotrs(c, rF, lower=1)
     with np.errstate(over="ignore", invalid="ignore"):
-        y = np.linalg.solve(c, rF)
-        delta = 0.5 * float(y @ y)
+        delta = 0.5 * float(rF @ x)
     # A nearly singular K (a flat direction, e.g. an effort weight of 1e-300) overflows:
     # no usable quadratic minimiser either, so the step is confirmed by a solve.
-    return delta if np.isfinite(delta) else None
+    return delta if info == 0 and np.isfinite(delta) else None
