@@ -148,8 +148,10 @@ class ClarabelResolver:
     def theta(self) -> np.ndarray:
         """The parameter vector, laid out as cvxpy's map expects (column-major, 1 last)."""
         th = np.empty(self.n_theta)
+        # Each parameter's slice viewed in its own shape (column-major): one assignment,
+        # no raveled copy.
         for p, col, size in self.params:
-            th[col : col + size] = np.ravel(p.value, order="F")
+            th[col : col + size].reshape(p.shape, order="F")[...] = p.value
         th[-1] = 1.0
         return th
 
