@@ -43,6 +43,7 @@ docs: $(DOCS_STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_disk_probability.py
 	$(BIN)/python benchmarks/bench_planner.py
+	$(BIN)/python benchmarks/bench_iteration.py
 
 bench-study: $(STAMP)
 	$(BIN)/python benchmarks/bench_study.py

@@ -62,15 +62,21 @@ def _use_tree(root: Path) -> None:
 
 
 class _Timed:
-    """A Clarabel solver whose ``solve`` adds the solution's own ``solve_time`` to a total."""
+    """A Clarabel solver whose ``solve`` adds the solution's own ``solve_time`` (wall) and
+    the thread's CPU time of the call to totals; ``setup`` sums the wall time of building
+    the solvers (Clarabel's setup: equilibration, the KKT system's symbolic factorisation)."""
 
     total = 0.0
+    cpu = 0.0
+    setup = 0.0
 
     def __init__(self, solver):
         self._solver = solver
 
     def solve(self):
+        t0 = time.thread_time()
         sol = self._solver.solve()
+        _Timed.cpu += time.thread_time() - t0
         _Timed.total += float(sol.solve_time)
         return sol
 
@@ -82,7 +88,14 @@ def _instrument_clarabel() -> None:
     import clarabel
 
     original = clarabel.DefaultSolver
-    clarabel.DefaultSolver = lambda *args, **kw: _Timed(original(*args, **kw))
+
+    def build(*args, **kw):
+        t0 = time.perf_counter()
+        solver = original(*args, **kw)
+        _Timed.setup += time.perf_counter() - t0
+        return _Timed(solver)
+
+    clarabel.DefaultSolver = build
 
 
 def _groups(states: int, horizon: bool):
@@ -113,17 +126,24 @@ def measure(states: int, repeat: int, horizon: bool) -> dict:
     for label, ps in planners.items():  # compile and warm outside the timing
         for p, c in zip(ps, groups[label][0], strict=True):
             p.plan(c.x, c.z_hat, c.P, warm_start=False)
-    out = {label: [[float("inf"), 0.0, 0, 0.0] for _ in ps] for label, ps in planners.items()}
+    inf = float("inf")
+    # Per state: the best round by wall time (wall ms, Clarabel's solve_time ms, solves,
+    # objective, Clarabel's setup ms) and by CPU time (CPU ms, Clarabel's CPU ms).
+    out = {label: [[inf, 0.0, 0, 0.0, 0.0, inf, 0.0] for _ in ps] for label, ps in planners.items()}
     for _ in range(repeat):  # interleaved rounds (near_zone.time_interleaved)
         for label, ps in planners.items():
             for k, (p, c) in enumerate(zip(ps, groups[label][0], strict=True)):
                 p.reset()
-                _Timed.total = 0.0
-                t0 = time.perf_counter()
+                _Timed.total = _Timed.cpu = _Timed.setup = 0.0
+                t0, c0 = time.perf_counter(), time.thread_time()
                 step = p.plan(c.x, c.z_hat, c.P, warm_start=False)
-                ms = 1e3 * (time.perf_counter() - t0)
-                if ms < out[label][k][0]:
-                    out[label][k] = [ms, 1e3 * _Timed.total, step.iterations, step.objective]
+                ms, cpu = 1e3 * (time.perf_counter() - t0), 1e3 * (time.thread_time() - c0)
+                row = out[label][k]
+                if ms < row[0]:
+                    clarabel, setup = 1e3 * _Timed.total, 1e3 * _Timed.setup
+                    row[:5] = [ms, clarabel, step.iterations, step.objective, setup]
+                if cpu < row[5]:
+                    row[5:] = [cpu, 1e3 * _Timed.cpu]
     return out
 
 
@@ -138,35 +158,45 @@ def _child(tree: str, states: int, repeat: int, horizon: bool) -> dict:
 def _merge(a: dict | None, b: dict) -> dict:
     if a is None:
         return b
-    return {
-        label: [x if x[0] <= y[0] else y for x, y in zip(a[label], b[label], strict=True)]
-        for label in a
-    }
+
+    def best(x, y):
+        return (x[:5] if x[0] <= y[0] else y[:5]) + (x[5:] if x[5] <= y[5] else y[5:])
+
+    return {label: [best(x, y) for x, y in zip(a[label], b[label], strict=True)] for label in a}
 
 
 def summary(rows: list) -> dict:
-    """Medians over the states: ms per plan, solves, Clarabel and Python ms per solve."""
-    ms = [r[0] for r in rows]
-    per = [((r[0] - r[1]) / r[2], r[1] / r[2]) for r in rows if r[2]]
+    """Medians over the states: ms per plan, solves, per solve Clarabel's solve_time, its
+    setup and the rest (Python), the ratio Python / Clarabel's solve_time (wall), and the
+    ratio of everything outside Clarabel's solve call to it in CPU time."""
+    per = [
+        ((r[0] - r[1] - r[4]) / r[2], r[1] / r[2], r[4] / r[2], (r[5] - r[6]) / r[6])
+        for r in rows
+        if r[2] and r[6] > 0
+    ]
     return {
-        "plan_ms": statistics.median(ms),
+        "plan_ms": statistics.median(r[0] for r in rows),
+        "cpu_ms": statistics.median(r[5] for r in rows),
         "solves": statistics.median(r[2] for r in rows),
-        "clarabel_ms": statistics.median(c for _, c in per),
-        "python_ms": statistics.median(p for p, _ in per),
-        "ratio": statistics.median(p / c for p, c in per),
+        "clarabel_ms": statistics.median(x[1] for x in per),
+        "setup_ms": statistics.median(x[2] for x in per),
+        "python_ms": statistics.median(x[0] for x in per),
+        "ratio": statistics.median(x[0] / x[1] for x in per),
+        "cpu_ratio": statistics.median(x[3] for x in per),
     }
 
 
 def report(results: dict[str, dict]) -> None:
     first = next(iter(results.values()))
-    head = f"{'tree':<10} {'size':<8} {'plan ms':>8} {'solves':>6} {'clarabel':>9}"
-    print(head + f" {'python':>8} {'py/clar':>8}   (per solve, medians over states)")
+    head = f"{'tree':<10} {'size':<8} {'plan ms':>8} {'cpu ms':>7} {'solves':>6}"
+    print(head + f" {'clarabel':>9} {'setup':>6} {'python':>7} {'py/clar':>8} {'cpu':>6}")
     for tree, res in results.items():
         sums = {label: summary(rows) for label, rows in res.items()}
         for label, s in sums.items():
             print(
-                f"{tree:<10} {label:<8} {s['plan_ms']:8.2f} {s['solves']:6.1f}"
-                f" {s['clarabel_ms']:9.3f} {s['python_ms']:8.3f} {s['ratio']:8.2f}"
+                f"{tree:<10} {label:<8} {s['plan_ms']:8.2f} {s['cpu_ms']:7.2f} {s['solves']:6.1f}"
+                f" {s['clarabel_ms']:9.3f} {s['setup_ms']:6.3f} {s['python_ms']:7.3f}"
+                f" {s['ratio']:8.2f} {s['cpu_ratio']:6.2f}"
             )
         gap = max(
             abs(a[3] - b[3]) / max(1.0, abs(b[3]))
@@ -174,14 +204,22 @@ def report(results: dict[str, dict]) -> None:
             for a, b in zip(res[label], first[label], strict=True)
         )
         print(f"{tree:<10} largest objective difference to the first tree {gap:.1e} (relative)")
-        big = sums["12x12"]["plan_ms"] / sums["3x3"]["plan_ms"]
-        extra = f"{tree:<10} 12x12 / 3x3 plan time {big:.2f}×"
-        if "6x6 H=5" in sums:
-            ratio = statistics.median(
-                a[0] / b[0] for a, b in zip(res["6x6 H=5"], res["6x6 H=1"], strict=True)
-            )
-            extra += f", 6x6 H=5 / one-step {ratio:.2f}× (median per state)"
-        print(extra)
+        for key, unit in (("plan_ms", "wall"), ("cpu_ms", "CPU")):
+            big = sums["12x12"][key] / sums["3x3"][key]
+            extra = f"{tree:<10} {unit}: 12x12 / 3x3 plan time {big:.2f}×"
+            if "6x6 H=5" in sums:
+                col = 0 if key == "plan_ms" else 5
+                ratio = statistics.median(
+                    a[col] / b[col] for a, b in zip(res["6x6 H=5"], res["6x6 H=1"], strict=True)
+                )
+                extra += f", 6x6 H=5 / one-step {ratio:.2f}× (median per state)"
+            print(extra)
+    print(
+        "per solve (medians over the states, best round of each): Clarabel's own solve_time,"
+        " its setup (building the solver), the rest of the plan's wall time (python) and"
+        " python / solve_time; cpu: (plan − Clarabel's solve calls) / those calls in the"
+        " thread's CPU time (setup counted outside)"
+    )
 
 
 def main() -> None:
