@@ -38,7 +38,7 @@ import numpy as np
 
 from scp_dzone import sensing
 from scp_dzone.maths.kernels import inv2
-from scp_dzone.maths.sensing import SensorModel
+from scp_dzone.maths.sensing import PairTerms, SensorModel, posterior_terms
 
 __all__ = [
     "Horizon",
@@ -65,6 +65,9 @@ class Horizon:
         Information and covariance after each stage's update.
     trace : ndarray (..., H)
         Σ_j Tr(P_hj) per stage.
+    pairs : PairTerms or None
+        For one stage of one path, the pair terms Y was computed from, for the analytic
+        Hessian at the same path (:func:`~scp_dzone.maths.sensing.trace.posterior_terms`).
     """
 
     X: np.ndarray
@@ -72,6 +75,7 @@ class Horizon:
     Y: np.ndarray
     P: np.ndarray
     trace: np.ndarray
+    pairs: PairTerms | None = None
 
     @property
     def H(self) -> int:
@@ -83,6 +87,11 @@ def propagate(
 ) -> Horizon:
     """Run the random-walk prediction and the information update along the paths ``X``."""
     X = np.asarray(X, dtype=float)
+    if X.shape[:-2] == (1,):  # one stage of one path: Y, P and the pair terms in one pass
+        Y, P, pairs = posterior_terms(X[0], z_hat, P_prior, sensor)
+        trace = np.array([P[:, 0, 0].sum() + P[:, 1, 1].sum()])
+        prior = np.asarray(P_prior, dtype=float)[None]
+        return Horizon(X=X, prior=prior, Y=Y[None], P=P[None], trace=trace, pairs=pairs)
     shape = (*X.shape[:-2], *np.shape(P_prior))  # (..., H, N, 2, 2)
     prior, Y, P = np.empty(shape), np.empty(shape), np.empty(shape)
     prior[..., 0, :, :, :] = P_prior

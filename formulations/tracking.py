@@ -217,7 +217,7 @@ def linearize_trace(
     gX = Hx = None
     if s.curvature != "none" and hz.H == 1:
         # One stage: the analytic Hessian at the evaluation's posterior (no differences).
-        g1, H1 = sensing.posterior_trace_hessian(hz.X[0], state.z_hat, hz.P[0], sc.sensor)
+        g1, H1 = sensing.posterior_trace_hessian(hz.X[0], state.z_hat, hz.P[0], sc.sensor, hz.pairs)
         gX, Hx = c_trace[0] * g1[None], c_trace[0] * H1
     elif s.curvature != "none":
         gX, Hx = gradient_and_hessian(

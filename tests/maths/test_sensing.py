@@ -28,6 +28,7 @@ from scp_dzone.maths.sensing import (
     measurement_noise,
     noise_information,
     posterior_covariance,
+    posterior_terms,
     posterior_trace,
     posterior_trace_and_grad,
     posterior_trace_hessian,
@@ -103,7 +104,11 @@ def test_trace_hessian_matches_differences_of_the_gradient(M, N, regime, seed):
         SensorModel(min_range=1e-6),
     ):
         P = posterior_covariance(x, z_hat, P_prior, sensor)
+        Y1, P1, pairs = posterior_terms(x, z_hat, P_prior, sensor)
+        np.testing.assert_allclose(Y1, information_matrices(x, z_hat, P_prior, sensor), rtol=1e-13)
+        np.testing.assert_allclose(P1, P, rtol=1e-12)
         grad, hess = posterior_trace_hessian(x, z_hat, P, sensor)
+        np.testing.assert_array_equal(posterior_trace_hessian(x, z_hat, P, sensor, pairs)[1], hess)
         _, ref = posterior_trace_and_grad(x, z_hat, P_prior, sensor)
         np.testing.assert_allclose(grad, ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
         fd = central_difference(

@@ -18,10 +18,12 @@ from scp_dzone.maths.sensing.measurement import (
     wrap_angle,
 )
 from scp_dzone.maths.sensing.trace import (
+    PairTerms,
     information_gradient,
     information_matrices,
     measurement_information,
     posterior_covariance,
+    posterior_terms,
     posterior_trace,
     posterior_trace_and_grad,
     posterior_trace_hessian,
@@ -32,6 +34,7 @@ from scp_dzone.maths.sensing.trace import (
 __all__ = [
     "MIN_RANGE",
     "NADIR_RANGE",
+    "PairTerms",
     "SensorModel",
     "as_points",
     "information_gradient",
@@ -41,6 +44,7 @@ __all__ = [
     "measurement_noise",
     "noise_information",
     "posterior_covariance",
+    "posterior_terms",
     "posterior_trace",
     "posterior_trace_and_grad",
     "posterior_trace_hessian",

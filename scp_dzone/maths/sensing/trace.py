@@ -34,6 +34,8 @@ result shape starts with ``...``; ``z_hat`` (N, 2) target estimates; ``P_prior``
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from scp_dzone.errors import SettingsError
@@ -46,10 +48,12 @@ from scp_dzone.maths.sensing.measurement import (
 )
 
 __all__ = [
+    "PairTerms",
     "information_gradient",
     "information_matrices",
     "measurement_information",
     "posterior_covariance",
+    "posterior_terms",
     "posterior_trace",
     "posterior_trace_and_grad",
     "posterior_trace_hessian",
@@ -385,7 +389,11 @@ def information_gradient(x: np.ndarray, z_hat: np.ndarray, sensor: SensorModel) 
 
 
 def posterior_trace_hessian(
-    x: np.ndarray, z_hat: np.ndarray, P: np.ndarray, sensor: SensorModel
+    x: np.ndarray,
+    z_hat: np.ndarray,
+    P: np.ndarray,
+    sensor: SensorModel,
+    pairs: PairTerms | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Gradient and Hessian of ``F = Σ_j Tr(Y_j(x)⁻¹)`` at one team ``x`` (M, 2), analytic.
 
@@ -402,7 +410,8 @@ def posterior_trace_hessian(
     v = Wp, W̃ = JᵀWJ, ṽ = W̃p, φ = f'/d, γ = g'/d, c = αφ + βγ (the gradient's), and
     κ = α (f'' − φ)/d² + β (g'' − γ)/d² from f'' = f (s_f² + 2/d²), s_f = λ_d + 2/d, and
     g'' = g (s_g² + 4/d²), s_g = λ_θ + 4/d (d the 3-D range, ∂d/∂p = p/d). One pass of
-    array expressions over the pairs, no finite differences.
+    array expressions over the pairs, no finite differences. ``pairs``: the terms an
+    evaluation at the same ``x`` computed (:func:`posterior_terms`), else computed here.
 
     Returns
     -------
@@ -410,14 +419,12 @@ def posterior_trace_hessian(
     hess : ndarray (2M, 2M)
         Coordinates in C order (robot, coordinate); symmetric.
     """
-    px, py = offsets(x, z_hat)  # (M, N)
+    if pairs is None:
+        pairs = _pair_terms(np.asarray(x, dtype=float), z_hat, sensor)
+    px, py, d, f, g = pairs.px, pairs.py, pairs.d, pairs.f, pairs.g  # (M, N)
     M, N = px.shape
-    d = np.sqrt(px * px + py * py + sensor.min_range**2)
-    f, g = noise_information(d, sensor)
     inv_d = 1.0 / d
     inv_d2 = inv_d * inv_d
-    f *= inv_d2
-    g *= inv_d2 * inv_d2
     s_f, s_g = sensor.range_decay + 2.0 * inv_d, sensor.bearing_decay + 4.0 * inv_d
     phi, gamma = -f * s_f * inv_d, -g * s_g * inv_d
     # W = P² and W̃ = JᵀWJ per target, broadcast over robots.
@@ -476,3 +483,46 @@ def posterior_trace_hessian(
     hess[idx, :, idx, :] -= blocks
     hess = hess.reshape(2 * M, 2 * M)
     return grad, 0.5 * (hess + hess.T)
+
+
+@dataclass(frozen=True)
+class PairTerms:
+    """Per pair (robot i, target j), what :func:`posterior_terms` computed at ``x``, kept for
+    :func:`posterior_trace_hessian` at the same ``x``: offsets ``px, py`` (M, N), the 3-D range
+    ``d`` and the information coefficients ``f, g`` of I = f ppᵀ + g qqᵀ."""
+
+    px: np.ndarray
+    py: np.ndarray
+    d: np.ndarray
+    f: np.ndarray
+    g: np.ndarray
+
+
+def posterior_terms(
+    x: np.ndarray, z_hat: np.ndarray, P_prior: np.ndarray, sensor: SensorModel
+) -> tuple[np.ndarray, np.ndarray, PairTerms]:
+    """``Y_j(x)`` and ``P_j = Y_j⁻¹`` (N, 2, 2) at one team ``x`` (M, 2), with the pair terms
+    they were computed from (:class:`PairTerms`): one evaluation carries what the Hessian at
+    the same point needs (:func:`posterior_trace_hessian`)."""
+    pairs = _pair_terms(x, z_hat, sensor)
+    px, py, f, g = pairs.px, pairs.py, pairs.f, pairs.g
+    fx, gx = f * px, g * px
+    Y00, Y01, Y11 = _inv2_entries(P_prior)
+    Y00 = Y00 + (fx * px + g * py * py).sum(axis=0)
+    Y01 = Y01 + ((fx - gx) * py).sum(axis=0)
+    Y11 = Y11 + (f * py * py + gx * px).sum(axis=0)
+    inv_det = 1.0 / (Y00 * Y11 - Y01 * Y01)
+    Y, P = _sym(Y00, Y01, Y11), _sym(Y11 * inv_det, -Y01 * inv_det, Y00 * inv_det)
+    return Y, P, pairs
+
+
+def _pair_terms(x: np.ndarray, z_hat: np.ndarray, sensor: SensorModel) -> PairTerms:
+    """:class:`PairTerms` at one team ``x`` (M, 2) (the entries of ``_coefficients``)."""
+    z = np.asarray(z_hat, dtype=float)
+    px, py = x[:, None, 0] - z[:, 0], x[:, None, 1] - z[:, 1]
+    d = np.sqrt(px * px + py * py + sensor.min_range**2)
+    f, g = noise_information(d, sensor)
+    inv_d2 = 1.0 / (d * d)
+    f *= inv_d2
+    g *= inv_d2 * inv_d2
+    return PairTerms(px, py, d, f, g)
