@@ -13,7 +13,8 @@ convex model at iterate u^k (step Δu = u − u^k, ``docs/maths/scp.md``):
 * curvature (``curvature="hessian"``, default): the proximal term ½‖LΔu‖² with LᵀL the PSD
   part of (true Hessian of the trace term − the trace model's own Hessian at Δu = 0): all
   of the true Hessian's PSD part for the linear model, the missing part for the
-  information model. The true Hessian is a central difference of the analytic gradient.
+  information model. The true Hessian is analytic for one stage, else a difference of the
+  analytic gradient.
   Any PSD term keeps the model convex and the ratio test honest; this one makes SCP take
   Newton-like steps where the trace is convex and trust-region steps where it is not.
   ``curvature="stage"`` takes, over a horizon, the PSD part of each stage's diagonal block
@@ -101,7 +102,8 @@ class TrackingSettings:
         How the information model's Tr(Y⁻¹) enters the cone program: cvxpy ``tr_inv``
         (PSD cones) or the exact second-order-cone form; the same model.
     fd_step : float
-        Step of the central differences of the analytic gradient for the Hessian.
+        Step of the differences of the analytic gradient for the Hessian over a horizon
+        (one stage takes the analytic Hessian).
     """
 
     effort: str = "norm"
