@@ -62,6 +62,8 @@ __all__ = [
 ]
 
 _EYE = np.eye(2)
+_J = J
+_JT = J.T.copy()
 
 
 def _inv2_entries(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -424,63 +426,47 @@ def posterior_trace_hessian(
     px, py, d, f, g = pairs.px, pairs.py, pairs.d, pairs.f, pairs.g  # (M, N)
     M, N = px.shape
     inv_d = 1.0 / d
-    inv_d2 = inv_d * inv_d
     s_f, s_g = sensor.range_decay + 2.0 * inv_d, sensor.bearing_decay + 4.0 * inv_d
-    phi, gamma = -f * s_f * inv_d, -g * s_g * inv_d
-    # W = P² and W̃ = JᵀWJ per target, broadcast over robots.
-    p0, p1, p2 = P[:, 0, 0], P[:, 0, 1], P[:, 1, 1]
-    w0, w1, w2 = p0 * p0 + p1 * p1, p1 * (p0 + p2), p1 * p1 + p2 * p2
-    vx, vy = w0 * px + w1 * py, w1 * px + w2 * py  # v = W p
-    tx, ty = w2 * px - w1 * py, w0 * py - w1 * px  # ṽ = W̃ p
-    alpha, beta = px * vx + py * vy, px * tx + py * ty
+    phi, gamma = f * s_f, g * s_g
+    phi *= -inv_d  # f'/d
+    gamma *= -inv_d  # g'/d
+    # Vectors and matrices with their components first: p (2, M, N), W = P² and
+    # W̃ = JᵀWJ (2, 2, 1, N) broadcast over robots, so each line is one array operation.
+    p = np.stack((px, py))
+    q = np.stack((py, -px))  # J p
+    Wn = P @ P  # (N, 2, 2)
+    W, Wt = Wn.transpose(1, 2, 0)[:, :, None], (_JT @ Wn @ _J).transpose(1, 2, 0)[:, :, None]
+    v, vt = (W * p).sum(axis=1), (Wt * p).sum(axis=1)  # W p, W̃ p
+    alpha, beta = (p * v).sum(axis=0), (p * vt).sum(axis=0)
     c = alpha * phi + beta * gamma
-    grad = np.empty((M, 2))
-    grad[:, 0] = -(c * px + 2.0 * (f * vx + g * tx)).sum(axis=1)
-    grad[:, 1] = -(c * py + 2.0 * (f * vy + g * ty)).sum(axis=1)
-    kappa = (alpha * (f * (s_f * s_f + 2.0 * inv_d2 + s_f * inv_d))) * inv_d2 + (
-        beta * (g * (s_g * s_g + 4.0 * inv_d2 + s_g * inv_d))
-    ) * inv_d2
-    # Pair Hessians of ψ, entries (xx, xy, yy), summed over targets per robot.
-    hxx = 2.0 * (f * w0 + g * w2 + 2.0 * (phi * vx * px + gamma * tx * px)) + c + kappa * px * px
-    hyy = 2.0 * (f * w2 + g * w0 + 2.0 * (phi * vy * py + gamma * ty * py)) + c + kappa * py * py
-    hxy = (
-        2.0 * (f * w1 - g * w1 + phi * (vx * py + vy * px) + gamma * (tx * py + ty * px))
-        + kappa * px * py
-    )
-    # Entries (00, 01, 11) of D_a = ∂I/∂p_k, k = x, y (module docstring), (M, N) each:
-    # e_x pᵀ + p e_xᵀ = [[2px, py], [py, 0]], J e_x = (0, -1), and for k = y
-    # [[0, px], [px, 2py]], J e_y = (1, 0); with q = (py, -px).
-    a00 = phi * px * px + gamma * py * py
-    a01 = (phi - gamma) * px * py
-    a11 = phi * py * py + gamma * px * px
-    f2, g2, fg = 2.0 * f, 2.0 * g, f - g
-    x01 = a01 * px + fg * py
-    y01 = a01 * py + fg * px
-    D = np.stack(  # (k·entry, M, N): k = x, then y; entries 00, 01, 10, 11
-        (
-            a00 * px + f2 * px,
-            x01,
-            x01,
-            a11 * px + g2 * px,
-            a00 * py + g2 * py,
-            y01,
-            y01,
-            a11 * py + f2 * py,
-        )
-    )
-    D = D.reshape(2, 4, M, N).transpose(3, 2, 0, 1).reshape(N, 2 * M, 4)
+    fg = f * v + g * vt
+    grad = -(c * p + 2.0 * fg).sum(axis=2).T
+    kappa = (
+        alpha * f * (s_f * s_f + 2.0 * inv_d * inv_d + s_f * inv_d)
+        + beta * g * (s_g * s_g + 4.0 * inv_d * inv_d + s_g * inv_d)
+    ) * (inv_d * inv_d)
+    # Pair Hessians of ψ (a, b, M, N), summed over targets per robot.
+    pp = p[:, None] * p[None]
+    u = phi * v + gamma * vt
+    up = u[:, None] * p[None]
+    pair = 2.0 * (f * W + g * Wt + up + up.transpose(1, 0, 2, 3)) + kappa * pp
+    pair[0, 0] += c
+    pair[1, 1] += c
+    blocks = pair.sum(axis=3)  # (2, 2, M)
+    # D[k, a, b] = ∂I/∂p_k = p_k (φ ppᵀ + γ qqᵀ) + f (e_k pᵀ + p e_kᵀ) + g (J e_k qᵀ + q (J e_k)ᵀ).
+    A = phi * pp + gamma * (q[:, None] * q[None])
+    Ep = _EYE[:, :, None, None, None] * p[None, None]  # [k, a, b] = δ_ka p_b
+    Jq = _J.T[:, :, None, None, None] * q[None, None]  # [k, a, b] = J_ak q_b
+    D = p[:, None, None] * A[None] + f * (Ep + Ep.transpose(0, 2, 1, 3, 4))
+    D += g * (Jq + Jq.transpose(0, 2, 1, 3, 4))
+    D = D.transpose(4, 3, 0, 1, 2).reshape(N, 2 * M, 4)  # (target, (robot, k), entry)
     # 2 Tr(P D_a P D_b P) = 2 vec(D_a)ᵀ (P² ⊗ P) vec(D_b), summed over targets: one product.
-    W = np.empty((N, 2, 2))
-    W[:, 0, 0], W[:, 1, 1], W[:, 0, 1], W[:, 1, 0] = w0, w2, w1, w1
-    K = (W[:, :, None, :, None] * P[:, None, :, None, :]).reshape(N, 4, 4)
+    K = (Wn[:, :, None, :, None] * P[:, None, :, None, :]).reshape(N, 4, 4)
     KD = K @ D.transpose(0, 2, 1)  # (N, 4, n)
     hess = 2.0 * (D.transpose(1, 0, 2).reshape(2 * M, 4 * N) @ KD.reshape(4 * N, 2 * M))
-    blocks = np.empty((M, 2, 2))
-    blocks[:, 0, 0], blocks[:, 1, 1] = hxx.sum(axis=1), hyy.sum(axis=1)
-    blocks[:, 0, 1] = blocks[:, 1, 0] = hxy.sum(axis=1)
     idx = np.arange(M)
     hess = hess.reshape(M, 2, M, 2)
-    hess[idx, :, idx, :] -= blocks
+    hess[idx, :, idx, :] -= blocks.transpose(2, 0, 1)
     hess = hess.reshape(2 * M, 2 * M)
     return grad, 0.5 * (hess + hess.T)
 
