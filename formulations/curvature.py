@@ -48,9 +48,8 @@ def gradient_and_hessian(
 def psd_factor(H: np.ndarray) -> np.ndarray:
     """L with LᵀL = the PSD part of symmetric ``H`` (negative eigenvalues clipped to 0).
 
-    Up to 2×2 in closed form (:func:`psd_factor_2x2`), else by ``numpy.linalg.eigh``: the
-    curvature split leaves blocks of one robot's two controls often enough for the
-    LAPACK call's overhead to show (``benchmarks/NOTES.md``).
+    Up to 2×2 (one robot's controls) in closed form (:func:`psd_factor_2x2`, a seventh of
+    an ``eigh`` call), else by LAPACK's symmetric eigensolver (``benchmarks/NOTES.md``).
     """
     n = H.shape[0]
     if n == 2:

@@ -5,8 +5,8 @@ cone program's data (P, q, A, b). Re-solving through ``Problem.solve`` then stil
 1.8 ms per call on a 2-core machine for our 3-robot subproblem — mostly the construction of
 a dozen scipy sparse matrices — against 0.4 ms inside Clarabel. :class:`ClarabelResolver`
 keeps cvxpy's compiled map (built by the ordinary ``Problem.get_problem_data``), applies it
-with one sparse product per data block into a fixed sparsity pattern, and calls Clarabel
-directly; the solution is read off the variable's column range.
+with one sparse product for all the data blocks into a fixed sparsity pattern, and calls
+Clarabel directly; the solution is read off the variable's column range.
 
 This relies on cvxpy's parametric cone program (``ParamConeProg``), which is not public API
 (written and tested against cvxpy 1.9). :func:`make_resolver` therefore checks the structure
@@ -78,13 +78,13 @@ class _Block:
 
 
 class _Fill:
-    """All of a solve's data, (A, b, P, q and the objective offset), as one sparse map of θ.
+    """All of a solve's data (A, b, P, q and the objective offset) as one sparse map of θ.
 
     Rows: the entries of A (negated: cvxpy's convention is Ax + b in K, Clarabel's
     Ax + s = b), b (the offsets summed per row), the upper-triangle entries of P, then q
-    and the offset d. One sparse product per solve then fills every array Clarabel takes
-    (the per-block products, the negation and the scatter of b cost more than the solve's
-    other Python together: ``benchmarks/NOTES.md``).
+    and the offset d. One sparse product per solve then fills every array Clarabel takes,
+    instead of a product per block, a negation pass and ``np.add.at`` for b (a sixth of a
+    3×3 re-solve's time, a third at 12×12: ``benchmarks/NOTES.md``).
     """
 
     def __init__(self, A: _Block, P: _Block | None, q: sp.csr_matrix):
