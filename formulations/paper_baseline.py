@@ -71,8 +71,15 @@ class PaperBaseline(Formulation):
         """Weights (H,) of each stage's trace and effort in the objective."""
         return np.ones(self.horizon), np.ones(self.horizon)
 
+    def _weights(self) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`stage_weights`, made once (the SCP loop asks at every evaluation)."""
+        weights = self.__dict__.get("_stage_weights")
+        if weights is None:
+            weights = self.__dict__["_stage_weights"] = self.stage_weights()
+        return weights
+
     def evaluate(self, state: StepState, iterate: np.ndarray, at=None) -> TrackingEvaluation:
-        X, hz, objective = evaluate_objective(self, state, iterate, *self.stage_weights())
+        X, hz, objective = evaluate_objective(self, state, iterate, *self._weights())
         rows = stage_rows(self.layout, X, None if at is None else at.directions)
         viol = np.zeros(0) if rows is None else violation(rows.margin)
         guards, g_viol = guard_violation(self.guards, X)
@@ -93,7 +100,7 @@ class PaperBaseline(Formulation):
             iterate=np.asarray(iterate, dtype=float).reshape(-1, 2),
             positions=evaluation.X.reshape(-1, 2),
             trace=linearize_trace(
-                self, state, evaluation.horizon, self.B, self.stage_weights()[0], iterate
+                self, state, evaluation.horizon, self.B, self._weights()[0], iterate
             ),
             rows=rows,
             directions=None if rows is None else rows.a,
