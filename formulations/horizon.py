@@ -48,6 +48,7 @@ __all__ = [
     "information_model_hessian",
     "path_gradient",
     "propagate",
+    "stage_hessians",
     "trace_gradient",
 ]
 
@@ -182,6 +183,51 @@ def path_gradient(
         grad = sensing.posterior_trace_and_grad(X[..., 0, :, :], z_hat, P_prior, sensor)[1]
         return c[0] * grad[..., None, :, :]
     return trace_gradient(propagate(X, z_hat, P_prior, q, sensor), z_hat, sensor, c)
+
+
+def stage_hessians(
+    hz: Horizon, z_hat: np.ndarray, sensor: SensorModel, c: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gradient of F = Σ_h c_h·Tr(P_h) and the diagonal blocks ∂²F/∂x_h² of its Hessian
+    w.r.t. the stage positions, at one path (``hz.X`` of shape (H, M, 2)), analytic.
+
+    F depends on x_h only through Y_h, so with G_h(Y_h) the cost from stage h on
+    (c_h Tr(Y_h⁻¹) plus the later stages through P⁻_{h+1} = Y_h⁻¹ + Q), the block is
+    :func:`~scp_dzone.maths.sensing.trace.weighted_trace_hessian` with −∂G_h/∂Y_h = W_h (the
+    adjoint weights of :func:`trace_gradient`) and ∂²G_h/∂Y_h² = 𝓗_h, backwards:
+
+        𝓗_h = 2 c_h P_h² ⊗ P_h + (T_h ⊗ T_h)ᵀ 𝓗_{h+1} (T_h ⊗ T_h) + 2 (T_hᵀ W_{h+1} T_h) ⊗ R_h,
+
+    T_h = S_h P_h, S_h = (P_h + Q)⁻¹, R_h = P_h − P_h S_h P_h (from dS = T dY Tᵀ and
+    d²S = −2 T dY R dY Tᵀ); the last stage has the first term only.
+
+    Returns
+    -------
+    grad : ndarray (H, M, 2)
+    blocks : ndarray (H, 2M, 2M)
+    """
+    H = hz.H
+    P = hz.P  # (H, N, 2, 2)
+    W = _adjoint(hz, c)
+    N = P.shape[1]
+
+    def kron(A, B):  # per target, (N, 4, 4)
+        return (A[:, :, None, :, None] * B[:, None, :, None, :]).reshape(N, 4, 4)
+
+    Ks = np.empty((H, N, 4, 4))
+    for h in reversed(range(H)):
+        Ph = P[h]
+        K = 2.0 * c[h] * kron(Ph @ Ph, Ph)
+        if h < H - 1:
+            S = inv2(hz.prior[h + 1])  # (P_h + Q)⁻¹
+            T = S @ Ph
+            TT = kron(T, T)
+            K += TT.transpose(0, 2, 1) @ Ks[h + 1] @ TT
+            K += 2.0 * kron(T.transpose(0, 2, 1) @ W[h + 1] @ T, Ph - Ph @ S @ Ph)
+        Ks[h] = K
+    pairs = sensing.pair_terms(hz.X, z_hat, sensor)  # every stage at once
+    grad, blocks = sensing.weighted_trace_hessian(pairs, W, Ks, sensor)
+    return grad, blocks
 
 
 def information_jacobian(hz: Horizon, z_hat: np.ndarray, sensor: SensorModel) -> np.ndarray:

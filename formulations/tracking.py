@@ -13,8 +13,8 @@ convex model at iterate u^k (step Δu = u − u^k, ``docs/maths/scp.md``):
 * curvature (``curvature="hessian"``, default): the proximal term ½‖LΔu‖² with LᵀL the PSD
   part of (true Hessian of the trace term − the trace model's own Hessian at Δu = 0): all
   of the true Hessian's PSD part for the linear model, the missing part for the
-  information model. The true Hessian is analytic for one stage, else a difference of the
-  analytic gradient.
+  information model. The true Hessian is analytic for one stage and for the per-stage
+  blocks, else a central difference of the analytic gradient.
   Any PSD term keeps the model convex and the ratio test honest; this one makes SCP take
   Newton-like steps where the trace is convex and trust-region steps where it is not.
   ``curvature="stage"`` takes, over a horizon, the PSD part of each stage's diagonal block
@@ -65,6 +65,7 @@ from .horizon import (
     information_model_hessian,
     path_gradient,
     propagate,
+    stage_hessians,
     trace_gradient,
 )
 
@@ -102,8 +103,9 @@ class TrackingSettings:
         How the information model's Tr(Y⁻¹) enters the cone program: cvxpy ``tr_inv``
         (PSD cones) or the exact second-order-cone form; the same model.
     fd_step : float
-        Step of the differences of the analytic gradient for the Hessian over a horizon
-        (one stage takes the analytic Hessian).
+        Step of the central differences of the analytic gradient for the whole Hessian
+        over a horizon (``curvature="hessian"``, H > 1); one stage and the per-stage
+        blocks are analytic.
     """
 
     effort: str = "norm"
@@ -221,6 +223,14 @@ def linearize_trace(
         # One stage: the analytic Hessian at the evaluation's posterior (no differences).
         g1, H1 = sensing.posterior_trace_hessian(hz.X[0], state.z_hat, hz.P[0], sc.sensor, hz.pairs)
         gX, Hx = c_trace[0] * g1[None], c_trace[0] * H1
+    elif per_stage:
+        # Per stage only the diagonal blocks are read: analytic, by the second-order
+        # adjoint (off-diagonal blocks left zero).
+        gX, diag = stage_hessians(hz, state.z_hat, sc.sensor, c_trace)
+        k, idx = 2 * sc.M, np.arange(hz.H)
+        Hx = np.zeros((hz.H, k, hz.H, k))
+        Hx[idx, :, idx, :] = diag
+        Hx = Hx.reshape(hz.H * k, hz.H * k)
     elif s.curvature != "none":
         gX, Hx = gradient_and_hessian(
             lambda X: path_gradient(
@@ -228,10 +238,6 @@ def linearize_trace(
             ),
             hz.X,
             s.fd_step,
-            # Per stage the factor leaves out the stages' cross terms, an O(1) change of
-            # the model; the O(h) error of forward differences is far below that, and they
-            # take half the gradients (benchmarks/NOTES.md).
-            central=not per_stage,
         )
 
     def factors(own=None):

@@ -20,6 +20,7 @@ from scp_dzone.formulations.horizon import (
     information_linearization,
     path_gradient,
     propagate,
+    stage_hessians,
     trace_gradient,
 )
 from scp_dzone.loop.planner import escape_control, paper_objective
@@ -440,15 +441,37 @@ def _linearised_horizon(H=3, seed=0, **kw):
 
 
 def _stage_hessian(planner, state, ev):
-    """w1 · the trace term's Hessian w.r.t. the positions, by the forward differences of its
-    gradient that ``curvature="stage"`` takes (their accuracy: tests/engine/test_convergence.py)."""
+    """w1 · the trace term's Hessian w.r.t. the positions, by central differences of its
+    gradient (``curvature="stage"`` takes its diagonal blocks analytically, by the
+    second-order adjoint: agreement to the differences' O(h²) error)."""
     sc, c = planner.scenario, planner.formulation.stage_weights()[0]
     Hx = gradient_and_hessian(
         lambda X: path_gradient(X, state.z_hat, state.P_prior, Q, sc.sensor, c),
         ev.horizon.X,
-        central=False,
     )[1]
     return sc.weights.trace * Hx
+
+
+@pytest.mark.parametrize(
+    ("H", "seed", "c"),
+    [(2, 0, [1.0, 1.0]), (4, 1, [0.9**h for h in range(4)]), (5, 2, [0.0, 0.0, 0.0, 0.0, 1.0])],
+)
+def test_stage_hessians_match_differences_of_the_gradient(H, seed, c):
+    """horizon.stage_hessians (second-order adjoint) against central differences of the
+    horizon's analytic gradient, stage block by stage block, for equal, discounted and
+    terminal-only stage weights; its gradient is trace_gradient's."""
+    planner, state, _u, ev, _lin = _linearised_horizon(H=H, seed=seed)
+    sc, c = planner.scenario, np.asarray(c)
+    hz = ev.horizon
+    grad, blocks = stage_hessians(hz, state.z_hat, sc.sensor, c)
+    gX, Hx = gradient_and_hessian(
+        lambda X: path_gradient(X, state.z_hat, state.P_prior, Q, sc.sensor, c), hz.X
+    )
+    np.testing.assert_allclose(grad, gX, rtol=1e-10, atol=1e-14)
+    k = 2 * sc.M
+    for h in range(H):
+        ref = Hx[h * k : (h + 1) * k, h * k : (h + 1) * k]
+        assert np.abs(blocks[h] - ref).max() <= 1e-7 * np.abs(Hx).max() + 1e-12
 
 
 def test_stage_curvature_is_the_psd_part_of_every_stage_block():
@@ -463,7 +486,7 @@ def test_stage_curvature_is_the_psd_part_of_every_stage_block():
         lam, V = np.linalg.eigh(Hx[h * k : (h + 1) * k, h * k : (h + 1) * k])
         clipped += int(np.sum(lam < -1e-6))
         expected = (V * np.clip(lam, 0, None)) @ V.T
-        np.testing.assert_allclose(Lh.value.T @ Lh.value, expected, atol=1e-9 * np.abs(lam).max())
+        np.testing.assert_allclose(Lh.value.T @ Lh.value, expected, atol=1e-8 * np.abs(lam).max())
     assert clipped  # the trace is not convex here, so the clipping is exercised
 
 

@@ -22,6 +22,7 @@ from scp_dzone.maths.sensing.trace import (
     information_gradient,
     information_matrices,
     measurement_information,
+    pair_terms,
     posterior_covariance,
     posterior_terms,
     posterior_trace,
@@ -29,6 +30,7 @@ from scp_dzone.maths.sensing.trace import (
     posterior_trace_hessian,
     predict_covariance,
     weighted_information_gradient,
+    weighted_trace_hessian,
 )
 
 __all__ = [
@@ -43,6 +45,7 @@ __all__ = [
     "measurement_jacobians",
     "measurement_noise",
     "noise_information",
+    "pair_terms",
     "posterior_covariance",
     "posterior_terms",
     "posterior_trace",
@@ -51,5 +54,6 @@ __all__ = [
     "predict_covariance",
     "range_bearing",
     "weighted_information_gradient",
+    "weighted_trace_hessian",
     "wrap_angle",
 ]

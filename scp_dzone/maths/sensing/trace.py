@@ -52,6 +52,7 @@ __all__ = [
     "information_gradient",
     "information_matrices",
     "measurement_information",
+    "pair_terms",
     "posterior_covariance",
     "posterior_terms",
     "posterior_trace",
@@ -59,6 +60,7 @@ __all__ = [
     "posterior_trace_hessian",
     "predict_covariance",
     "weighted_information_gradient",
+    "weighted_trace_hessian",
 ]
 
 _EYE = np.eye(2)
@@ -422,53 +424,81 @@ def posterior_trace_hessian(
         Coordinates in C order (robot, coordinate); symmetric.
     """
     if pairs is None:
-        pairs = _pair_terms(np.asarray(x, dtype=float), z_hat, sensor)
-    px, py, d, f, g = pairs.px, pairs.py, pairs.d, pairs.f, pairs.g  # (M, N)
-    M, N = px.shape
+        pairs = pair_terms(np.asarray(x, dtype=float), z_hat, sensor)
+    W = P @ P
+    # 2 Tr(P D_a P D_b P) = vec(D_a)ᵀ 2 (P² ⊗ P) vec(D_b) (row-major vec).
+    K = 2.0 * (W[:, :, None, :, None] * P[:, None, :, None, :]).reshape(-1, 4, 4)
+    return weighted_trace_hessian(pairs, W, K, sensor)
+
+
+def weighted_trace_hessian(
+    pairs: PairTerms, W: np.ndarray, K: np.ndarray, sensor: SensorModel
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gradient and Hessian at one team of a cost G(Y) of the information, from its
+    derivatives in Y: −∂G/∂Y_j = ``W`` (N, 2, 2) and ∂²G/∂Y_j² = ``K`` (N, 4, 4), the
+    quadratic form on row-major vec(dY_j).
+
+    ∂G/∂x_a = −Σ_j Tr(W_j D_a), ∂²G/∂x_a∂x_b = Σ_j vec(D_a)ᵀ K_j vec(D_b) − δ_{i(a) i(b)}
+    Σ_j ∇²ψ_ij (:func:`posterior_trace_hessian`: G = Tr(Y⁻¹) gives W = P², K = 2 P² ⊗ P).
+    A leading axis of L teams (``pairs`` (L, M, N), ``W`` (L, N, 2, 2), ``K``
+    (L, N, 4, 4)) gives L results at once: the stages of a horizon with their adjoint
+    weights (:func:`scp_dzone.formulations.horizon.stage_hessians`).
+
+    Returns
+    -------
+    grad : ndarray ([L,] M, 2)
+    hess : ndarray ([L,] 2M, 2M)
+    """
+    px, py, d, f, g = pairs.px, pairs.py, pairs.d, pairs.f, pairs.g  # ([L,] M, N)
+    one = px.ndim == 2
+    if one:
+        px, py, d, f, g = px[None], py[None], d[None], f[None], g[None]
+        W, K = W[None], K[None]
+    L, M, N = px.shape
     inv_d = 1.0 / d
     s_f, s_g = sensor.range_decay + 2.0 * inv_d, sensor.bearing_decay + 4.0 * inv_d
     phi, gamma = f * s_f, g * s_g
     phi *= -inv_d  # f'/d
     gamma *= -inv_d  # g'/d
-    # Vectors and matrices with their components first: p (2, M, N), W = P² and
-    # W̃ = JᵀWJ (2, 2, 1, N) broadcast over robots, so each line is one array operation.
+    # Vectors and matrices with their components first: p (2, L, M, N), W and
+    # W̃ = JᵀWJ (2, 2, L, 1, N) broadcast over robots, so each line is one array operation.
     p = np.stack((px, py))
     q = np.stack((py, -px))  # J p
-    Wn = P @ P  # (N, 2, 2)
-    W, Wt = Wn.transpose(1, 2, 0)[:, :, None], (_JT @ Wn @ _J).transpose(1, 2, 0)[:, :, None]
+    Wt = (_JT @ W @ _J).transpose(2, 3, 0, 1)[:, :, :, None]
+    W = W.transpose(2, 3, 0, 1)[:, :, :, None]
     v, vt = (W * p).sum(axis=1), (Wt * p).sum(axis=1)  # W p, W̃ p
     alpha, beta = (p * v).sum(axis=0), (p * vt).sum(axis=0)
     c = alpha * phi + beta * gamma
     fg = f * v + g * vt
-    grad = -(c * p + 2.0 * fg).sum(axis=2).T
+    grad = -(c * p + 2.0 * fg).sum(axis=-1).transpose(1, 2, 0)
     kappa = (
         alpha * f * (s_f * s_f + 2.0 * inv_d * inv_d + s_f * inv_d)
         + beta * g * (s_g * s_g + 4.0 * inv_d * inv_d + s_g * inv_d)
     ) * (inv_d * inv_d)
-    # Pair Hessians of ψ (a, b, M, N), summed over targets per robot.
+    # Pair Hessians of ψ (a, b, L, M, N), summed over targets per robot.
     pp = p[:, None] * p[None]
     u = phi * v + gamma * vt
     up = u[:, None] * p[None]
-    pair = 2.0 * (f * W + g * Wt + up + up.transpose(1, 0, 2, 3)) + kappa * pp
+    pair = 2.0 * (f * W + g * Wt + up + up.swapaxes(0, 1)) + kappa * pp
     pair[0, 0] += c
     pair[1, 1] += c
-    blocks = pair.sum(axis=3)  # (2, 2, M)
+    blocks = pair.sum(axis=-1)  # (2, 2, L, M)
     # D[k, a, b] = ∂I/∂p_k = p_k (φ ppᵀ + γ qqᵀ) + f (e_k pᵀ + p e_kᵀ) + g (J e_k qᵀ + q (J e_k)ᵀ).
     A = phi * pp + gamma * (q[:, None] * q[None])
-    Ep = _EYE[:, :, None, None, None] * p[None, None]  # [k, a, b] = δ_ka p_b
-    Jq = _J.T[:, :, None, None, None] * q[None, None]  # [k, a, b] = J_ak q_b
-    D = p[:, None, None] * A[None] + f * (Ep + Ep.transpose(0, 2, 1, 3, 4))
-    D += g * (Jq + Jq.transpose(0, 2, 1, 3, 4))
-    D = D.transpose(4, 3, 0, 1, 2).reshape(N, 2 * M, 4)  # (target, (robot, k), entry)
-    # 2 Tr(P D_a P D_b P) = 2 vec(D_a)ᵀ (P² ⊗ P) vec(D_b), summed over targets: one product.
-    K = (Wn[:, :, None, :, None] * P[:, None, :, None, :]).reshape(N, 4, 4)
-    KD = K @ D.transpose(0, 2, 1)  # (N, 4, n)
-    hess = 2.0 * (D.transpose(1, 0, 2).reshape(2 * M, 4 * N) @ KD.reshape(4 * N, 2 * M))
+    Ep = _EYE[:, :, None, None, None, None] * p[None, None]  # [k, a, b] = δ_ka p_b
+    Jq = _J.T[:, :, None, None, None, None] * q[None, None]  # [k, a, b] = J_ak q_b
+    D = p[:, None, None] * A[None] + f * (Ep + Ep.swapaxes(1, 2))
+    D += g * (Jq + Jq.swapaxes(1, 2))
+    D = D.transpose(3, 5, 4, 0, 1, 2).reshape(L, N, 2 * M, 4)  # ((robot, k), entry)
+    # Σ_j vec(D_a)ᵀ K_j vec(D_b), summed over targets: one product per team.
+    KD = K @ D.swapaxes(-1, -2)  # (L, N, 4, n)
+    hess = D.transpose(0, 2, 1, 3).reshape(L, 2 * M, 4 * N) @ KD.reshape(L, 4 * N, 2 * M)
     idx = np.arange(M)
-    hess = hess.reshape(M, 2, M, 2)
-    hess[idx, :, idx, :] -= blocks.transpose(2, 0, 1)
-    hess = hess.reshape(2 * M, 2 * M)
-    return grad, 0.5 * (hess + hess.T)
+    hess = hess.reshape(L, M, 2, M, 2)
+    hess[:, idx, :, idx, :] -= blocks.transpose(3, 2, 0, 1)
+    hess = hess.reshape(L, 2 * M, 2 * M)
+    hess = 0.5 * (hess + hess.swapaxes(-1, -2))
+    return (grad[0], hess[0]) if one else (grad, hess)
 
 
 @dataclass(frozen=True)
@@ -490,7 +520,7 @@ def posterior_terms(
     """``Y_j(x)`` and ``P_j = Y_j⁻¹`` (N, 2, 2) at one team ``x`` (M, 2), with the pair terms
     they were computed from (:class:`PairTerms`): one evaluation carries what the Hessian at
     the same point needs (:func:`posterior_trace_hessian`)."""
-    pairs = _pair_terms(x, z_hat, sensor)
+    pairs = pair_terms(x, z_hat, sensor)
     px, py, f, g = pairs.px, pairs.py, pairs.f, pairs.g
     fx, gx = f * px, g * px
     Y00, Y01, Y11 = _inv2_entries(P_prior)
@@ -502,10 +532,11 @@ def posterior_terms(
     return Y, P, pairs
 
 
-def _pair_terms(x: np.ndarray, z_hat: np.ndarray, sensor: SensorModel) -> PairTerms:
-    """:class:`PairTerms` at one team ``x`` (M, 2) (the entries of ``_coefficients``)."""
+def pair_terms(x: np.ndarray, z_hat: np.ndarray, sensor: SensorModel) -> PairTerms:
+    """:class:`PairTerms` at one team ``x`` (M, 2), or at L teams (L, M, 2): offsets, 3-D
+    range and the information coefficients f, g of every pair."""
     z = np.asarray(z_hat, dtype=float)
-    px, py = x[:, None, 0] - z[:, 0], x[:, None, 1] - z[:, 1]
+    px, py = x[..., :, None, 0] - z[:, 0], x[..., :, None, 1] - z[:, 1]
     d = np.sqrt(px * px + py * py + sensor.min_range**2)
     f, g = noise_information(d, sensor)
     inv_d2 = 1.0 / (d * d)
