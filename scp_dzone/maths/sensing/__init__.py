@@ -18,19 +18,25 @@ from scp_dzone.maths.sensing.measurement import (
     wrap_angle,
 )
 from scp_dzone.maths.sensing.trace import (
+    PairTerms,
     information_gradient,
     information_matrices,
     measurement_information,
+    pair_terms,
     posterior_covariance,
+    posterior_terms,
     posterior_trace,
     posterior_trace_and_grad,
+    posterior_trace_hessian,
     predict_covariance,
     weighted_information_gradient,
+    weighted_trace_hessian,
 )
 
 __all__ = [
     "MIN_RANGE",
     "NADIR_RANGE",
+    "PairTerms",
     "SensorModel",
     "as_points",
     "information_gradient",
@@ -39,11 +45,15 @@ __all__ = [
     "measurement_jacobians",
     "measurement_noise",
     "noise_information",
+    "pair_terms",
     "posterior_covariance",
+    "posterior_terms",
     "posterior_trace",
     "posterior_trace_and_grad",
+    "posterior_trace_hessian",
     "predict_covariance",
     "range_bearing",
     "weighted_information_gradient",
+    "weighted_trace_hessian",
     "wrap_angle",
 ]

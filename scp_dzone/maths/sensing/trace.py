@@ -34,6 +34,8 @@ result shape starts with ``...``; ``z_hat`` (N, 2) target estimates; ``P_prior``
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from scp_dzone.errors import SettingsError
@@ -46,17 +48,24 @@ from scp_dzone.maths.sensing.measurement import (
 )
 
 __all__ = [
+    "PairTerms",
     "information_gradient",
     "information_matrices",
     "measurement_information",
+    "pair_terms",
     "posterior_covariance",
+    "posterior_terms",
     "posterior_trace",
     "posterior_trace_and_grad",
+    "posterior_trace_hessian",
     "predict_covariance",
     "weighted_information_gradient",
+    "weighted_trace_hessian",
 ]
 
 _EYE = np.eye(2)
+_J = J
+_JT = J.T.copy()
 
 
 def _inv2_entries(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -381,3 +390,156 @@ def information_gradient(x: np.ndarray, z_hat: np.ndarray, sensor: SensorModel) 
         + gamma * pk * qa * qb
         + g * (J[:, None, :] * qb + qa * J[None, :, :])
     )
+
+
+def posterior_trace_hessian(
+    x: np.ndarray,
+    z_hat: np.ndarray,
+    P: np.ndarray,
+    sensor: SensorModel,
+    pairs: PairTerms | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gradient and Hessian of ``F = Σ_j Tr(Y_j(x)⁻¹)`` at one team ``x`` (M, 2), analytic.
+
+    ``P`` (N, 2, 2) is the posterior covariance Y(x)⁻¹ at ``x`` (what an evaluation at ``x``
+    has already computed, :func:`posterior_covariance`). With D_a = ∂I_ij/∂x_a (a = (i, k))
+    and W = P²,
+
+        ∂²F/∂x_a∂x_b = Σ_j 2 Tr(P D_a P D_b P) − δ_{i(a) i(b)} Σ_j ∇²ψ_ij,
+
+    where ψ(p) = Tr(W_j I_ij(p)) = f α + g β, α = pᵀWp, β = qᵀWq, has the pair Hessian
+
+        ∇²ψ = 2f W + 2g W̃ + 2φ (v pᵀ + p vᵀ) + 2γ (ṽ pᵀ + p ṽᵀ) + c I + κ ppᵀ,
+
+    v = Wp, W̃ = JᵀWJ, ṽ = W̃p, φ = f'/d, γ = g'/d, c = αφ + βγ (the gradient's), and
+    κ = α (f'' − φ)/d² + β (g'' − γ)/d² from f'' = f (s_f² + 2/d²), s_f = λ_d + 2/d, and
+    g'' = g (s_g² + 4/d²), s_g = λ_θ + 4/d (d the 3-D range, ∂d/∂p = p/d). One pass of
+    array expressions over the pairs, no finite differences. ``pairs``: the terms an
+    evaluation at the same ``x`` computed (:func:`posterior_terms`), else computed here.
+
+    Returns
+    -------
+    grad : ndarray (M, 2)
+    hess : ndarray (2M, 2M)
+        Coordinates in C order (robot, coordinate); symmetric.
+    """
+    if pairs is None:
+        pairs = pair_terms(np.asarray(x, dtype=float), z_hat, sensor)
+    W = P @ P
+    # 2 Tr(P D_a P D_b P) = vec(D_a)ᵀ 2 (P² ⊗ P) vec(D_b) (row-major vec).
+    K = 2.0 * (W[:, :, None, :, None] * P[:, None, :, None, :]).reshape(-1, 4, 4)
+    return weighted_trace_hessian(pairs, W, K, sensor)
+
+
+def weighted_trace_hessian(
+    pairs: PairTerms, W: np.ndarray, K: np.ndarray, sensor: SensorModel
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gradient and Hessian at one team of a cost G(Y) of the information, from its
+    derivatives in Y: −∂G/∂Y_j = ``W`` (N, 2, 2) and ∂²G/∂Y_j² = ``K`` (N, 4, 4), the
+    quadratic form on row-major vec(dY_j).
+
+    ∂G/∂x_a = −Σ_j Tr(W_j D_a), ∂²G/∂x_a∂x_b = Σ_j vec(D_a)ᵀ K_j vec(D_b) − δ_{i(a) i(b)}
+    Σ_j ∇²ψ_ij (:func:`posterior_trace_hessian`: G = Tr(Y⁻¹) gives W = P², K = 2 P² ⊗ P).
+    A leading axis of L teams (``pairs`` (L, M, N), ``W`` (L, N, 2, 2), ``K``
+    (L, N, 4, 4)) gives L results at once: the stages of a horizon with their adjoint
+    weights (:func:`scp_dzone.formulations.horizon.stage_hessians`).
+
+    Returns
+    -------
+    grad : ndarray ([L,] M, 2)
+    hess : ndarray ([L,] 2M, 2M)
+    """
+    px, py, d, f, g = pairs.px, pairs.py, pairs.d, pairs.f, pairs.g  # ([L,] M, N)
+    one = px.ndim == 2
+    if one:
+        px, py, d, f, g = px[None], py[None], d[None], f[None], g[None]
+        W, K = W[None], K[None]
+    L, M, N = px.shape
+    inv_d = 1.0 / d
+    s_f, s_g = sensor.range_decay + 2.0 * inv_d, sensor.bearing_decay + 4.0 * inv_d
+    phi, gamma = f * s_f, g * s_g
+    phi *= -inv_d  # f'/d
+    gamma *= -inv_d  # g'/d
+    # Vectors and matrices with their components first: p (2, L, M, N), W and
+    # W̃ = JᵀWJ (2, 2, L, 1, N) broadcast over robots, so each line is one array operation.
+    p = np.stack((px, py))
+    q = np.stack((py, -px))  # J p
+    Wt = (_JT @ W @ _J).transpose(2, 3, 0, 1)[:, :, :, None]
+    W = W.transpose(2, 3, 0, 1)[:, :, :, None]
+    v, vt = (W * p).sum(axis=1), (Wt * p).sum(axis=1)  # W p, W̃ p
+    alpha, beta = (p * v).sum(axis=0), (p * vt).sum(axis=0)
+    c = alpha * phi + beta * gamma
+    fg = f * v + g * vt
+    grad = -(c * p + 2.0 * fg).sum(axis=-1).transpose(1, 2, 0)
+    kappa = (
+        alpha * f * (s_f * s_f + 2.0 * inv_d * inv_d + s_f * inv_d)
+        + beta * g * (s_g * s_g + 4.0 * inv_d * inv_d + s_g * inv_d)
+    ) * (inv_d * inv_d)
+    # Pair Hessians of ψ (a, b, L, M, N), summed over targets per robot.
+    pp = p[:, None] * p[None]
+    u = phi * v + gamma * vt
+    up = u[:, None] * p[None]
+    pair = 2.0 * (f * W + g * Wt + up + up.swapaxes(0, 1)) + kappa * pp
+    pair[0, 0] += c
+    pair[1, 1] += c
+    blocks = pair.sum(axis=-1)  # (2, 2, L, M)
+    # D[k, a, b] = ∂I/∂p_k = p_k (φ ppᵀ + γ qqᵀ) + f (e_k pᵀ + p e_kᵀ) + g (J e_k qᵀ + q (J e_k)ᵀ).
+    A = phi * pp + gamma * (q[:, None] * q[None])
+    Ep = _EYE[:, :, None, None, None, None] * p[None, None]  # [k, a, b] = δ_ka p_b
+    Jq = _J.T[:, :, None, None, None, None] * q[None, None]  # [k, a, b] = J_ak q_b
+    D = p[:, None, None] * A[None] + f * (Ep + Ep.swapaxes(1, 2))
+    D += g * (Jq + Jq.swapaxes(1, 2))
+    D = D.transpose(3, 5, 4, 0, 1, 2).reshape(L, N, 2 * M, 4)  # ((robot, k), entry)
+    # Σ_j vec(D_a)ᵀ K_j vec(D_b), summed over targets: one product per team.
+    KD = K @ D.swapaxes(-1, -2)  # (L, N, 4, n)
+    hess = D.transpose(0, 2, 1, 3).reshape(L, 2 * M, 4 * N) @ KD.reshape(L, 4 * N, 2 * M)
+    idx = np.arange(M)
+    hess = hess.reshape(L, M, 2, M, 2)
+    hess[:, idx, :, idx, :] -= blocks.transpose(3, 2, 0, 1)
+    hess = hess.reshape(L, 2 * M, 2 * M)
+    hess = 0.5 * (hess + hess.swapaxes(-1, -2))
+    return (grad[0], hess[0]) if one else (grad, hess)
+
+
+@dataclass(frozen=True)
+class PairTerms:
+    """Per pair (robot i, target j), what :func:`posterior_terms` computed at ``x``, kept for
+    :func:`posterior_trace_hessian` at the same ``x``: offsets ``px, py`` (M, N), the 3-D range
+    ``d`` and the information coefficients ``f, g`` of I = f ppᵀ + g qqᵀ."""
+
+    px: np.ndarray
+    py: np.ndarray
+    d: np.ndarray
+    f: np.ndarray
+    g: np.ndarray
+
+
+def posterior_terms(
+    x: np.ndarray, z_hat: np.ndarray, P_prior: np.ndarray, sensor: SensorModel
+) -> tuple[np.ndarray, np.ndarray, PairTerms]:
+    """``Y_j(x)`` and ``P_j = Y_j⁻¹`` (N, 2, 2) at one team ``x`` (M, 2), with the pair terms
+    they were computed from (:class:`PairTerms`): one evaluation carries what the Hessian at
+    the same point needs (:func:`posterior_trace_hessian`)."""
+    pairs = pair_terms(x, z_hat, sensor)
+    px, py, f, g = pairs.px, pairs.py, pairs.f, pairs.g
+    fx, gx = f * px, g * px
+    Y00, Y01, Y11 = _inv2_entries(P_prior)
+    Y00 = Y00 + (fx * px + g * py * py).sum(axis=0)
+    Y01 = Y01 + ((fx - gx) * py).sum(axis=0)
+    Y11 = Y11 + (f * py * py + gx * px).sum(axis=0)
+    inv_det = 1.0 / (Y00 * Y11 - Y01 * Y01)
+    Y, P = _sym(Y00, Y01, Y11), _sym(Y11 * inv_det, -Y01 * inv_det, Y00 * inv_det)
+    return Y, P, pairs
+
+
+def pair_terms(x: np.ndarray, z_hat: np.ndarray, sensor: SensorModel) -> PairTerms:
+    """:class:`PairTerms` at one team ``x`` (M, 2), or at L teams (L, M, 2): offsets, 3-D
+    range and the information coefficients f, g of every pair."""
+    z = np.asarray(z_hat, dtype=float)
+    px, py = x[..., :, None, 0] - z[:, 0], x[..., :, None, 1] - z[:, 1]
+    d = np.sqrt(px * px + py * py + sensor.min_range**2)
+    f, g = noise_information(d, sensor)
+    inv_d2 = 1.0 / (d * d)
+    f *= inv_d2
+    g *= inv_d2 * inv_d2
+    return PairTerms(px, py, d, f, g)
