@@ -23,7 +23,8 @@ Details that keep the NLP the paper's problem:
   written out symbolically, min-range guard d = √(‖p‖² + m²) included: it agrees with
   :func:`~scp_dzone.maths.sensing.trace.posterior_trace` to rounding.
 * The effort norm is non-smooth at u_i = 0, so it enters through its exact epigraph
-  (t_i ≥ 0, t_i² ≥ ‖u_i‖², minimise w2·Σ t_i): same optimum, no smoothing. With
+  (t_i ≥ 0, t_i² ≥ ‖u_i‖², minimise w2·Σ t_i): same optimum, no smoothing
+  (``effort_model="smooth"`` instead hands IPOPT √(‖u_i‖² + η²) − η, as a user would). With
   ``effort="squared"`` the term is w2·Σ‖u_i‖² and there are no t. Where an optimal u_i is 0
   (a robot held at a zone boundary) the epigraph row has a zero gradient there (no constraint
   qualification), so IPOPT converges slowly on such steps (u_i ends ~1e-8; see
@@ -102,19 +103,32 @@ class ReferenceNLPSettings:
     Parameters
     ----------
     effort : {"norm", "squared"}
-        w2·Σ‖u_i‖₂ as in the paper (exact epigraph), or w2·Σ‖u_i‖₂².
+        w2·Σ‖u_i‖₂ as in the paper, or w2·Σ‖u_i‖₂².
     tol : float
         IPOPT's convergence tolerance ``tol`` (also its ``constr_viol_tol``), in (0, 1e-2).
     max_iter : int
         IPOPT iteration cap.
     linear_solver : str
         IPOPT's ``linear_solver`` (MUMPS is the one bundled with CasADi).
+    bound_relax : float
+        IPOPT's ``bound_relax_factor`` in [0, 1e-2): 0 (the default here) keeps every row
+        at ≥ −``tol``; IPOPT's own default is 1e-8.
+    effort_model : {"epigraph", "smooth"}
+        How the norm effort reaches IPOPT (``effort="norm"`` only): its exact epigraph
+        (t_i ≥ 0, t_i² ≥ ‖u_i‖²), or the smooth w2·Σ(√(‖u_i‖² + η²) − η), η =
+        ``smooth_eta``, which is below ‖u_i‖ by at most η per robot. Either way
+        :meth:`ReferenceNLP.evaluate` reports the paper's objective.
+    smooth_eta : float
+        η of the smooth effort, in (0, 1e-2).
     """
 
     effort: str = "norm"
     tol: float = 1e-10
     max_iter: int = 500
     linear_solver: str = "mumps"
+    bound_relax: float = 0.0
+    effort_model: str = "epigraph"
+    smooth_eta: float = 1e-6
 
     def __post_init__(self) -> None:
         if self.effort not in ("norm", "squared"):
@@ -131,6 +145,20 @@ class ReferenceNLPSettings:
             or self.max_iter < 1
         ):
             raise SettingsError("max_iter", self.max_iter, "must be an integer >= 1")
+        if (
+            isinstance(self.bound_relax, bool)
+            or not isinstance(self.bound_relax, float | int)
+            or not 0 <= self.bound_relax < 1e-2
+        ):
+            raise SettingsError("bound_relax", self.bound_relax, "must be a number in [0, 0.01)")
+        if self.effort_model not in ("epigraph", "smooth"):
+            raise SettingsError("effort_model", self.effort_model, "must be 'epigraph' or 'smooth'")
+        if (
+            isinstance(self.smooth_eta, bool)
+            or not isinstance(self.smooth_eta, float | int)
+            or not 0 < self.smooth_eta < 1e-2
+        ):
+            raise SettingsError("smooth_eta", self.smooth_eta, "must be a number in (0, 0.01)")
         if self.linear_solver not in _LINEAR_SOLVERS:
             raise SettingsError(
                 "linear_solver",
@@ -143,10 +171,11 @@ class ReferenceNLPSettings:
 class NLPModel:
     """The NLP built once per shape: the IPOPT solver and its fixed bounds.
 
-    Decision ``w = [u (C order: u_1x, u_1y, u_2x, …), t (M, norm effort only)]``; parameter
+    Decision ``w = [u (C order: u_1x, u_1y, u_2x, …), t (M, the norm effort's epigraph
+    only)]``; parameter
     ``p = [x (C order), ẑ (C order), P⁻ entries (00, 01, 11) per target]``; constraints
     ``g = [danger-row margins (row_layout order), separation ‖x_i − x_j‖² − d² and workspace
-    margins (:mod:`scp_dzone.problem.guards` order), t_i² − ‖u_i‖² (norm effort only)]``, all ≥ 0.
+    margins (:mod:`scp_dzone.problem.guards` order), t_i² − ‖u_i‖² (epigraph only)]``, all ≥ 0.
 
     Attributes
     ----------
@@ -296,7 +325,14 @@ class ReferenceNLP(Formulation):
         ]
         f = w.trace * _trace_expr(ca, x1, z_hat, P_entries, scenario.sensor)
         g = _row_exprs(ca, x1, lay) + _guard_exprs(x1, self.guards)
-        if s.effort == "norm":
+        if s.effort == "norm" and s.effort_model == "smooth":
+            dec = u
+            eta = float(s.smooth_eta)
+            f = f + w.effort * sum(
+                ca.sqrt(u[2 * i] ** 2 + u[2 * i + 1] ** 2 + eta * eta) - eta for i in range(M)
+            )
+            n_t = 0
+        elif s.effort == "norm":
             t = ca.SX.sym("t", M)
             dec = ca.vertcat(u, t)
             f = f + w.effort * ca.sum1(t)
@@ -317,8 +353,9 @@ class ReferenceNLP(Formulation):
                 "tol": float(s.tol),
                 # IPOPT's default 1e-4 would let rows end up visibly violated.
                 "constr_viol_tol": float(s.tol),
-                # No bound relaxation: rows end ≥ −constr_viol_tol, inside FEASIBILITY_TOL.
-                "bound_relax_factor": 0.0,
+                # Default no bound relaxation: rows end ≥ −constr_viol_tol, inside
+                # FEASIBILITY_TOL.
+                "bound_relax_factor": float(s.bound_relax),
                 "max_iter": s.max_iter,
                 "linear_solver": s.linear_solver,
                 "hessian_approximation": "exact",
@@ -356,7 +393,7 @@ class ReferenceNLP(Formulation):
     def decision(self, u: np.ndarray) -> np.ndarray:
         """The NLP decision ``w`` for controls ``u`` (t_i = ‖u_i‖ for the norm effort)."""
         u = np.asarray(u, dtype=float).reshape(self.scenario.M, 2)
-        if self.settings.effort == "norm":
+        if self.settings.effort == "norm" and self.settings.effort_model == "epigraph":
             return np.concatenate([u.ravel(), np.linalg.norm(u, axis=1)])
         return u.ravel().copy()
 

@@ -186,6 +186,11 @@ def test_solver_failure_falls_back_without_raising():
         ("max_iter", 0),
         ("max_iter", 2.5),
         ("linear_solver", "nope"),
+        ("bound_relax", -1e-8),
+        ("bound_relax", 0.1),
+        ("effort_model", "huber"),
+        ("smooth_eta", 0.0),
+        ("smooth_eta", True),
         ("curvature", "none"),
     ],
 )
@@ -220,6 +225,58 @@ def test_is_a_formulation_whose_engine_is_ipopt():
         "tol": 1e-8,
         "max_iter": 500,
         "linear_solver": "mumps",
+        "bound_relax": 0.0,
+        "effort_model": "epigraph",
+        "smooth_eta": 1e-6,
     }
     assert record["engine"]["infeasible"] == "elastic"
     planner.reset()
+
+
+def test_smooth_effort_is_the_stated_function_and_reports_the_papers_objective():
+    """IPOPT sees w1·trace + w2·Σ(√(‖u_i‖² + η²) − η) (no t), which is below the paper's
+    objective by at most w2·M·η; evaluate reports the paper's norm objective."""
+    sc = sd.load_scenario("paper-mixed")
+    eta = 1e-3
+    form = ReferenceNLP(sc, ReferenceNLPSettings(effort_model="smooth", smooth_eta=eta))
+    model = form.build(sc)
+    assert model.n_t == 0
+    rng = np.random.default_rng(3)
+    w1, w2 = sc.weights.trace, sc.weights.effort
+    for _ in range(20):
+        state, u = _random_step(rng, sc)
+        x1 = next_positions(sc, state.x, u)
+        trace = sensing.posterior_trace(x1, state.z_hat, state.P_prior, sc.sensor)
+        smooth = np.sum(np.sqrt(np.sum(u * u, axis=1) + eta**2) - eta)
+        got = float(model.objective(form.decision(u), form.parameters(state)))
+        assert got == pytest.approx(w1 * trace + w2 * smooth, rel=1e-12)
+        paper = w1 * trace + w2 * np.linalg.norm(u, axis=1).sum()
+        assert paper - w2 * sc.M * eta <= got <= paper
+        assert form.evaluate(state, u).objective == pytest.approx(paper, rel=1e-14)
+
+
+@pytest.mark.parametrize("bound_relax", [0.0, 1e-8])
+def test_users_ipopt_agrees_with_the_strict_one_to_its_tolerance(bound_relax):
+    """The smooth effort at tol 1e-6 with or without bound relaxation ends at the strict
+    solution's objective to a relative 1e-5 (its error is O(tol) + O(w2·η)), feasible to
+    FEASIBILITY_TOL, with an active row (the test is about the constrained optimum)."""
+    sc = make_scenario(
+        robots={"start": [[1.3, 0.2]], "comm_range": 1.2},
+        targets=[{"start": [0.3, 0.0], "motion": "constant-velocity", "velocity": [0.0, 0.0]}],
+        sensing_zones=[ZONE],
+    )
+    args = (sc.robots.start, sc.target_positions(0), identity_covariances(1))
+    strict = sd.Planner(sc, formulation="reference-nlp").plan(*args)
+    user = sd.Planner(
+        sc,
+        formulation="reference-nlp",
+        tol=1e-6,
+        bound_relax=bound_relax,
+        effort_model="smooth",
+    )
+    step = user.plan(*args)
+    assert step.status == strict.status == "optimal"
+    assert step.violation == 0.0
+    assert row_margins(user.formulation.layout, strict.x_next).min() <= 1e-6
+    assert step.objective == pytest.approx(strict.objective, rel=1e-5)
+    assert step.objective >= strict.objective * (1 - 1e-7)
