@@ -5,7 +5,8 @@ State distribution: 2 anisotropic sensing zones and 1 comm zone per state
 comm range 1.5, δ₂ 0.3–0.8); every robot 0.3–1.5 beyond a sensing zone's clearance radius
 r + Φ⁻¹(1−ε)·√(aᵀΣa) along its direction, resampled until its own rows hold with the worst
 c* = c_max; target estimates N(μ, 0.4² I) around a zone mean; prior covariances
-AAᵀ + 0.05 I with A entries N(0, 0.3²).
+AAᵀ + 0.05 I with A entries N(0, 0.3²); sensor height m (``[sensor] min_range``) uniform in
+0.1–0.5, drawn last per state.
 
 The peer is ``reference-nlp`` (CasADi SX graph, exact Hessian, no printing), timed from the
 same start u = 0 in the same run; its best objective over 8 starts (u = 0 and 7 uniform
@@ -113,6 +114,7 @@ def near_zone_case(M: int, N: int, rng: np.random.Generator) -> Case:
         ],
         "sensing_zones": sensing,
         "comm_zones": comm,
+        "sensor": {"min_range": float(rng.uniform(0.1, 0.5))},
     }
     sc = sd.parse_scenario(d)
     assert not planner.escape_control(sc, x)[1].any()
