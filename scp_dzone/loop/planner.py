@@ -29,7 +29,14 @@ from scp_dzone.engine.settings import SCPSettings
 from scp_dzone.errors import SettingsError
 from scp_dzone.maths import kernels
 from scp_dzone.problem.registry import resolve_formulation
-from scp_dzone.problem.restriction import RowLayout, row_layout, row_margins
+from scp_dzone.problem.restriction import (
+    FEASIBILITY_TOL,
+    RowLayout,
+    direction_margins,
+    row_layout,
+    row_margins,
+    violation,
+)
 from scp_dzone.problem.risk_model import Promise
 from scp_dzone.problem.step import StepState, next_positions, paper_objective
 from scp_dzone.scenario import Scenario, load_scenario
@@ -66,8 +73,9 @@ class PlanStep:
         Positions after ``u`` under the nominal dynamics.
     status : str
         ``"optimal"`` (SCP converged, feasible), ``"max_iterations"`` / ``"radius_min"``
-        (stopped early, feasible), ``"elastic"`` (started infeasible; slacks moved it out or
-        as far as one step allows), ``"escape"`` (one-step escape control), ``"zero"``
+        (stopped early, feasible), ``"elastic"`` (started infeasible: a row violated beyond
+        ``FEASIBILITY_TOL``, and not certified by the previous plan's direction; slacks moved
+        it out or as far as one step allows), ``"escape"`` (one-step escape control), ``"zero"``
         (nothing usable; zero control).
     iterations : int
         Convex solves used.
@@ -325,7 +333,7 @@ class Planner:
                 step.info["error"] = error
             return self._finish(step, t0)
         status = {"converged": "optimal"}.get(result.status, result.status)
-        if result.initial.total_violation > 0 and not status.startswith("fallback"):
+        if self._started_infeasible(result) and not status.startswith("fallback"):
             status = "elastic"
         u = form.control(result.iterate)
         step = PlanStep(
@@ -341,6 +349,35 @@ class Planner:
             scp=result,
         )
         return self._finish(step, t0)
+
+    def _started_infeasible(self, result: SCPResult) -> bool:
+        """Whether the start violated a row beyond ``FEASIBILITY_TOL`` (the engine's test for
+        the model with slacks), counting a danger row as satisfied where the direction the
+        previous plan ended with certifies it.
+
+        The engine's first evaluation reads the paper's direction a(x); the previous plan
+        may have ended on a row certified by a kept direction instead
+        (:func:`~scp_dzone.problem.restriction.linearize_rows`), which for an anisotropic Σ
+        reads violated under a(x) although the position is chance-safe: any fixed unit
+        direction certifies P ≤ ε. Such a start is not labelled ``"elastic"``.
+        """
+        initial = result.initial
+        if not initial.total_violation > 0:
+            return False
+        layout = getattr(self.formulation, "layout", None)
+        rows = getattr(initial, "rows", None)
+        X = getattr(initial, "X", None)
+        previous = getattr(getattr(self._previous, "scp", None), "evaluation", None)
+        kept = getattr(previous, "rows", None)
+        if not isinstance(layout, RowLayout) or rows is None or X is None or kept is None:
+            return True
+        paper = violation(rows.margin)
+        if paper.sum() < initial.total_violation or kept.a.shape[0] < layout.n:
+            return True  # a guard row is violated, or the rows are not the layout's
+        H, M = X.shape[0], X.shape[1]
+        a = np.tile(kept.a[: layout.n], (H, 1))  # the previous plan's first stage: now
+        other = direction_margins(layout.stages(H, M), X.reshape(H * M, 2), a)
+        return bool(np.any((paper > 0) & (other < -FEASIBILITY_TOL)))
 
     def _fallback(
         self, state: StepState, u: np.ndarray, kind: str, result: SCPResult | None

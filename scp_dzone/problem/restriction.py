@@ -45,6 +45,7 @@ __all__ = [
     "ElasticRows",
     "RowLayout",
     "Rows",
+    "direction_margins",
     "linearize_rows",
     "row_layout",
     "row_margins",
@@ -260,6 +261,14 @@ def linearize_rows(layout: RowLayout, X: np.ndarray, keep: np.ndarray | None = N
 def row_margins(layout: RowLayout, X: np.ndarray) -> np.ndarray:
     """True margins of every row at ``X`` (with a = a(X)); ≥ 0 means satisfied."""
     return linearize_rows(layout, X).margin
+
+
+def direction_margins(layout: RowLayout, X: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Margins of every row at ``X`` (M, 2) with the fixed unit directions ``a`` (n, 2) in
+    place of a(X); each certifies P ≤ ε where it is ≥ 0, as any fixed unit a does
+    (:func:`linearize_rows`)."""
+    dist = np.linalg.norm(X[layout.robot] - X[layout.mate], axis=1)
+    return _rows_for(layout, X, np.asarray(a, dtype=float), dist)[2]
 
 
 def violation(margin: np.ndarray) -> np.ndarray:
