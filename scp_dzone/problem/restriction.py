@@ -234,7 +234,8 @@ def linearize_rows(layout: RowLayout, X: np.ndarray, keep: np.ndarray | None = N
         Robot positions.
     keep : ndarray (n, 2), optional
         Directions of the current linearisation. A row whose paper direction
-        a(X) = (μ − x)/‖μ − x‖ does not certify X (margin < 0) but whose kept direction does
+        a(X) = (μ − x)/‖μ − x‖ does not certify X (margin < 0) but whose kept direction does,
+        to FEASIBILITY_TOL (a convex solve lands on an active kept row only to its accuracy),
         takes the kept one. Either certifies P ≤ ε (any fixed unit a does); for an
         anisotropic Σ the paper's direction at a point the previous restriction accepted can
         fail where the previous one holds, and without the kept one the SCP ratio test would
@@ -249,7 +250,7 @@ def linearize_rows(layout: RowLayout, X: np.ndarray, keep: np.ndarray | None = N
     b, sel, margin = _rows_for(layout, X, a, dist)
     if keep is not None and np.any(margin < 0):  # else no row could take the kept one
         kb, ksel, kmargin = _rows_for(layout, X, keep, dist)
-        use = (margin < 0) & (kmargin >= 0)
+        use = (margin < 0) & (kmargin >= -FEASIBILITY_TOL)
         if use.any():
             a = np.where(use[:, None], keep, a)
             b, sel, margin = (

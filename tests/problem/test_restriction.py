@@ -18,6 +18,7 @@ from scp_dzone.problem.restriction import (
     linearize_rows,
     row_layout,
     row_margins,
+    violation,
 )
 from scp_dzone.testing.instances import bench_scenario, feasible_states, make_scenario
 
@@ -103,7 +104,7 @@ def test_kept_direction_certifies_where_the_papers_direction_fails():
         if own.margin[0] >= 0:
             np.testing.assert_array_equal(with_keep.a, own.a)
             paper += 1
-        elif keep_margin >= 0:
+        elif keep_margin >= -FEASIBILITY_TOL:
             np.testing.assert_array_equal(with_keep.a, keep)
             assert with_keep.margin[0] == pytest.approx(keep_margin, abs=1e-14)
             kept += 1
@@ -111,6 +112,37 @@ def test_kept_direction_certifies_where_the_papers_direction_fails():
             np.testing.assert_array_equal(with_keep.a, own.a)
             neither += 1
     assert kept > 10 and paper > 10 and neither > 10
+
+
+def test_kept_direction_on_its_boundary_certifies_to_the_tolerance():
+    """A convex solve lands on an active kept row only to its accuracy (a margin of −1e-9
+    or so); the kept direction then still certifies the point, as the engine counts a row
+    within FEASIBILITY_TOL as satisfied, instead of the paper's direction reading it
+    violated by far more (a step the model admits would be rejected by its penalty)."""
+    sc = make_scenario(robots={"start": [[0.9, 0.4]]}, sensing_zones=[ANISO])
+    lay = row_layout(sc)
+    keep = linearize_rows(lay, sc.robots.start).a
+    rng = np.random.default_rng(3)
+    tested = 0
+    for Y in sc.robots.start + rng.uniform(-0.6, 0.6, (4000, 1, 2)):
+        own = linearize_rows(lay, Y)
+        if own.margin[0] >= -1e-3:
+            continue
+        keep_margin = linearize_rows(lay, Y, keep).margin[0]
+        if keep_margin < 0:
+            continue
+        for landing in (-0.5 * FEASIBILITY_TOL, -1e-9, 0.0):
+            Z = Y + (keep_margin - landing) * keep  # the kept row's margin is now `landing`
+            if linearize_rows(lay, Z).margin[0] >= 0:
+                continue
+            with_keep = linearize_rows(lay, Z, keep)
+            np.testing.assert_array_equal(with_keep.a, keep)
+            assert with_keep.margin[0] == pytest.approx(landing, abs=1e-12)
+            assert violation(with_keep.margin)[0] == 0.0
+            tested += 1
+        Z = Y + (keep_margin + 2 * FEASIBILITY_TOL) * keep  # beyond the tolerance
+        assert violation(linearize_rows(lay, Z, keep).margin)[0] > 0
+    assert tested > 30
 
 
 def test_comm_pair_rows_switch_piece_at_the_cap():
