@@ -24,7 +24,6 @@ from scipy.special import ndtr
 
 from scp_dzone.errors import SettingsError
 from scp_dzone.problem.certify import chain
-from scp_dzone.problem.formulation import run_scp
 from scp_dzone.problem.restriction import row_layout
 from scp_dzone.problem.risk_model import Promise
 
@@ -76,19 +75,20 @@ class Bonferroni(PaperBaseline):
         return Promise(rows=self.layout, joint_eps=self.eps_i) if self.layout.n else None
 
     def engine(self):
-        return run_scp if self.settings.allocation == "equal" else self._iterative
+        return super().engine() if self.settings.allocation == "equal" else self._iterative
 
     def _allocate(self, shares) -> None:
         self.shares = shares
         self.layout = row_layout(self.scenario, eps=shares)
 
     def _iterative(self, formulation, model, state, iterate0, settings):
-        result = run_scp(formulation, model, state, iterate0, settings)
+        run = super().engine()
+        result = run(formulation, model, state, iterate0, settings)
         for _ in range(self.settings.rounds):
             if result.status == "solver_failed" or result.evaluation.total_violation > 0:
                 break  # nothing planned, or elastic: no slack share to give away
             self._allocate(self._reallocated(result.evaluation.rows))
-            again = run_scp(formulation, model, state, result.iterate, settings)
+            again = run(formulation, model, state, result.iterate, settings)
             result = chain(result, again, initial=result.initial)
         return result
 

@@ -271,6 +271,7 @@ class ExactIntegral(PaperBaseline):
             certify=self.exact_feasible,
             settled=self._settled,
             start=self.settings.start,
+            engine=super().engine(),
         )
 
     def _settled(self, base: SCPResult) -> bool:

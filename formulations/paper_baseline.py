@@ -24,8 +24,9 @@ import numpy as np
 
 from scp_dzone.engine.blocks import ModelBuilder
 from scp_dzone.engine.model import ConvexModel
-from scp_dzone.problem.formulation import Formulation
+from scp_dzone.problem.formulation import Engine, Formulation, run_scp
 from scp_dzone.problem.guards import guard_layout, guard_violation
+from scp_dzone.problem.restart import SecondStart
 from scp_dzone.problem.restriction import DangerRows, row_layout, violation
 from scp_dzone.problem.risk_model import Promise
 from scp_dzone.problem.step import StepState
@@ -66,6 +67,11 @@ class PaperBaseline(Formulation):
 
     def promise(self) -> Promise | None:
         return Promise(rows=self.layout) if self.layout.n else None
+
+    def engine(self) -> Engine:
+        """The plain SCP engine, or with ``second_start`` that engine wrapped in
+        :class:`~scp_dzone.problem.restart.SecondStart`."""
+        return SecondStart() if self.settings.second_start else run_scp
 
     def stage_weights(self) -> tuple[np.ndarray, np.ndarray]:
         """Weights (H,) of each stage's trace and effort in the objective."""

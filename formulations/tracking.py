@@ -101,6 +101,9 @@ class TrackingSettings:
         (PSD cones) or the exact second-order-cone form; the same model.
     fd_step : float
         Step of the central differences of the analytic gradient for the Hessian.
+    second_start : bool
+        Where the SCP ends on an active danger row, run it again from the escape start
+        and keep the better feasible result (:class:`~scp_dzone.problem.restart.SecondStart`).
     """
 
     effort: str = "norm"
@@ -108,6 +111,7 @@ class TrackingSettings:
     curvature: str = "hessian"
     information_cone: str = "psd"
     fd_step: float = 1e-5
+    second_start: bool = False
 
     def __post_init__(self) -> None:
         if self.effort not in EFFORTS:
@@ -120,6 +124,8 @@ class TrackingSettings:
             raise SettingsError("curvature", self.curvature, "must be 'hessian', 'stage' or 'none'")
         if not (isinstance(self.fd_step, float) and 0 < self.fd_step < 1e-2):
             raise SettingsError("fd_step", self.fd_step, "must be a float in (0, 0.01)")
+        if not isinstance(self.second_start, bool):
+            raise SettingsError("second_start", self.second_start, "must be true or false")
 
 
 @dataclass(kw_only=True)
