@@ -2,13 +2,18 @@
 IPOPT), in the same run, on the same states, both from u = 0.
 
 First the near-zone table with its goals (states where the danger constraints
-bind, :mod:`near_zone`): time ratio to IPOPT, objective gap to IPOPT's best of 8 starts,
-convex solves per plan (a confirming solve included), 12×12 against the peer and against
-3×3, multi-step H = 5 against one-step at 6×6, and the median solves per closed-loop step
-on every built-in scenario. Its planners are timed in interleaved rounds (every state of
-every planner once per round, best of ``--repeat`` rounds per state,
-:func:`near_zone.time_interleaved`), so that load on a shared machine falls on both sides
-of every ratio.
+bind, :mod:`near_zone`): time ratio to IPOPT at matched accuracy (the headline:
+``near_zone.MATCHED``, a user's IPOPT at the tolerance where its objective agrees with the
+strict solution as closely as the planner's, the tolerance sweep printed) and to the strict
+IPOPT, objective gap to IPOPT's best of 8 starts with and without ``second_start`` and the
+second start's cost, convex solves per plan (a confirming solve included), 12×12 against
+the peers and against 3×3, multi-step H = 5 against one-step at 6×6 from cold states, the
+median solves per closed-loop step on every built-in scenario, multi-step H = 5 against
+one-step per closed-loop step on the built-ins and on random 6×6 scenarios
+(:func:`near_zone.random_loop_scenario`, 20 steps), and the steps of those labelled
+``"elastic"``. Its planners are timed in interleaved rounds (every state of every planner
+once per round, best of ``--repeat`` rounds per state, :func:`near_zone.time_interleaved`),
+so that load on a shared machine falls on both sides of every ratio.
 
 Then the random states (the robots mostly away from the zones): for each size (M, N)
 with 2 sensing zones and 1 comm zone, a fixed set of random states is planned by both;
@@ -46,10 +51,15 @@ import scp_dzone as sd
 # The instance generators are the tests' (one source); the tests never import this script.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.near_zone import (
+    MATCHED,
+    MATCHED_LARGE,
     best_ipopt_objective,
     closed_loop_medians,
+    loop_steps,
     near_zone_cases,
+    random_loop_scenario,
     time_interleaved,
+    tolerance_sweep,
 )
 from scp_dzone.testing.instances import bench_scenario as make_scenario
 from scp_dzone.testing.instances import feasible_states
@@ -123,7 +133,25 @@ def _row(measure: str, value: str, goal: str, met: bool) -> None:
     print(f"| {measure} | {value} | {goal} | {'met' if met else 'MISS'} |", flush=True)
 
 
-def near_zone_table(n_states: int, repeat: int, have_ref: bool) -> None:
+def _gap_row(label: str, objective: np.ndarray, best: np.ndarray, goal: bool) -> np.ndarray:
+    gap = (objective - best) / np.abs(best)
+    share = float(np.mean(gap <= 1e-3))
+    worse = int(np.sum(gap > 5e-3))
+    _row(
+        label,
+        f"{100 * share:.0f} % / {worse} (worst {100 * gap.max():.2f} %)",
+        ">= 98 % / 0" if goal else "information",
+        share >= 0.98 and worse == 0,
+    )
+    return gap
+
+
+def _rel(e: np.ndarray) -> str:
+    a = np.abs(e)
+    return f"median {np.median(a):.1e}, p90 {np.quantile(a, 0.9):.1e}, max {a.max():.1e}"
+
+
+def near_zone_table(n_states: int, repeat: int, have_ref: bool, loop_seeds: int = 3) -> None:
     """The near-zone table (module docstring); ratios are medians of per-state ratios."""
     print("\n## Near-zone states (2 sensing + 1 comm zone, anisotropic; from u = 0)\n")
     print("| measure | now | goal | |\n|---|---|---|---|")
@@ -133,12 +161,18 @@ def near_zone_table(n_states: int, repeat: int, have_ref: bool) -> None:
     mid = near_zone_cases(6, 6, max(12, n_states // 2))
     groups = {
         "scp": (small, "paper-baseline", {}),
+        "scp2": (small, "paper-baseline", {"second_start": True}),
         "scp12": (big, "paper-baseline", {}),
         "one": (mid, "paper-baseline", {}),
         "h5": (mid, "multi-step", {"horizon": 5}),
     }
     if have_ref:
-        groups |= {"ref": (small, "reference-nlp", {}), "ref12": (big, "reference-nlp", {})}
+        groups |= {
+            "ref": (small, "reference-nlp", {}),
+            "match": (small, "reference-nlp", MATCHED),
+            "ref12": (big, "reference-nlp", {}),
+            "match12": (big, "reference-nlp", MATCHED_LARGE),
+        }
     t = time_interleaved(groups, repeat)
     scp = t["scp"]
     its = scp.iterations
@@ -150,23 +184,61 @@ def near_zone_table(n_states: int, repeat: int, have_ref: bool) -> None:
     )
     print(f"|  control components on the box | {100 * scp.on_box:.0f} % | about 60 % | |")
     if have_ref:
-        ref = t["ref"]
-        ratio = float(np.median(scp.ms / ref.ms))
+        ref, match = t["ref"], t["match"]
+        ratio_m = float(np.median(scp.ms / match.ms))
+        ratio_s = float(np.median(scp.ms / ref.ms))
         _row(
-            "3x3 median time per plan, planner / IPOPT",
-            f"{ratio:.2f}x ({scp.median_ms:.1f} ms against {ref.median_ms:.1f} ms)",
-            "<= 0.5x",
-            ratio <= 0.5,
+            "**headline** 3x3 median time per plan, planner / IPOPT at matched accuracy "
+            f"(reference-nlp {MATCHED})",
+            f"{ratio_m:.2f}x ({scp.median_ms:.1f} ms against {match.median_ms:.1f} ms)",
+            "<= 0.25x",
+            ratio_m <= 0.25,
+        )
+        _row(
+            "3x3 median time per plan, planner / strict IPOPT (tol 1e-10, no bound "
+            "relaxation, epigraph)",
+            f"{ratio_s:.2f}x ({ref.median_ms:.1f} ms)",
+            "information",
+            True,
+        )
+        strict = ref.objective
+        e_scp = (scp.objective - strict) / np.abs(strict)
+        e_match = (match.objective - strict) / np.abs(strict)
+        print(
+            f"|  relative objective error to the strict IPOPT: planner {_rel(e_scp)}; "
+            f"matched IPOPT {_rel(e_match)} | | |"
+        )
+        sweep = tolerance_sweep(small, strict, **{k: v for k, v in MATCHED.items() if k != "tol"})
+        print(
+            "|  matched peer's tolerance, measured: its error to the strict IPOPT at tol "
+            + "; ".join(
+                f"{tol:g}: p90 {np.quantile(np.abs(e), 0.9):.1e}" for tol, e in sweep.items()
+            )
+            + f" (picked tol {MATCHED['tol']:g}: the loosest whose p90 is at most the planner's "
+            f"{np.quantile(np.abs(e_scp), 0.9):.1e}) | | |",
+            flush=True,
         )
         best = best_ipopt_objective(small)
-        gap = (scp.objective - best) / np.abs(best)
-        share = float(np.mean(gap <= 1e-3))
-        _row(
-            "3x3 plans within 0.1 % of IPOPT's best of 8 (worst gap)",
-            f"{100 * share:.0f} % (worst {100 * gap.max():.2f} %; IPOPT from 0 reached the "
-            f"best in {np.sum(ref.objective <= best * (1 + 1e-6) + 1e-12)}/{len(small)})",
-            ">= 98 %, none worse than 0.5 %",
-            share >= 0.98 and gap.max() <= 5e-3,
+        _gap_row(
+            "3x3 plans within 0.1 % of IPOPT's best of 8 / worse than 0.5 %",
+            scp.objective,
+            best,
+            True,
+        )
+        scp2 = t["scp2"]
+        _gap_row(
+            "3x3 the same with `second_start` (escape start where a danger row is active)",
+            scp2.objective,
+            best,
+            True,
+        )
+        extra = scp2.iterations - its
+        print(
+            f"|  `second_start`: second runs on {np.sum(extra > 0)}/{len(small)} plans, "
+            f"solves mean {its.mean():.2f} -> {scp2.iterations.mean():.2f}; time per plan "
+            f"median {np.median(scp2.ms / scp.ms):.2f}x, "
+            f"mean {scp2.ms.mean() / scp.ms.mean():.2f}x of one run | information | |",
+            flush=True,
         )
     scp12 = t["scp12"]
     growth = scp12.median_ms / scp.median_ms
@@ -177,24 +249,26 @@ def near_zone_table(n_states: int, repeat: int, have_ref: bool) -> None:
         growth <= 4,
     )
     if have_ref:
-        ref12 = t["ref12"]
+        ref12, match12 = t["ref12"], t["match12"]
         best12 = best_ipopt_objective(big)
         gap12 = (scp12.objective - best12) / np.abs(best12)
-        r12 = float(np.median(scp12.ms / ref12.ms))
+        r12 = float(np.median(scp12.ms / match12.ms))
+        r12s = float(np.median(scp12.ms / ref12.ms))
         _row(
-            "12x12 planner / reference-nlp (worst gap to its best of 8)",
-            f"{r12:.2f}x ({ref12.median_ms:.1f} ms; worst {100 * gap12.max():.3f} %)",
+            f"12x12 planner / matched IPOPT ({MATCHED_LARGE}; strict; worst gap to its best of 8)",
+            f"{r12:.2f}x ({match12.median_ms:.1f} ms; strict {r12s:.2f}x, "
+            f"{ref12.median_ms:.1f} ms; worst {100 * gap12.max():.3f} %)",
             "<= 0.25x, no optimum worse by > 0.1 %",
             r12 <= 0.25 and gap12.max() <= 1e-3,
         )
     one, h5 = t["one"], t["h5"]
     r5 = float(np.median(h5.ms / one.ms))
     _row(
-        "multi-step H=5 / one-step, 6x6",
+        "multi-step H=5 / one-step, 6x6 cold states",
         f"{r5:.1f}x ({h5.median_ms:.0f} ms against {one.median_ms:.1f} ms; "
         f"solves {np.median(h5.iterations):.0f} against {np.median(one.iterations):.0f})",
-        "<= 5x",
-        r5 <= 5,
+        "information",
+        True,
     )
     medians = closed_loop_medians()
     loop = {k: v[0] for k, v in medians.items()}
@@ -205,14 +279,42 @@ def near_zone_table(n_states: int, repeat: int, have_ref: bool) -> None:
         "<= 4 on every one",
         worst <= 4,
     )
-    # Not a goal of the table: where a horizon is used, its plans start from the shifted
-    # previous plan, which the cold states above cannot show.
+    # Where a horizon is used, its plans start from the shifted previous plan, which the
+    # cold states above cannot show.
     h5_loop = closed_loop_medians("multi-step", horizon=5)
     per = np.array([h5_loop[k][1] / medians[k][1] for k in medians])
+    _row(
+        "closed loop, multi-step H=5 / one-step, median ms per step: built-ins (3 robots)",
+        f"{np.median(per):.1f}x (range {per.min():.1f}-{per.max():.1f}x)",
+        "<= 4x",
+        np.median(per) <= 4,
+    )
+    ratios, labels = [], []
+    for seed in range(loop_seeds):
+        sc = random_loop_scenario(6, 6, 20, seed=seed)
+        one_steps, one_paper = loop_steps(sc)
+        h5_steps, h5_paper = loop_steps(sc, "multi-step", horizon=5)
+        ms_one = float(np.median(one_steps["solve_ms"].to_numpy()[1:]))
+        ms_h5 = float(np.median(h5_steps["solve_ms"].to_numpy()[1:]))
+        ratios.append(ms_h5 / ms_one)
+        labels.append(
+            f"seed {seed}: one-step {int(np.sum(one_steps['status'] == 'elastic'))} "
+            f"(a(x) alone {int(one_paper.sum())}), H=5 "
+            f"{int(np.sum(h5_steps['status'] == 'elastic'))} (a(x) alone {int(h5_paper.sum())})"
+        )
+    ratios = np.array(ratios)
+    _row(
+        "closed loop, multi-step H=5 / one-step, median ms per step: random 6x6, 20 steps "
+        f"({loop_seeds} scenarios)",
+        ", ".join(f"{r:.1f}x" for r in ratios),
+        "<= 4x",
+        bool(np.all(ratios <= 4)),
+    )
     print(
-        f"|  closed loop, multi-step H=5 / one-step, median ms per step on the built-ins "
-        f"(3 robots; shifted-plan warm start) | {np.median(per):.1f}x "
-        f"(range {per.min():.1f}-{per.max():.1f}x) | information | |",
+        "|  steps labelled elastic from a feasible start, random 6x6, 20 steps (in "
+        "parentheses: starts whose row reads violated under the paper's a(x) alone, the "
+        f"label's old rule) | {'; '.join(labels)} | only where a row is violated beyond "
+        "the tolerance | |",
         flush=True,
     )
 

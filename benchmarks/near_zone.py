@@ -8,13 +8,22 @@ c* = c_max; target estimates N(μ, 0.4² I) around a zone mean; prior covariance
 AAᵀ + 0.05 I with A entries N(0, 0.3²); sensor height m (``[sensor] min_range``) uniform in
 0.1–0.5, drawn last per state.
 
-The peer is ``reference-nlp`` (CasADi SX graph, exact Hessian, no printing), timed from the
-same start u = 0 in the same run; its best objective over 8 starts (u = 0 and 7 uniform
-starts in the box) is the objective reference.
+The peers are ``reference-nlp`` (CasADi SX graph, exact Hessian, no printing), timed from the
+same start u = 0 in the same run: the strict one (its defaults: ``tol`` = ``constr_viol_tol`` =
+1e-10, no bound relaxation, the exact epigraph of ‖u_i‖) and the one at matched accuracy
+(:data:`MATCHED`: what a user would configure, at the tolerance where its objective agrees
+with the strict one as closely as the planner's does, measured by :func:`tolerance_sweep`).
+The strict peer's best objective over 8 starts (u = 0 and 7 uniform starts in the box) is the
+objective reference.
+
+The closed-loop scenario :func:`random_loop_scenario` is the benchmark field of
+:func:`scp_dzone.testing.instances.bench_scenario` (2 sensing zones, 1 comm zone) with a
+feasible start.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import statistics
 import time
 from dataclasses import dataclass
@@ -27,14 +36,34 @@ from scp_dzone.maths.risk import risk_quantile
 from scp_dzone.problem.step import StepState, paper_objective
 
 __all__ = [
+    "MATCHED",
+    "MATCHED_LARGE",
+    "SWEEP_TOLS",
     "Case",
     "PlanTimes",
     "closed_loop_medians",
+    "loop_steps",
     "near_zone_cases",
+    "random_loop_scenario",
     "time_interleaved",
+    "tolerance_sweep",
 ]
 
 EPS_CHOICES = (0.05, 0.1, 0.2, 0.3)
+
+#: The peer at matched accuracy on the 3×3 states: ``reference-nlp`` as a user would run it
+#: (IPOPT's default bound relaxation 1e-8, a smooth effort √(‖u_i‖² + η²) − η, η = 1e-3) at
+#: the loosest tolerance where its objective's relative error to the strict solution is no
+#: larger than the planner's (benchmarks/NOTES.md: 90th percentile 1.1e-6 at tol 1e-6
+#: against the planner's 1.2e-5; 2.4e-5 at 1e-5). A smaller η (1e-6, 1e-5) gave the same
+#: errors but up to 100 IPOPT iterations on some states.
+MATCHED = {"tol": 1e-6, "bound_relax": 1e-8, "effort_model": "smooth", "smooth_eta": 1e-3}
+#: The matched peer at 12×12: the same with the exact epigraph, since the smooth effort
+#: there hit IPOPT's 500-iteration cap at η ≤ 1e-5 (robots held at u_i = 0) and at η = 1e-3
+#: erred by up to 5.6e-4 (relative) against the epigraph's 3.9e-6.
+MATCHED_LARGE = {"tol": 1e-6, "bound_relax": 1e-8}
+#: The tolerances :func:`tolerance_sweep` tries.
+SWEEP_TOLS = (1e-4, 1e-5, 1e-6, 1e-7, 1e-8)
 
 
 @dataclass(frozen=True)
@@ -215,3 +244,46 @@ def closed_loop_medians(
             float(np.median(steps["solve_ms"].to_numpy()[1:])),
         )
     return out
+
+
+def tolerance_sweep(
+    cases: list[Case], strict: np.ndarray, tols=SWEEP_TOLS, **peer
+) -> dict[float, np.ndarray]:
+    """Relative objective error (objective − strict) / |strict| of ``reference-nlp`` with
+    ``peer`` settings at each ``tol``, from u = 0, per case."""
+    out = {}
+    for tol in tols:
+        values = []
+        for c in cases:
+            planner = sd.Planner(c.scenario, formulation="reference-nlp", **{**peer, "tol": tol})
+            values.append(planner.plan(c.x, c.z_hat, c.P, warm_start=False).objective)
+        out[tol] = (np.array(values) - strict) / np.abs(strict)
+    return out
+
+
+def random_loop_scenario(M: int = 6, N: int = 6, steps: int = 20, seed: int = 0) -> sd.Scenario:
+    """The benchmark field (2 sensing zones, 1 comm zone; targets from ``seed``) with a
+    feasible start (every deterministic row holds) and ``steps`` control steps."""
+    from scp_dzone.testing.instances import bench_scenario, feasible_states
+
+    sc = bench_scenario(M, N, seed=seed)
+    x = feasible_states(sc, 1, seed=seed + 1)[0][0]
+    robots = dataclasses.replace(sc.robots, start=x)
+    return dataclasses.replace(sc, robots=robots, steps=steps)
+
+
+def loop_steps(scenario: sd.Scenario, formulation: str = "paper-baseline", **settings):
+    """The closed loop of ``scenario``: its steps frame, and per step whether the start
+    violated a row under the paper's direction a(x) (the rule that labelled a step
+    ``"elastic"`` before the label read the previous plan's directions)."""
+    planner = sd.Planner(scenario, formulation, **settings)
+    plan, paper = planner.plan, []
+
+    def recording(*args, **kwargs):
+        step = plan(*args, **kwargs)
+        paper.append(step.scp is not None and step.scp.initial.total_violation > 0)
+        return step
+
+    planner.plan = recording
+    steps = sd.simulate(scenario, planner=planner).steps
+    return steps.iloc[1:], np.array(paper)
