@@ -24,8 +24,8 @@ iterations, and the objective gap (baseline − reference) / reference, median a
     python benchmarks/bench_planner.py [--states 10] [--repeat 3] [--sizes 2x2,3x3]
         [--near-states 24] [--near 1|0]
 
-A second table times every registered formulation variant (information surrogate,
-multi-step H = 1, 3, 5, exact-integral, the baselines risk-neutral and deterministic,
+A second table times every registered formulation variant (information surrogate, second
+start, multi-step H = 1, 3, 5, exact-integral, the baselines risk-neutral and deterministic,
 reference-nlp) at ``--table-sizes``, with the median relative objective difference to
 paper-baseline on the same states. Notes on past measurements: ``benchmarks/NOTES.md``.
 """
@@ -70,6 +70,7 @@ VARIANTS = [
     ("paper-baseline", "paper-baseline", {}),
     ("paper-baseline first-order", "paper-baseline", {"curvature": "none"}),
     ("paper-baseline information", "paper-baseline", {"surrogate": "information"}),
+    ("paper-baseline second start", "paper-baseline", {"second_start": True}),
     ("multi-step H=1", "multi-step", {"horizon": 1}),
     ("multi-step H=3", "multi-step", {"horizon": 3}),
     ("multi-step H=5", "multi-step", {"horizon": 5}),
