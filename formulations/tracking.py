@@ -106,6 +106,9 @@ class TrackingSettings:
         Step of the central differences of the analytic gradient for the whole Hessian
         over a horizon (``curvature="hessian"``, H > 1); one stage and the per-stage
         blocks are analytic.
+    second_start : bool
+        Where the SCP ends on an active danger row, run it again from the escape start
+        and keep the better feasible result (:class:`~scp_dzone.problem.restart.SecondStart`).
     """
 
     effort: str = "norm"
@@ -113,6 +116,7 @@ class TrackingSettings:
     curvature: str = "hessian"
     information_cone: str = "psd"
     fd_step: float = 1e-5
+    second_start: bool = False
 
     def __post_init__(self) -> None:
         if self.effort not in EFFORTS:
@@ -125,6 +129,8 @@ class TrackingSettings:
             raise SettingsError("curvature", self.curvature, "must be 'hessian', 'stage' or 'none'")
         if not (isinstance(self.fd_step, float) and 0 < self.fd_step < 1e-2):
             raise SettingsError("fd_step", self.fd_step, "must be a float in (0, 0.01)")
+        if not isinstance(self.second_start, bool):
+            raise SettingsError("second_start", self.second_start, "must be true or false")
 
 
 @dataclass(kw_only=True)

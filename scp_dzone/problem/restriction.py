@@ -45,6 +45,7 @@ __all__ = [
     "ElasticRows",
     "RowLayout",
     "Rows",
+    "direction_margins",
     "linearize_rows",
     "row_layout",
     "row_margins",
@@ -234,7 +235,8 @@ def linearize_rows(layout: RowLayout, X: np.ndarray, keep: np.ndarray | None = N
         Robot positions.
     keep : ndarray (n, 2), optional
         Directions of the current linearisation. A row whose paper direction
-        a(X) = (μ − x)/‖μ − x‖ does not certify X (margin < 0) but whose kept direction does
+        a(X) = (μ − x)/‖μ − x‖ does not certify X (margin < 0) but whose kept direction does,
+        to FEASIBILITY_TOL (a convex solve lands on an active kept row only to its accuracy),
         takes the kept one. Either certifies P ≤ ε (any fixed unit a does); for an
         anisotropic Σ the paper's direction at a point the previous restriction accepted can
         fail where the previous one holds, and without the kept one the SCP ratio test would
@@ -251,7 +253,7 @@ def linearize_rows(layout: RowLayout, X: np.ndarray, keep: np.ndarray | None = N
     b, sel, margin = _rows_for(layout, Xr, a, dist)
     if keep is not None and (margin < 0).any():  # else no row could take the kept one
         kb, ksel, kmargin = _rows_for(layout, Xr, keep, dist)
-        use = (margin < 0) & (kmargin >= 0)
+        use = (margin < 0) & (kmargin >= -FEASIBILITY_TOL)
         if use.any():
             a = np.where(use[:, None], keep, a)
             b, sel, margin = (
@@ -263,6 +265,15 @@ def linearize_rows(layout: RowLayout, X: np.ndarray, keep: np.ndarray | None = N
 def row_margins(layout: RowLayout, X: np.ndarray) -> np.ndarray:
     """True margins of every row at ``X`` (with a = a(X)); ≥ 0 means satisfied."""
     return linearize_rows(layout, X).margin
+
+
+def direction_margins(layout: RowLayout, X: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Margins of every row at ``X`` (M, 2) with the fixed unit directions ``a`` (n, 2) in
+    place of a(X); each certifies P ≤ ε where it is ≥ 0, as any fixed unit a does
+    (:func:`linearize_rows`)."""
+    Xr = X[layout.robot]
+    dist = np.linalg.norm(Xr - X[layout.mate], axis=1)
+    return _rows_for(layout, Xr, np.asarray(a, dtype=float), dist)[2]
 
 
 def violation(margin: np.ndarray) -> np.ndarray:
