@@ -225,17 +225,8 @@ def iekf_update(
         P = posterior_covariance(x, z, P_prior, sensor)
         step = (P @ (b - (Y_prior @ (z - z_prior)[..., None])[..., 0])[..., None])[..., 0]
         step[~active] = 0.0
-        alpha = np.ones(len(z))
-        worse = np.zeros(len(z), dtype=bool)
-        for _ in range(_HALVINGS):
-            trial_cost = _cost(x, z + alpha[:, None] * step, y, sensor, z_prior, Y_prior)
-            worse = trial_cost > cost
-            if not worse.any():
-                break
-            alpha[worse] *= 0.5
-        else:  # no decrease along the step: this target's estimate is final
-            alpha[worse] = 0.0
-            active &= ~worse
+        alpha, trial_cost = _halved_steps(x, z, step, y, sensor, z_prior, Y_prior, cost)
+        active &= alpha > 0  # no decrease along the step: this target's estimate is final
         z = z + alpha[:, None] * step
         cost = np.minimum(cost, trial_cost)
         size = np.einsum("na,nab,nb->n", step, np.linalg.inv(P), step) * alpha**2
@@ -243,6 +234,33 @@ def iekf_update(
         if not active.any():
             break
     return z, posterior_covariance(x, z, P_prior, sensor)
+
+
+def _halved_steps(x, z, step, y, sensor, z_prior, Y_prior, cost):
+    """Per target the largest ``α = 2⁻ᵏ`` (k < :data:`_HALVINGS`) whose cost is not above
+    ``cost``, or 0, and the cost there (``cost`` for α = 0).
+
+    The full step first; the targets it makes worse are tried at every halving in one
+    vectorised evaluation (the cost is a sum over targets, so each target's value does not
+    depend on the others): the same α as halving one at a time, at two evaluations at most.
+    """
+    trial_cost = _cost(x, z + step, y, sensor, z_prior, Y_prior)
+    alpha = np.ones(len(z))
+    worse = np.flatnonzero(trial_cost > cost)
+    if not worse.size:
+        return alpha, trial_cost
+    k = len(worse)
+    a = 0.5 ** np.arange(1, _HALVINGS)  # (H - 1,)
+    # Rows h * k + j: target worse[j] at α = a[h].
+    zt = (z[worse][None] + a[:, None, None] * step[worse][None]).reshape(-1, 2)
+    tile = np.tile(worse, len(a))
+    c = _cost(x, zt, y[:, tile], sensor, z_prior[tile], Y_prior[tile]).reshape(len(a), k)
+    ok = ~(c > cost[worse])  # "not worse", as the sequential test (a NaN cost passes)
+    first = ok.argmax(axis=0)
+    found = ok[first, np.arange(k)]
+    alpha[worse] = np.where(found, a[first], 0.0)
+    trial_cost[worse] = np.where(found, c[first, np.arange(k)], cost[worse])
+    return alpha, trial_cost
 
 
 def neg_log_posterior(

@@ -173,6 +173,39 @@ def test_iterated_update_never_raises_the_posterior_cost(seed):
     np.testing.assert_allclose(P, np.linalg.inv(information_matrices(x, z, P_prior, sensor)))
 
 
+@pytest.mark.parametrize("seed", range(12))
+def test_line_search_takes_the_step_halving_one_target_at_a_time_would(seed):
+    """Each target's α is the first of 1, ½, ¼, … whose posterior cost is not above the
+    current one (0 when none of 30 is), and the cost returned is the cost there."""
+    rng, x, z_true, sensor = configuration(seed, N=4)
+    P_prior = np.repeat(0.15 * np.eye(2)[None], len(z_true), axis=0)
+    z_prior = z_true + rng.normal(scale=0.35, size=z_true.shape)
+    y = ekf.measure(x, z_true, sensor, rng)
+    z = z_prior + rng.normal(scale=0.05, size=z_true.shape)
+    step = rng.normal(scale=0.3, size=z_true.shape)
+    cost = ekf.neg_log_posterior(z, z_prior, P_prior, x, y, sensor)
+    step[0] = 0.0  # a target that no longer moves keeps α = 1
+    for a in range(2):  # one moved uphill (the cost's gradient): no halving decreases it
+        dz = np.zeros_like(z)
+        dz[1, a] = 1e-6
+        up = ekf.neg_log_posterior(z + dz, z_prior, P_prior, x, y, sensor)
+        down = ekf.neg_log_posterior(z - dz, z_prior, P_prior, x, y, sensor)
+        step[1, a] = (up[1] - down[1]) / 2e-6
+    Y_prior = np.linalg.inv(P_prior)
+    alpha, trial = ekf._halved_steps(x, z, step, y, sensor, z_prior, Y_prior, cost)
+    assert alpha[0] == 1.0 and alpha[1] == 0.0 and trial[1] == cost[1]
+    for j in range(len(z)):
+        expected, at = 0.0, cost[j]
+        for k in range(30):
+            zj = z.copy()
+            zj[j] += 0.5**k * step[j]
+            c = ekf.neg_log_posterior(zj, z_prior, P_prior, x, y, sensor)[j]
+            if c <= cost[j]:
+                expected, at = 0.5**k, c
+                break
+        assert alpha[j] == expected and trial[j] == at, j
+
+
 def test_iterated_update_reaches_the_map_of_a_linear_gaussian_posterior():
     """A far target seen by a far robot: the posterior is Gaussian to first order, so the
     iterated estimate is the Kalman one and the posterior cost is stationary there."""
