@@ -9,9 +9,13 @@ results, so a remote cluster needs no shared file system.
 
 Start-up is what limits the speed-up of a short study: importing the toolkit (cvxpy,
 scipy.stats, pandas) takes 1.0–1.4 s, as long as two or three closed-loop cells. Local
-workers are therefore forked where fork is safe (Linux), inheriting the imported modules,
-and spawned elsewhere (macOS, Windows); local Dask workers import the toolkit while the
-cluster starts (``preload``). The numbers are in ``benchmarks/NOTES.md``.
+workers therefore start from a *forkserver* on Linux: a single-threaded server process
+imports :data:`WORKER_PRELOAD` once, and every worker is forked from it with those modules
+loaded. Forking this (multi-threaded) process instead is unsafe — Python 3.12+ warns about
+it and 3.14 no longer does it by default — and spawning imports the toolkit once per
+worker. macOS and Windows spawn (macOS forbids forking a process that has used its system
+frameworks, which the server's numpy does). Local Dask workers import the toolkit
+while the cluster starts (``preload``). The numbers are in ``benchmarks/NOTES.md``.
 
 Plugins (:func:`scp_dzone.problem.registry.load_plugins`) travel with every task:
 :func:`execute_cell` imports them before running its cell, once per worker process (a
@@ -41,10 +45,24 @@ from scp_dzone.problem.registry import load_plugins
 
 from .study import Cell, Study
 
-__all__ = ["Backend", "Executor", "execute_cell"]
+__all__ = ["WORKER_PRELOAD", "Backend", "Executor", "execute_cell"]
 
 #: Modules a local Dask worker imports when it starts (``Worker(preload=…)``).
 DASK_PRELOAD = ("scp_dzone.studies",)
+#: Modules the forkserver imports once, before forking the local pool's workers: every
+#: study and formulation, and the libraries their first cell would otherwise import.
+WORKER_PRELOAD = (
+    "numpy",
+    "scipy.stats",
+    "pandas",
+    "cvxpy",
+    "clarabel",
+    "threadpoolctl",
+    "scp_dzone",
+    "scp_dzone.formulations",
+    "scp_dzone.studies.registry",
+    "scp_dzone.studies.backends",
+)
 #: How long to wait for a Dask scheduler to answer before calling it unreachable.
 SCHEDULER_TIMEOUT = "5s"
 _THREAD_VARS = (
@@ -99,7 +117,7 @@ class Backend:
 
     ``jobs`` defaults to the number of cores when nothing is given. ``start_method`` (a
     :mod:`multiprocessing` start method: ``fork``, ``spawn``, ``forkserver``) starts the
-    local pool's workers; default ``fork`` on Linux, else ``spawn``.
+    local pool's workers; default ``forkserver`` on Linux, else ``spawn``.
     """
 
     jobs: int | None = None
@@ -148,24 +166,36 @@ Task = tuple[str, Cell]
 
 
 def _start_method(chosen: str | None = None) -> str:
-    """``chosen``, else ``fork`` on Linux (no re-import per worker), else ``spawn``.
+    """``chosen``, else ``forkserver`` on Linux, else ``spawn`` (module docstring).
 
-    macOS forbids forking a process that has used its system frameworks (and Python
-    defaults to spawn there); Windows cannot fork. The workers are forked at the first
-    submit, before the pool's manager thread starts; the parent's other threads then
-    (tqdm's monitor, OpenBLAS's idle pool, which forks cleanly) hold no lock a worker uses.
+    ``fork`` stays available on request; it copies this process with its threads (tqdm's
+    monitor, the BLAS pool), which Python 3.12+ warns about.
     """
     if chosen is not None:
         return chosen
-    return "fork" if sys.platform.startswith("linux") else "spawn"
+    return "forkserver" if sys.platform.startswith("linux") else "spawn"
+
+
+def _context(method: str) -> multiprocessing.context.BaseContext:
+    """The start method's context; a forkserver imports :data:`WORKER_PRELOAD` first.
+
+    The preload only takes effect when the server starts (the first pool of a process); a
+    module that fails to import there is skipped by :mod:`multiprocessing` and imported by
+    the worker that needs it.
+    """
+    ctx = multiprocessing.get_context(method)
+    if method == "forkserver":
+        ctx.set_forkserver_preload(list(WORKER_PRELOAD))
+    return ctx
 
 
 def _one_blas_thread() -> None:
     """Worker initializer: one BLAS/OpenMP thread.
 
-    A forked worker inherits the BLAS its parent loaded with one thread per core, so the
-    environment variables of :func:`_single_thread_env` come too late; ``threadpoolctl``
-    sets the libraries' own thread counts. Kept for the worker's lifetime.
+    A worker forked from this process, or from a forkserver started earlier without
+    :func:`_single_thread_env`, inherits a BLAS loaded with one thread per core, for which
+    the environment variables come too late; ``threadpoolctl`` sets the libraries' own
+    thread counts. Kept for the worker's lifetime.
     """
     threadpool_limits(limits=1)
 
@@ -182,9 +212,10 @@ def _run_local(
         for key, cell in tasks:
             yield execute_cell(study, cell, key, ver, plugins)
         return
-    ctx = multiprocessing.get_context(_start_method(backend.start_method))
-    # A spawned worker imports numpy after _single_thread_env has set the thread counts;
-    # a forked one gets them from the initializer.
+    ctx = _context(_start_method(backend.start_method))
+    # A spawned worker (and the forkserver, started at the first submit) imports numpy after
+    # _single_thread_env has set the thread counts; a forked one gets them from the
+    # initializer.
     with (
         _single_thread_env(),
         ProcessPoolExecutor(

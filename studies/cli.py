@@ -3,13 +3,15 @@
 Published to the core command line through the entry-point group ``scp_dzone.commands``
 (pyproject): :func:`add_parser` adds the subcommand, so ``scp_dzone`` never imports this
 layer. Bad names, grid keys or values and an unreachable scheduler raise the toolkit's
-typed errors (one line, exit 2); a study with failed cells exits 1. ``--plugin MODULE``
+typed errors (one line, exit 2); a study with failed cells exits 1. A folder another run is
+writing is refused (exit 2), or waited for with ``--wait``. ``--plugin MODULE``
 imports a plugin here (the core's ``main`` does, before the command) and in every worker.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import sys
 
 from scp_dzone.cli import add_plugin_option, int_option
@@ -33,7 +35,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     study = get_study(args.name)
     overrides = parse_grid_overrides(args.set)
-    backend = Backend(jobs=args.jobs, scheduler=args.scheduler, dask_workers=args.dask_workers)
+    backend = Backend(
+        jobs=args.jobs,
+        scheduler=args.scheduler,
+        dask_workers=args.dask_workers,
+        start_method=args.start_method,
+    )
     run = run_study(
         study,
         out=args.out,
@@ -42,6 +49,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         seeds=args.seeds,
         backend=backend,
         fresh=args.fresh,
+        wait=args.wait,
     )
     if run.moved_to is not None:
         print(f"earlier results moved to {run.moved_to}")
@@ -66,13 +74,15 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_table(args: argparse.Namespace) -> int:
     from .registry import get_study
-    from .runner import default_out, load_results, summary_tables
+    from .runner import default_out, load_results, study_lock, summary_tables
     from .tables import render, write_tables
 
     study = get_study(args.name)
     out = args.out if args.out is not None else default_out(study.name, args.quick)
-    tables = summary_tables(study, load_results(out))
-    write_tables(out, tables)
+    results = load_results(out)
+    with study_lock(out):  # the tables of a folder being written would be overwritten
+        tables = summary_tables(study, results)
+        write_tables(out, tables)
     print(render(tables, args.format), end="")
     return 0
 
@@ -108,6 +118,12 @@ def add_parser(subparsers) -> None:
         help="start a local Dask cluster with this many workers",
     )
     s.add_argument(
+        "--start-method",
+        choices=multiprocessing.get_all_start_methods(),
+        default=None,
+        help="how the local pool starts its workers (default: forkserver on Linux, else spawn)",
+    )
+    s.add_argument(
         "--set",
         action="append",
         default=[],
@@ -125,6 +141,11 @@ def add_parser(subparsers) -> None:
         "--fresh",
         action="store_true",
         help="move an existing folder aside (NAME.previous-TIME), recompute all",
+    )
+    s.add_argument(
+        "--wait",
+        action="store_true",
+        help="if another run is writing the folder, wait for it (default: refuse, exit 2)",
     )
     add_plugin_option(s)
     s.set_defaults(func=cmd_run)

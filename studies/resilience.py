@@ -35,6 +35,7 @@ the quick one).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import replace
@@ -107,9 +108,15 @@ def _axes(quick: bool) -> Axes:
     }
 
 
+@functools.cache
+def _check_names(scenario: str, formulation: str) -> None:
+    """Loading a scenario takes about 10 ms: once per name, not once per one of 10 000 cells."""
+    load_scenario(scenario)
+    parse_variant(formulation)
+
+
 def _check(cell: Cell) -> None:
-    load_scenario(cell["scenario"])
-    parse_variant(cell["formulation"])
+    _check_names(cell["scenario"], cell["formulation"])
     check_integers(cell, {"steps": 1, "seed": 0, "source_seed": 0})
     if not 0 < cell["eps"] < 1:
         raise SettingsError("--set eps", cell["eps"], "must lie in the open interval (0, 1)")

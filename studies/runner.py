@@ -19,22 +19,33 @@ error) and retried by the next run. ``fresh=True`` moves an existing folder asid
 A folder holding another study, or the other of the quick and full grids, is refused.
 ``results.parquet`` and the tables describe the grid of the latest run (with other
 ``--set`` values, the shards of earlier grids stay in ``cells/``).
+
+One process at a time writes a folder: :func:`study_lock` holds an operating-system lock
+on the file ``.NAME.lock`` beside the folder ``NAME`` (:mod:`filelock`; the kernel drops
+it when the process ends, even by SIGKILL) for the whole run, so a second run on the same
+folder, a ``fresh`` one included, is refused before it writes anything — or, with
+``wait=True``, starts when the first has finished and reuses its shards.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import os
 import platform
+import sys
 import time
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 import tomli_w
+from filelock import FileLock, Timeout
 from tqdm.auto import tqdm
 
 from scp_dzone.errors import SettingsError
@@ -45,7 +56,15 @@ from .backends import Backend, Executor, execute_cell
 from .study import Study, cell_key
 from .tables import FAILED_TITLE, write_tables
 
-__all__ = ["Backend", "StudyRun", "execute_cell", "load_results", "provenance", "run_study"]
+__all__ = [
+    "Backend",
+    "StudyRun",
+    "execute_cell",
+    "load_results",
+    "provenance",
+    "run_study",
+    "study_lock",
+]
 
 DEFAULT_ROOT = Path("out") / "studies"
 #: Columns every row of ``results.parquet`` carries besides the cell parameters.
@@ -64,6 +83,49 @@ def default_out(name: str, quick: bool) -> Path:
 
 
 # --------------------------------------------------------------------------- the folder
+def lock_path(out: str | Path) -> Path:
+    """The lock file of a study folder: ``.NAME.lock`` beside it (not inside, so that moving
+    the folder aside with ``fresh`` keeps it locked)."""
+    out = Path(out)
+    return out.parent / f".{out.name}.lock"
+
+
+@contextlib.contextmanager
+def study_lock(out: str | Path, *, wait: bool = False) -> Iterator[Path]:
+    """Hold the lock of the study folder ``out`` while the block runs.
+
+    Parameters
+    ----------
+    out : str or Path
+        The study folder (it need not exist yet; its parent is created).
+    wait : bool
+        Block until another process releases the folder (one line on stderr says so)
+        instead of refusing.
+
+    Raises
+    ------
+    SettingsError
+        ``--out = 'FOLDER': is being written by another study run …`` when another process
+        holds the lock and ``wait`` is False.
+    """
+    out = Path(out)
+    path = lock_path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lock = FileLock(path)
+    try:
+        lock.acquire(timeout=0)
+    except Timeout:
+        if not wait:
+            rule = "is being written by another study run; one run per folder (--wait to queue)"
+            raise SettingsError("--out", str(out), rule) from None
+        print(f"scp-dzone: waiting for the other study run writing {out}", file=sys.stderr)
+        lock.acquire()
+    try:
+        yield path
+    finally:
+        lock.release()
+
+
 def _atomic_write(path: Path, write) -> None:
     tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")
     try:
@@ -73,15 +135,30 @@ def _atomic_write(path: Path, write) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def _write_shard(cells_dir: Path, key: str, frame: pd.DataFrame) -> None:
-    _atomic_write(cells_dir / f"{key}.parquet", lambda p: frame.to_parquet(p, index=False))
+# Shards are kept as Arrow tables: converting a frame once serves both its file and the
+# final concatenation, which for 10 000 one-row shards takes ~0.1 s in Arrow against ~10 s
+# in pandas (benchmarks/NOTES.md).
+def _write_shard(cells_dir: Path, key: str, frame: pd.DataFrame) -> pa.Table:
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    _atomic_write(cells_dir / f"{key}.parquet", lambda p: pq.write_table(table, p))
+    return table
 
 
-def _read_shard(path: Path) -> pd.DataFrame | None:
+def _read_shard(path: Path) -> pa.Table | None:
     try:
-        return pd.read_parquet(path)
+        return pq.read_table(path)
     except Exception:  # not a whole parquet file: recompute the cell
         return None
+
+
+def _failed(table: pa.Table) -> bool:
+    return any(e for e in table.column("error").to_pylist())
+
+
+def _concat(tables: Sequence[pa.Table]) -> pd.DataFrame:
+    """The shards as one frame: columns in order of first appearance, a column a shard
+    lacks null there (as :func:`pandas.concat`)."""
+    return pa.concat_tables(tables, promote_options="default").to_pandas()
 
 
 def _toml_value(v: Any) -> Any:
@@ -183,8 +260,9 @@ def summary_tables(study: Study, results: pd.DataFrame) -> dict[str, pd.DataFram
     """The study's tables from ``results`` (successful cells), plus a table of failed ones."""
     failed = results["error"].astype(str) != ""
     good = results[~failed]
-    frames = [g.reset_index(drop=True) for _, g in good.groupby("cell", sort=False)]
-    tables = dict(study.reduce(frames)) if frames else {}
+    # One frame of every successful row, in grid order: what concatenating one frame per
+    # cell gives, without 10 000 small frames to concatenate again.
+    tables = dict(study.reduce([good.reset_index(drop=True)])) if len(good) else {}
     if failed.any():
         params = [c for c in results.columns if c not in (*META_COLUMNS, "traceback")]
         keep = [c for c in params if results.loc[failed, c].notna().any()]
@@ -203,6 +281,7 @@ def run_study(
     fresh: bool = False,
     progress: bool | None = None,
     plugins: Sequence[str] | None = None,
+    wait: bool = False,
 ) -> StudyRun:
     """Run the missing cells of a study's grid and write its folder (module docstring).
 
@@ -226,23 +305,32 @@ def run_study(
         (:func:`scp_dzone.problem.registry.load_plugins`). Every plugin loaded in this
         process, these and earlier ones (``--plugin``), is recorded in ``study.toml`` and
         imported by every worker before its cells.
+    wait : bool
+        When another process is writing the folder (:func:`study_lock`), wait for it
+        instead of refusing.
 
     Raises
     ------
     SettingsError
-        Bad grid, a plugin that cannot be imported, bad backend options or an unreachable
-        scheduler, before any work.
+        Bad grid, a plugin that cannot be imported, bad backend options, an unreachable
+        scheduler, or a folder another run is writing, before any work.
     MissingExtraError
         A Dask backend without the extra ``dask``.
     """
+    t_start = time.perf_counter()
+    load_plugins(plugins or ())  # the grid's check may need their formulations
+    axes, cells = study.grid(quick=quick, overrides=overrides, seeds=seeds)
+    out = Path(out) if out is not None else default_out(study.name, quick)
+    with study_lock(out, wait=wait):  # held until the tables are written
+        return _run_locked(study, out, quick, axes, cells, backend, fresh, progress, t_start)
+
+
+def _run_locked(study, out, quick, axes, cells, backend, fresh, progress, t_start) -> StudyRun:
+    """:func:`run_study` once the folder is locked."""
     from scp_dzone import __version__ as pkg_version
 
-    t_start = time.perf_counter()
-    load_plugins(plugins or ())
-    plugins = loaded_plugins()  # the grid's check may need their formulations
-    axes, cells = study.grid(quick=quick, overrides=overrides, seeds=seeds)
+    plugins = loaded_plugins()
     with Executor(backend) as executor:  # an unreachable scheduler fails here
-        out = Path(out) if out is not None else default_out(study.name, quick)
         moved = _move_aside(out) if fresh and out.exists() else None
         _check_folder(out, study, quick)
         cells_dir = out / "cells"
@@ -250,12 +338,12 @@ def run_study(
         for stale in cells_dir.glob(".tmp-*"):  # left by a killed run, never a result
             stale.unlink(missing_ok=True)
         keyed = [(cell_key(study.name, c), c) for c in cells]
-        shards: dict[str, pd.DataFrame] = {}
+        shards: dict[str, pa.Table] = {}
         for key, _ in keyed:
             path = cells_dir / f"{key}.parquet"
-            frame = _read_shard(path) if path.exists() else None
-            if frame is not None and not (frame["error"].astype(str) != "").any():
-                shards[key] = frame
+            table = _read_shard(path) if path.exists() else None
+            if table is not None and not _failed(table):
+                shards[key] = table
         todo = [(k, c) for k, c in keyed if k not in shards]
         status = {k: ("ok" if k in shards else "missing") for k, _ in keyed}
         _write_study_toml(out, study, quick, axes, keyed, status, plugins)
@@ -274,8 +362,7 @@ def run_study(
         try:
             for frame in executor.map(study, todo, pkg_version, plugins):
                 key = str(frame["cell"].iloc[0])
-                _write_shard(cells_dir, key, frame)
-                shards[key] = frame
+                shards[key] = _write_shard(cells_dir, key, frame)
                 status[key] = "failed" if frame["error"].iloc[0] else "ok"
                 bar.update()
         finally:
@@ -283,7 +370,7 @@ def run_study(
             timing["cells_s"] = round(time.perf_counter() - t_cells, 3)
             _write_study_toml(out, study, quick, axes, keyed, status, plugins, timing)
 
-    results = pd.concat([shards[k] for k, _ in keyed], ignore_index=True)
+    results = _concat([shards[k] for k, _ in keyed])
     _atomic_write(out / "results.parquet", lambda p: results.to_parquet(p, index=False))
     tables = summary_tables(study, results)
     write_tables(out, tables)

@@ -99,9 +99,10 @@ class Study:
         ``run_cell(cell) -> DataFrame``: one cell's tidy rows. Module-level (it is pickled
         to the workers).
     reduce : callable
-        ``reduce(frames) -> {title: DataFrame}``: the summary tables from the successful
-        cells' frames (each carrying the cell parameters as columns). The first table is
-        the main one (``table.csv``).
+        ``reduce(frames) -> {title: DataFrame}``: the summary tables from the rows of the
+        successful cells (each row carrying its cell's parameters as columns), given as a
+        sequence of frames to concatenate — the runner passes one frame of every such row
+        in grid order. The first table is the main one (``table.csv``).
     expand : callable
         ``expand(axes) -> list of cells``; default :func:`product_cells`.
     choices : mapping

@@ -212,3 +212,37 @@ def test_pool_workers_run_one_blas_thread_and_leave_the_parent_alone(tmp_path):
     assert (run.results["max_threads"] == 1).all()
     assert (run.results["pid"] != os.getpid()).all()
     assert [lib["num_threads"] for lib in threadpool_info()] == before
+
+
+def test_a_folder_being_written_is_refused_or_waited_for(tmp_path, capsys):
+    out = tmp_path / "toy"
+    # A real second process runs the toy study with slow cells (16 cells of 0.15 s).
+    cmd = [sys.executable, "-m", "tests.studies.support", str(out), "0.15", "1"]
+    same = {"overrides": {"delay": (0.15,)}, "backend": Backend(jobs=1), "progress": False}
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while not _shards(out) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert proc.poll() is None and _shards(out), "the other run must be mid-way"
+        before = sorted(p.name for p in tmp_path.iterdir())
+        for fresh in (False, True):
+            with pytest.raises(SettingsError, match="is being written by another study run"):
+                run_study(TOY, out=out, fresh=fresh, **same)
+        # The CLI says it in one line, exit 2, before touching the folder.
+        code = cli_main(["study", "run", "paper-sensing", "--quick", "--out", str(out)])
+        err = capsys.readouterr().err.strip()
+        assert code == 2 and len(err.splitlines()) == 1
+        assert str(out) in err and "another study run" in err and "--wait" in err
+        assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing moved aside
+        assert proc.poll() is None, "the refusals must not wait for the other run"
+
+        waited = run_study(TOY, out=out, wait=True, **same)
+        assert "waiting for the other study run" in capsys.readouterr().err
+        assert proc.wait(timeout=120) == 0, proc.stderr.read()
+    finally:
+        proc.kill()
+        proc.wait()
+    # It started once the other had finished: every shard was the other run's, whole.
+    assert waited.ok and waited.computed == 0
+    assert len(waited.results) == 3 * len(TOY.grid(overrides=same["overrides"])[1])
