@@ -73,6 +73,11 @@ _THREAD_VARS = (
     "VECLIB_MAXIMUM_THREADS",
     "NUMEXPR_NUM_THREADS",
 )
+#: pyarrow (imported by pandas) starts jemalloc's background purging thread on import, so a
+#: forkserver that preloads pandas would be multi-threaded when it forks its workers (and
+#: Python 3.12+ would warn). Its bundled jemalloc reads this variable; purging then happens
+#: inline, which costs nothing measurable here.
+_ARROW_ALLOCATOR = ("JE_ARROW_MALLOC_CONF", "background_thread:false")
 
 
 def execute_cell(
@@ -149,9 +154,13 @@ class Backend:
 
 @contextlib.contextmanager
 def _single_thread_env() -> Iterator[None]:
-    """One BLAS/OpenMP thread in every child started meanwhile (they read it at import)."""
-    saved = {k: os.environ.get(k) for k in _THREAD_VARS}
-    os.environ.update(dict.fromkeys(_THREAD_VARS, "1"))
+    """One BLAS/OpenMP thread in every child started meanwhile (they read it at import),
+    and no background thread in pyarrow's allocator (:data:`_ARROW_ALLOCATOR`)."""
+    child = dict.fromkeys(_THREAD_VARS, "1")
+    name, value = _ARROW_ALLOCATOR
+    child[name] = os.environ.get(name, value)  # a user's own setting stays
+    saved = {k: os.environ.get(k) for k in child}
+    os.environ.update(child)
     try:
         yield
     finally:

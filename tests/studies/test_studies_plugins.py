@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
 import subprocess
 import sys
@@ -143,7 +144,10 @@ def test_a_variant_with_settings_runs_with_those_settings(plugin_file, tmp_path)
     assert (tradeoff["mean_iterations"] <= 3).loc[text]
 
 
-def test_spawned_workers_import_the_plugins(plugin_file, tmp_path):
+@pytest.mark.parametrize("method", ["spawn", "forkserver"])
+def test_spawned_workers_import_the_plugins(plugin_file, tmp_path, method):
+    if method not in multiprocessing.get_all_start_methods():
+        pytest.skip(f"no {method} on this platform")
     run = run_study(
         FORMULATIONS,
         quick=True,
@@ -153,11 +157,11 @@ def test_spawned_workers_import_the_plugins(plugin_file, tmp_path):
             "scenario": ("paper-mixed",),
             "steps": (1,),
         },
-        backend=Backend(jobs=2, start_method="spawn"),
+        backend=Backend(jobs=2, start_method=method),
         plugins=[str(plugin_file)],
         progress=False,
     )
-    assert run.timing["backend"] == "local pool (spawn)"
+    assert run.timing["backend"] == f"local pool ({method})"
     assert run.ok, run.results["error"].tolist()
     assert list(run.results["variant"]) == ["paper-baseline", PLUGIN_FORMULATION]
 
@@ -183,11 +187,16 @@ def test_dask_workers_import_the_plugins(plugin_file, tmp_path):
 def test_study_with_a_plugin_in_a_fresh_process(plugin_file, tmp_path):
     out = tmp_path / "out"
     env = {k: v for k, v in os.environ.items() if k != ENV_VAR}
-    cmd = [sys.executable, "-m", "scp_dzone.cli", "study", "run", "formulations", "--quick"]
+    # Every DeprecationWarning shown: Python 3.12+ warns when a multi-threaded process forks.
+    cli = [sys.executable, "-W", "always::DeprecationWarning", "-m", "scp_dzone.cli"]
+    cmd = [*cli, "study", "run", "formulations", "--quick"]
     cmd += ["--jobs", "2", "--out", str(out), "--plugin", str(plugin_file), *SMALL]
     cmd += ["--set", f"formulation={PLUGIN_FORMULATION},multi-step:horizon=2"]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env)
     assert r.returncode == 0, r.stderr
+    assert "fork()" not in r.stderr, r.stderr
+    if sys.platform.startswith("linux"):
+        assert "local pool (forkserver)" in r.stdout
     res = pd.read_parquet(out / "results.parquet")
     assert list(res["variant"]) == [PLUGIN_FORMULATION, "multi-step:horizon=2"]
     assert (res["error"] == "").all()
