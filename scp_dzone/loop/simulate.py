@@ -90,8 +90,8 @@ def _noise(name: str, value: Any) -> float:
 
 
 def _zone_risk(scenario: Scenario, x: np.ndarray, promise: Promise | None) -> list[tuple]:
-    """(zone, kind, robots-frame column, exact probability (M,), eps (M,), eps of the
-    scenario (M,), margin (M,)) per zone.
+    """(zone, kind, robots-frame column, eps (M,), eps of the scenario (M,), margin (M,))
+    per zone; the exact probability is :func:`_zone_probabilities`' (for many steps at once).
 
     ``eps`` is the bound the formulation's rows enforce for each robot (the scenario's when
     it enforces none) and ``margin`` the least margin of those rows at the paper's direction
@@ -114,26 +114,40 @@ def _zone_risk(scenario: Scenario, x: np.ndarray, promise: Promise | None) -> li
         return promise.eps_of(kind, index, M), least
 
     for i, zn in enumerate(scenario.sensing_zones):
-        p = risk.sensing_probability(x, zn.mean, zn.cov, zn.radius, source=zn.source)
         eps, g = enforced(
             "sensing",
             i,
             zn,
             lambda zn=zn: risk.sensing_margin(x, zn.mean, zn.cov, zn.radius, zn.eps),
         )
-        out.append((f"sensing_{i}", "sensing", f"p_sensing_{i}", p, eps, zn.eps, g))
+        out.append((f"sensing_{i}", "sensing", f"p_sensing_{i}", eps, zn.eps, g))
     if scenario.comm_zones:
         c_max = scenario.robots.comm_range
         c_star = risk.comm_radius(x, c_max)
         for i, zn in enumerate(scenario.comm_zones):
-            p = risk.jamming_probability(x, zn.mean, zn.cov, zn.delta, c_max, source=zn.source)
             eps, h = enforced(
                 "comm",
                 i,
                 zn,
                 lambda zn=zn: risk.comm_margin(x, c_star, zn.mean, zn.cov, zn.delta, zn.eps),
             )
-            out.append((f"comm_{i}", "comm", f"p_jamming_{i}", p, eps, zn.eps, h))
+            out.append((f"comm_{i}", "comm", f"p_jamming_{i}", eps, zn.eps, h))
+    return out
+
+
+def _zone_probabilities(scenario: Scenario, x: np.ndarray) -> list[np.ndarray]:
+    """The exact probability of every zone (sensing, then comm) at robot positions ``x``
+    (..., M, 2), shape (..., M) each: one vectorised evaluation for any number of steps
+    (c*_i of each step from that step's positions, eq. max_dist)."""
+    out = [
+        risk.sensing_probability(x, zn.mean, zn.cov, zn.radius, source=zn.source)
+        for zn in scenario.sensing_zones
+    ]
+    c_max = scenario.robots.comm_range
+    out += [
+        risk.jamming_probability(x, zn.mean, zn.cov, zn.delta, c_max, source=zn.source)
+        for zn in scenario.comm_zones
+    ]
     return out
 
 
@@ -171,7 +185,12 @@ def _cols(names, values) -> dict[str, Any]:
 
 class _Recorder:
     """Accumulates one record per recorded step; builds the tidy frames once at the end
-    (appending to DataFrames inside the loop would be quadratic)."""
+    (appending to DataFrames inside the loop would be quadratic).
+
+    The exact probabilities of the executed positions are computed at the end too, for
+    every step at once (:func:`_zone_probabilities`): a call per zone instead of one per
+    zone and step, most of whose time was per call.
+    """
 
     def __init__(self, scenario: Scenario, promise: Callable[[], Promise | None]):
         self.sc = scenario
@@ -186,6 +205,9 @@ class _Recorder:
         self.law = {
             name: z.source.name for name, z in zip(zone_names(scenario), zones, strict=True)
         }
+        # Per recorded step: positions, its robots-frame record and its risk rows, whose
+        # probabilities (and p_any) are filled in by _fill_probabilities.
+        self._pending: list[tuple[np.ndarray, dict[str, Any], list[dict[str, Any]]]] = []
 
     def add(
         self, k: int, x, u, z, z_hat, P, step: PlanStep | None, danger: DangerStep | None = None
@@ -194,15 +216,16 @@ class _Recorder:
         rob = _cols(_ROBOT_COLS, (np.full(M, k), np.arange(M), *x.T, *u.T))
         promise = self.promise()
         zones = _zone_risk(self.sc, x, promise)
-        # Union risk over the robot's zones, exact for the independent sources drawn here.
-        p_any = 1.0 - np.prod([1.0 - z[3] for z in zones], axis=0) if zones else np.zeros(M)
         joint = None if promise is None else promise.joint_eps
         eps_any = np.full(M, np.nan) if joint is None else joint
-        for zone, kind, col, p, eps, eps_sc, margin in zones:
-            rob[col] = p
+        rows = []
+        for zone, kind, col, eps, eps_sc, margin in zones:
+            rob[col] = None  # placeholders, in their column's place
             law = [self.law[zone]] * M
-            values = (np.full(M, k), np.arange(M), [zone] * M, [kind] * M, law, p, eps, eps_sc)
-            self.risk.append(_cols(_RISK_COLS, (*values, margin, p_any, eps_any)))
+            values = (np.full(M, k), np.arange(M), [zone] * M, [kind] * M, law, None, eps, eps_sc)
+            rows.append(_cols(_RISK_COLS, (*values, margin, None, eps_any)))
+        self.risk.extend(rows)
+        self._pending.append((np.array(x, dtype=float), rob, rows))
         if danger is not None:
             for zone, inside in zip(zone_names(self.sc), danger.inside.T, strict=True):
                 rob[f"inside_{zone}"] = inside
@@ -229,7 +252,25 @@ class _Recorder:
         trace = float(np.trace(P, axis1=1, axis2=2).sum())
         self.steps.append({"step": k, "trace": trace, **_cols(_STEP_COLS, row)})
 
+    def _fill_probabilities(self) -> None:
+        if not self._pending:
+            return
+        cols = [f"p_sensing_{i}" for i in range(len(self.sc.sensing_zones))]
+        cols += [f"p_jamming_{i}" for i in range(len(self.sc.comm_zones))]
+        if cols:
+            X = np.stack([x for x, _, _ in self._pending])  # (steps, M, 2)
+            P = _zone_probabilities(self.sc, X)
+            # Union risk over the robot's zones, exact for the independent sources drawn here.
+            p_any = 1.0 - np.prod([1.0 - p for p in P], axis=0)
+            for t, (_, rob, rows) in enumerate(self._pending):
+                for col, p, row in zip(cols, P, rows, strict=True):
+                    rob[col] = row["probability"] = p[t]
+                    row["p_any"] = p_any[t]
+        self._pending = []
+
     def frames(self) -> dict[str, pd.DataFrame]:
+        self._fill_probabilities()
+
         def stack(rows, cols):
             if not rows:  # a scenario without zones has an empty risk frame
                 return pd.DataFrame({c: [] for c in cols})

@@ -68,7 +68,9 @@ def test_recorded_probabilities_are_the_exact_ones_under_the_true_laws(run):
         assert np.allclose(p_jam, jammer.disk_probability(x, rad), rtol=0, atol=1e-13)
         g = sc.sensing_zones[1]
         want = risk.sensing_probability(x, g.mean, g.cov, g.radius)
-        assert np.array_equal(r.loc["sensing_1"].sort_index().to_numpy(), want)
+        # The recorder evaluates all steps in one batch, whose matrix products may round
+        # the last bits differently from this one-step call (relative 2e-15 seen).
+        np.testing.assert_allclose(r.loc["sensing_1"].sort_index().to_numpy(), want, rtol=1e-13)
 
 
 def test_the_true_sources_follow_the_zones_laws(run):
