@@ -136,8 +136,8 @@ def _atomic_write(path: Path, write) -> None:
 
 
 # Shards are kept as Arrow tables: converting a frame once serves both its file and the
-# final concatenation, which for 10 000 one-row shards takes ~0.1 s in Arrow against ~10 s
-# in pandas (benchmarks/NOTES.md).
+# final concatenation, which for 2 000 one-row shards took 0.27 s in Arrow against 6.6 s
+# through pandas.concat (benchmarks/NOTES.md).
 def _write_shard(cells_dir: Path, key: str, frame: pd.DataFrame) -> pa.Table:
     table = pa.Table.from_pandas(frame, preserve_index=False)
     _atomic_write(cells_dir / f"{key}.parquet", lambda p: pq.write_table(table, p))
