@@ -86,7 +86,7 @@ def default_out(name: str, quick: bool) -> Path:
 def lock_path(out: str | Path) -> Path:
     """The lock file of a study folder: ``.NAME.lock`` beside it (not inside, so that moving
     the folder aside with ``fresh`` keeps it locked)."""
-    out = Path(out)
+    out = Path(os.path.abspath(out))  # "." or "x/.." name their folder too
     return out.parent / f".{out.name}.lock"
 
 
