@@ -12,7 +12,8 @@ draws of every scenario pooled, one colour per formulation, the whisker its
 Clopper–Pearson 95 % interval, the diagonal frequency = ε (a chance constraint kept holds
 the frequency on or below it; one line style per ``source``); last, the mean trace against
 the share of runs with any failure, one point per scenario × formulation × ε × source
-(marker per scenario). Better is lower and further left.
+(marker per scenario). Better is lower and further left. A failure-aware variant
+(``failure_aware``) is a series of its own.
 """
 
 from __future__ import annotations
@@ -85,6 +86,9 @@ def make(
 ) -> list[Path]:
     """Write ``resilience.png`` and ``.pdf`` into ``out_dir``."""
     table = data(results, quick=quick)
+    # A failure-aware variant is a series of its own.
+    aware = table["formulation"] + " (failure-aware)"
+    table = table.assign(formulation=aware.where(table["failure_aware"], table["formulation"]))
     pool = pooled(table)
     kinds = [k for k in KINDS if k in set(table["kind"])]
     forms = list(dict.fromkeys(table["formulation"]))

@@ -33,6 +33,7 @@ from scp_dzone.problem.restriction import RowLayout, row_layout, row_margins
 from scp_dzone.problem.risk_model import Promise
 from scp_dzone.problem.step import StepState, next_positions, paper_objective
 from scp_dzone.scenario import Scenario, load_scenario
+from scp_dzone.scenario.model import FAILURE_AWARE, failure_aware_rule
 
 __all__ = [
     "DEFAULT_FORMULATION",
@@ -166,6 +167,7 @@ def planner_defaults(scenario: Scenario, formulation: str | type | None):
     if cls.name == named:
         return cls, dict(table.settings)
     accepted = SCPSettings.field_names() | {f.name for f in dataclasses.fields(cls.Settings)}
+    accepted.add(FAILURE_AWARE)  # the planner's own: it applies to every formulation
     return cls, {k: v for k, v in table.settings.items() if k in accepted}
 
 
@@ -220,7 +222,11 @@ class Planner:
         engine it names (``"reference-nlp"``: IPOPT in place of SCP).
     **settings
         Engine settings (fields of :class:`~scp_dzone.engine.settings.SCPSettings`) and formulation
-        settings, by name; they override the scenario's ``planner.settings``.
+        settings, by name; they override the scenario's ``planner.settings``. One setting is the
+        planner's own: ``failure_aware`` (bool, default False), which the closed loop
+        (:func:`~scp_dzone.loop.simulate.simulate`) reads to plan around lost sensors and
+        jammed robots (:mod:`scp_dzone.loop.aware`); it needs ``[simulation] danger =
+        "realised"``.
 
     Examples
     --------
@@ -237,7 +243,10 @@ class Planner:
     ):
         self.scenario = load_scenario(scenario)
         cls, defaults = planner_defaults(self.scenario, formulation)
-        self.settings, own = split_settings(cls, {**defaults, **settings})
+        merged = {**defaults, **settings}
+        #: Plan around lost sensors and jammed robots (:mod:`scp_dzone.loop.aware`).
+        self.failure_aware = _failure_aware(self.scenario, merged.pop(FAILURE_AWARE, False))
+        self.settings, own = split_settings(cls, merged)
         self.formulation = cls.from_settings(self.scenario, **own)
         self.name = cls.name
         self._engine = self.formulation.engine()
@@ -252,13 +261,13 @@ class Planner:
         dict
             ``{"formulation": name, "engine": {...}, "settings": {...}}``: the fields of
             :class:`~scp_dzone.engine.settings.SCPSettings` and of the formulation's settings
-            dataclass (:func:`plain_settings`).
+            dataclass (:func:`plain_settings`), and ``failure_aware = true`` among the
+            settings when it is on.
         """
-        return {
-            "formulation": self.name,
-            "engine": plain_settings(self.settings),
-            "settings": plain_settings(self.formulation.settings),
-        }
+        own = plain_settings(self.formulation.settings)
+        if self.failure_aware:  # recorded only when on, so other runs keep their records
+            own[FAILURE_AWARE] = True
+        return {"formulation": self.name, "engine": plain_settings(self.settings), "settings": own}
 
     @property
     def model(self):
@@ -365,6 +374,20 @@ class Planner:
         step.solve_ms = 1e3 * (time.perf_counter() - t0)
         self._previous = step
         return step
+
+
+def _failure_aware(scenario: Scenario, value: Any) -> bool:
+    """The ``failure_aware`` setting, checked: a bool, and true only under realised danger.
+
+    TOML's spellings ``"true"`` / ``"false"`` are accepted too: ``--set failure_aware=true``
+    hands the word over as a string."""
+    value = {"true": True, "false": False}.get(value, value) if isinstance(value, str) else value
+    if not isinstance(value, bool | np.bool_):
+        raise SettingsError(FAILURE_AWARE, value, "must be true or false")
+    danger = scenario.simulation.danger
+    if value and danger != "realised":
+        raise SettingsError(FAILURE_AWARE, bool(value), failure_aware_rule(danger))
+    return bool(value)
 
 
 def _plan(form: Any, iterate: np.ndarray) -> np.ndarray:

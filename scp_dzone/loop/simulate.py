@@ -15,7 +15,10 @@ estimate (ẑ, P):
 3. the targets move to ``scenario.target_positions(k + 1)``;
 4. danger (``[simulation] danger``, :mod:`scp_dzone.loop.danger`): with ``"observe"`` or
    ``"realised"``, which robots the true sources hit at the new positions; ``"realised"``
-   fails their sensors and drops jammed robots' measurements;
+   fails their sensors and drops jammed robots' measurements; with ``failure_aware`` on
+   (:mod:`scp_dzone.loop.aware`), step 1 at the next step is told what the robots know of
+   it (whose sensor is lost, who is jammed) and the robots frame gains a ``group``
+   column: who planned with whom;
 5. EKF: random-walk prediction ``P⁻ = P + qI``, then range-bearing measurements taken from
    the true robot positions and the Kalman update (:mod:`scp_dzone.maths.sensing`) with the
    *delivered* measurements only (none delivered: the prediction stands). The estimator
@@ -50,6 +53,7 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from scp_dzone.errors import SettingsError
+from scp_dzone.loop.aware import GROUP, FailureAware
 from scp_dzone.loop.danger import DangerStep, DangerTracker, zone_names
 from scp_dzone.loop.planner import Planner, PlanStep, next_positions
 from scp_dzone.maths import ekf, risk
@@ -173,8 +177,12 @@ class _Recorder:
     """Accumulates one record per recorded step; builds the tidy frames once at the end
     (appending to DataFrames inside the loop would be quadratic)."""
 
-    def __init__(self, scenario: Scenario, promise: Callable[[], Promise | None]):
+    def __init__(
+        self, scenario: Scenario, promise: Callable[[], Promise | None], *, groups: bool = False
+    ):
         self.sc = scenario
+        # A failure-aware run records who planned with whom (the `group` column).
+        self.groups = groups
         # Asked at every record: a formulation may re-allocate its ε from step to step.
         self.promise = promise
         self.robots: list[dict[str, Any]] = []
@@ -209,6 +217,8 @@ class _Recorder:
             rob["sensor_ok"] = danger.sensor_ok
             # Nothing is measured at the initial state.
             rob["delivered"] = danger.delivered if k > 0 else np.zeros(M, dtype=bool)
+        if self.groups:  # the group that planned this row's control; -1: nothing planned
+            rob["group"] = np.full(M, -1) if step is None else step.info[GROUP]
         self.robots.append(rob)
         est = (*z.T, *z_hat.T, P[:, 0, 0], P[:, 0, 1], P[:, 1, 1])
         self.targets.append(_cols(_TARGET_COLS, (np.full(N, k), np.arange(N), *est)))
@@ -443,7 +453,8 @@ def simulate(
     z = sc.target_positions(0)
     z_hat = np.stack([np.asarray(tg.z0_hat, dtype=float) for tg in sc.targets])
     P = np.repeat(sc.estimator.initial_cov * np.eye(2)[None], N, axis=0)
-    rec = _Recorder(sc, planner.promise)
+    aware = FailureAware(planner) if getattr(planner, "failure_aware", False) else None
+    rec = _Recorder(sc, planner.promise, groups=aware is not None)
     tracker = DangerTracker(sc, T) if sc.simulation.danger != "none" else None
     danger = tracker.step(0, x) if tracker is not None else None
     rec.add(0, x, np.zeros((M, 2)), z, z_hat, P, None, danger)
@@ -453,7 +464,10 @@ def simulate(
     try:
         for k in range(T):
             x_seen = x + rng_loc.normal(0.0, sigma_loc, x.shape) if sigma_loc > 0 else x
-            step = planner.plan(x_seen, z_hat, P)
+            if aware is None:
+                step = planner.plan(x_seen, z_hat, P)
+            else:  # the robots know whose sensor is lost and who is jammed now
+                step = aware.plan(k, x_seen, z_hat, P, danger)
             u = np.asarray(step.u, dtype=float)
             x = next_positions(sc, x, u)
             if sigma_act > 0:

@@ -16,6 +16,13 @@ The format of their ``src/tracker/config/exp*.yaml``, read as their code reads i
   (``np.diag(cov)``); ``typeI_delta`` the sensing radius, ``typeII_delta`` δ₂; ``eps1`` the
   sensing risk; ``eps2`` a confidence (their comm row uses erfinv(2·eps2 − 1), i.e.
   P(jammed) ≤ 1 − eps2).
+* Failures (``tracker_manger.py``): their robots are attacked in simulation (a Bernoulli
+  draw every step, recovery once out of the zone) and their planner replans around it: an
+  attacked robot's measurements leave the filter, a jammed robot solves its own single-robot
+  problem. That is the toolkit's failure-aware planning on realised danger: ``[planner]
+  failure_aware = true`` with ``[simulation] danger = "realised"``, ``source = "per-step"``
+  (a fresh draw every step, memoryless as their attack) and ``sensor_failure =
+  "while-inside"`` (their recovery); the differences are notes.
 
 Every mapping decision that is not one-to-one is returned as an
 :class:`~scp_dzone.scenario.authors.ImportNote` (``scp-dzone import-config`` prints them one
@@ -189,7 +196,8 @@ def convert_followup_config(cfg: Mapping[str, Any], *, source: str = "exp.yaml")
     zt.done()
 
     horizon = stages - 1
-    planner: dict[str, Any] = {"effort": "squared"}
+    # Their replanning around attacks (module docstring) is failure-aware planning.
+    planner: dict[str, Any] = {"effort": "squared", "failure_aware": True}
     if horizon > 1:
         planner = {
             "formulation": "multi-step",
@@ -238,6 +246,11 @@ def convert_followup_config(cfg: Mapping[str, Any], *, source: str = "exp.yaml")
             }
             for k in range(K)
         ],
+        "simulation": {
+            "danger": "realised",
+            "source": "per-step",
+            "sensor_failure": "while-inside",
+        },
         "planner": planner,
     }
     scenario = parse_scenario(d, source=source)
@@ -358,15 +371,28 @@ def _notes(
         "start at 0); here every zone is known from the start",
     )
     r.note(
-        "Zones.eps2_single",
-        "dropped: the bound of their single-robot solver used once a robot is jammed",
+        "Zones.attack_*",
+        "their attack, a Bernoulli draw each step with P = pdf(x; μ, "
+        f"Σ)·dt/attack_dt (attack_dt = {attack['attack_dt']:g}) and recovery when the pdf < "
+        f"attack_recover_eps = {attack['attack_recover_eps']:g}, has no radius and no source: "
+        "imported as [simulation] danger = 'realised' with source = 'per-step' (a fresh draw "
+        "of the true source every step, memoryless as theirs) and sensor_failure = "
+        "'while-inside' (a sensor works again outside the true disk)",
     )
     r.note(
-        "Zones.attack_*",
-        "not mapped: their attack is a Bernoulli draw each step with P = pdf(x; μ, "
-        f"Σ)·dt/attack_dt (attack_dt = {attack['attack_dt']:g}), recovery when the pdf < "
-        f"attack_recover_eps = {attack['attack_recover_eps']:g}; no radius, no source draw, so "
-        "it is not the disk-event model of [simulation] danger = 'realised'",
+        "failures",
+        "their replanning around attacks → [planner] failure_aware = true: a robot that "
+        "lost its sensor adds no information to the planned trace (their EKF drops an "
+        "attacked robot; their planned trace drops it only when it is attacked in both kinds "
+        "of zone) and a jammed robot plans alone from its teammates' last broadcasts (their "
+        "single-robot solver); their jammed robot keeps its own estimate, merged back by "
+        "covariance intersection on recovery, where the toolkit keeps one team filter that "
+        "the jammed robot's measurements do not reach",
+    )
+    r.note(
+        "Zones.eps2_single",
+        "dropped: the comm bound of their single-robot solver; a jammed robot planning alone "
+        "keeps its own ε here",
     )
     r.note(
         "estimator",

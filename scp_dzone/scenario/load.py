@@ -24,6 +24,7 @@ from scp_dzone.maths.sensing import SensorModel
 from scp_dzone.maths.sources import DISTRIBUTIONS, MOMENT_TOL, Mixture, moments_agree
 from scp_dzone.scenario.model import (
     DANGER_MODES,
+    FAILURE_AWARE,
     FAILURE_MODES,
     MOTION_FIELDS,
     SOURCE_MODES,
@@ -37,6 +38,7 @@ from scp_dzone.scenario.model import (
     Simulation,
     Target,
     Weights,
+    failure_aware_rule,
     frozen_array,
 )
 from scp_dzone.scenario.validation import Table
@@ -186,9 +188,17 @@ def _choice(t: Table, key: str, options: tuple[str, ...]) -> str:
     return t.choice(key, options) if key in t.data else options[0]
 
 
-def _parse_planner(t: Table) -> PlannerDefaults:
+def _parse_planner(t: Table, danger: str) -> PlannerDefaults:
     formulation = t.string("formulation", required=False)
+    aware = t.raw(FAILURE_AWARE, required=False)
+    if aware is not None:
+        if not isinstance(aware, bool):
+            t.fail(FAILURE_AWARE, aware, "must be true or false")
+        if aware and danger != "realised":
+            t.fail(FAILURE_AWARE, aware, failure_aware_rule(danger))
     settings = {key: t.setting(key) for key in list(t.data)}
+    if aware is not None:
+        settings[FAILURE_AWARE] = aware
     t.done()
     return PlannerDefaults(formulation=formulation, settings=settings)
 
@@ -290,7 +300,7 @@ def parse_scenario(
         source_seed=sim_t.integer("source_seed", default=0, minimum=0),
     )
     sim_t.done()
-    planner = _parse_planner(top.table("planner", required=False))
+    planner = _parse_planner(top.table("planner", required=False), simulation.danger)
     top.done()
 
     return Scenario(

@@ -28,6 +28,7 @@ from scp_dzone.maths.sources import Gaussian, Mixture, StudentT
 
 __all__ = [
     "DANGER_MODES",
+    "FAILURE_AWARE",
     "FAILURE_MODES",
     "MOTION_FIELDS",
     "SOURCE_MODES",
@@ -41,6 +42,7 @@ __all__ = [
     "Simulation",
     "Target",
     "Weights",
+    "failure_aware_rule",
     "frozen_array",
     "toml_value",
 ]
@@ -89,6 +91,17 @@ DANGER_MODES = ("none", "observe", "realised")
 SOURCE_MODES = ("per-run", "per-step")
 #: ``[simulation] sensor_failure``: a failed sensor stays failed, or works again outside.
 FAILURE_MODES = ("permanent", "while-inside")
+#: The ``[planner]`` key (and planner keyword) that plans around the failures of realised
+#: danger (:mod:`scp_dzone.loop.aware`); false by default.
+FAILURE_AWARE = "failure_aware"
+
+
+def failure_aware_rule(danger: str) -> str:
+    """The rule a ``failure_aware = true`` breaks under ``[simulation] danger`` = ``danger``."""
+    return (
+        f'needs [simulation] danger = "realised" (with danger = "{danger}" no sensor is lost '
+        "and no robot jammed, so there is nothing to plan around)"
+    )
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
