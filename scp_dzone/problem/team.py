@@ -1,0 +1,255 @@
+"""A group of robots that plans while its other teammates are outside the problem.
+
+A group S (``members``, |S| = M_S) solves the base formulation's step on a *local* scenario
+of its own robots; every other teammate k is outside, known only through what S last
+received from it (:class:`Outside`). Three pieces make the local step the team's step
+(``docs/maths/decentralised.md``):
+
+1. **The local scenario** (:func:`local_scenario`): the members' robots with every zone's
+   per-robot ε sliced to S. Its shape depends only on M_S (and on whether outside teammates
+   exist), so a convex model built for one group serves every group of that size at every
+   step (:func:`shape_key`): zone means, radii and ε enter the model as parameters of the
+   linearisation, not as structure.
+2. **The trace** (:func:`local_state`): the information of every outside teammate with a
+   sensor, at its last broadcast planned position x̂_k, is folded into the prior,
+   P⁻' = ((P⁻)⁻¹ + Σ_{k∉S} I_k(x̂_k))⁻¹. The update of eq. cov_inv_update is additive over
+   robots, so the group's Tr(P_{t+1}) is the team's trace with the outside robots at x̂_k.
+3. **The comm constraint** stays conservative although c*_i = min(max_j ‖x_i − x_j‖, c_max)
+   (eq. max_dist) depends on teammates outside S. Whatever an outside teammate k does within
+   its box, ‖x_i' − x_k'‖ ≤ ‖x_i − x̃_k‖ + r + r·(1 + s_k) (:func:`comm_bound`), with x̃_k its
+   last known position, s_k the steps since then, r the largest one-step displacement
+   (:func:`displacement_bound`); an unknown teammate gives c_max. With c̄ the largest of these
+   bounds over the members (capped at c_max), the jamming disk of radius δ·c*_i lies inside
+   the disk of radius δ·max(c*_{i,S}, c̄), and the probability over nested disks is the
+   larger one's. So the comm zone's own rows over the members (c*_{i,S}) and a *sensing-type
+   copy* of the comm zone with radius δ·c̄ (same source, same ε) together bound the true
+   team's jamming risk by ε. A lone robot (M_S = 1) has only the copy.
+
+``min_separation`` is kept between members only: a pair split across groups is not
+guarded (the local scenario cannot see an outside teammate's next position).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from scp_dzone.errors import SettingsError
+from scp_dzone.maths.sensing.trace import posterior_covariance
+from scp_dzone.problem.step import StepState
+from scp_dzone.scenario import CommZone, Robots, Scenario, SensingZone
+
+__all__ = [
+    "Outside",
+    "comm_bound",
+    "displacement_bound",
+    "fold_prior",
+    "local_scenario",
+    "local_state",
+    "shape_key",
+]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Outside:
+    """What a group knows of one teammate outside it.
+
+    Parameters
+    ----------
+    index : int
+        The teammate's index in the team.
+    position : ndarray (2,) or None
+        x̃_k, its last known position (None: unknown; its comm bound is then c_max).
+    planned : ndarray (2,) or None
+        x̂_k, its last broadcast planned position at t + 1, where its information is folded
+        into the prior (None: nothing folded).
+    staleness : int
+        s_k ≥ 0, the steps since ``position`` was broadcast (0: it is the position now).
+    sensing : bool
+        Whether it has a working sensor (False: it adds no information).
+    """
+
+    index: int
+    position: np.ndarray | None = None
+    planned: np.ndarray | None = None
+    staleness: int = 0
+    sensing: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("position", "planned"):
+            v = getattr(self, name)
+            if v is not None:
+                v = np.asarray(v, dtype=float).reshape(2)
+                object.__setattr__(self, name, v)
+        if isinstance(self.staleness, bool) or int(self.staleness) != self.staleness:
+            raise SettingsError("staleness", self.staleness, "must be an integer >= 0")
+        if self.staleness < 0:
+            raise SettingsError("staleness", self.staleness, "must be an integer >= 0")
+
+
+def displacement_bound(scenario: Scenario) -> float | None:
+    """r = max ‖x_{t+1} − x_t‖ over the box ‖u‖∞ ≤ u_max: √2·u_max·‖Λ‖₂ for Φ = I.
+
+    None when Φ ≠ I (the displacement then depends on the position; callers use c_max,
+    which bounds c* always)."""
+    dyn = scenario.dynamics
+    if not np.array_equal(dyn.Phi, np.eye(2)):
+        return None
+    return math.sqrt(2.0) * scenario.robots.u_max * float(np.linalg.norm(dyn.Lambda, 2))
+
+
+def comm_bound(scenario: Scenario, x: np.ndarray, outside: Sequence[Outside]) -> float:
+    """c̄ ≥ min(max_{k∉S} ‖x_i' − x_k'‖, c_max) for every member i and every move of every
+    outside teammate within its box (module docstring, 3).
+
+    Parameters
+    ----------
+    x : ndarray (M_S, 2)
+        The members' positions now.
+    outside : sequence of Outside
+
+    Returns
+    -------
+    float
+        c̄ = min(c_max, max_{i∈S, k∉S} ‖x_i − x̃_k‖ + r + r·(1 + s_k)); c_max for an unknown
+        teammate or Φ ≠ I.
+    """
+    c_max = scenario.robots.comm_range
+    c_max = math.inf if c_max is None else float(c_max)
+    r = displacement_bound(scenario)
+    worst = 0.0
+    for k in outside:
+        if k.position is None or r is None:
+            worst = math.inf
+            break
+        d = np.linalg.norm(np.asarray(x, dtype=float) - k.position, axis=-1).max()
+        worst = max(worst, float(d) + r + r * (1 + k.staleness))
+    bound = min(worst, c_max)
+    if not math.isfinite(bound):
+        raise SettingsError(
+            "comm_range", c_max, "must be finite for a group with an unknown outside teammate"
+        )
+    return bound
+
+
+def _checked_members(scenario: Scenario, members: Sequence[int]) -> np.ndarray:
+    idx = np.asarray(members, dtype=int).reshape(-1)
+    if idx.size == 0 or len(set(idx.tolist())) != idx.size:
+        raise SettingsError(
+            "members", list(members), "must be distinct robot indices, at least one"
+        )
+    if idx.min() < 0 or idx.max() >= scenario.M:
+        raise SettingsError("members", idx.tolist(), f"must lie in 0 … {scenario.M - 1}")
+    return idx
+
+
+def _sliced(zone, idx):
+    return dataclasses.replace(zone, eps=np.asarray(zone.eps)[idx])
+
+
+def _sensing_copy(zone: CommZone, radius: float, idx: np.ndarray) -> SensingZone:
+    """The comm zone as a sensing zone of radius ``radius``: same source and ε."""
+    return SensingZone(
+        mean=zone.mean,
+        cov=zone.cov,
+        radius=float(radius),
+        eps=np.asarray(zone.eps)[idx],
+        distribution=zone.distribution,
+        dof=zone.dof,
+        weights=zone.weights,
+        means=zone.means,
+        covs=zone.covs,
+    )
+
+
+def local_scenario(
+    scenario: Scenario,
+    members: Sequence[int],
+    outside: Sequence[Outside],
+    *,
+    x: np.ndarray,
+    sensing: bool = True,
+) -> Scenario:
+    """The scenario a group S plans on (module docstring, 1 and 3).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The team's.
+    members : sequence of int
+        The robots of S, in the order of the local scenario's robots.
+    outside : sequence of Outside
+        Every teammate not in S (empty: S is the whole team, and the scenario is only
+        reordered).
+    x : ndarray (M_S, 2) or (M, 2)
+        The members' positions now (or the team's, from which the members' are taken); the
+        local robots start there.
+    sensing : bool
+        Whether the group's objective weighs the trace (False: the effort only, w1 = 0; for
+        a group without a working sensor).
+
+    Returns
+    -------
+    Scenario
+        Robots of S; every sensing zone with ε sliced to S; then, when teammates are
+        outside, one sensing copy per comm zone with radius δ·c̄ (:func:`comm_bound`); and,
+        for M_S ≥ 2, the comm zones with ε sliced. The same shape for every group of the
+        same size (:func:`shape_key`).
+    """
+    idx = _checked_members(scenario, members)
+    x = np.asarray(x, dtype=float)
+    x_s = x[idx] if x.shape[0] == scenario.M and x.shape[0] != idx.size else x
+    if x_s.shape != (idx.size, 2):
+        raise SettingsError("x", f"array of shape {x.shape}", f"must have shape ({idx.size}, 2)")
+    rb = scenario.robots
+    robots = Robots(
+        start=x_s.copy(),
+        u_max=rb.u_max,
+        comm_range=rb.comm_range,
+        min_separation=rb.min_separation,
+        workspace=rb.workspace,
+    )
+    zones = [_sliced(z, idx) for z in scenario.sensing_zones]
+    comm = [_sliced(z, idx) for z in scenario.comm_zones] if idx.size > 1 else []
+    if outside and scenario.comm_zones:
+        c_bar = comm_bound(scenario, x_s, outside)
+        zones += [_sensing_copy(z, z.delta * c_bar, idx) for z in scenario.comm_zones]
+    weights = scenario.weights if sensing else dataclasses.replace(scenario.weights, trace=0.0)
+    return scenario.replace(
+        robots=robots, sensing_zones=tuple(zones), comm_zones=tuple(comm), weights=weights
+    )
+
+
+def shape_key(local: Scenario) -> tuple:
+    """What fixes a local scenario's convex model: its shape and whether it weighs the trace
+    (every other value of a group's scenario is the team's or enters as a parameter)."""
+    return (*local.shape, local.weights.trace == 0.0)
+
+
+def fold_prior(
+    scenario: Scenario, z_hat: np.ndarray, P_prior: np.ndarray, outside: Sequence[Outside]
+) -> np.ndarray:
+    """P⁻' = ((P⁻)⁻¹ + Σ_k I_k(x̂_k))⁻¹ over the outside teammates with a sensor and a
+    broadcast plan (eq. cov_inv_update, additive over robots): (N, 2, 2)."""
+    pts = [k.planned for k in outside if k.sensing and k.planned is not None]
+    if not pts:
+        return np.asarray(P_prior, dtype=float)
+    return posterior_covariance(np.stack(pts), z_hat, P_prior, scenario.sensor)
+
+
+def local_state(
+    scenario: Scenario, state: StepState, members: Sequence[int], outside: Sequence[Outside]
+) -> StepState:
+    """The group's step state: the members' positions, the team's estimates, and the prior
+    with the outside teammates' information folded in (:func:`fold_prior`).
+
+    The group's Tr(P_{t+1}) at its positions x_S' is then the team's at (x_S', x̂): exact for
+    the first stage; a later stage of a horizon formulation carries the outside information of
+    the first stage only."""
+    idx = _checked_members(scenario, members)
+    P_prior = fold_prior(scenario, state.z_hat, state.P_prior, outside)
+    return StepState(x=state.x[idx], z_hat=state.z_hat, P=state.P, P_prior=P_prior)
