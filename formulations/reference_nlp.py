@@ -255,6 +255,10 @@ class ReferenceNLP(Formulation):
     #: Every executed step satisfies the deterministic rows with a = a(x), which imply the
     #: chance constraints (``docs/maths/halfspace.md``).
     risk_aware = True
+    #: Its IPOPT model holds the zones' means, covariances and ε as constants, so it serves
+    #: one scenario only: a group of robots (failure-aware planning,
+    #: :mod:`scp_dzone.problem.team`) whose comm bound changes every step cannot reuse it.
+    splittable = False
 
     def __init__(self, scenario: Scenario, settings: ReferenceNLPSettings):
         super().__init__(scenario, settings)

@@ -37,6 +37,8 @@ the group that planned the robot's control (−1 at the initial state).
 
 from __future__ import annotations
 
+import dataclasses
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -44,6 +46,9 @@ import numpy as np
 
 from scp_dzone.loop.danger import DangerStep
 from scp_dzone.loop.planner import Planner, PlanStep
+from scp_dzone.problem.step import StepState, next_positions, paper_objective
+from scp_dzone.problem.team import Outside, local_scenario, local_state, shape_key
+from scp_dzone.scenario import Scenario
 
 __all__ = ["GROUP", "Broadcast", "FailureAware", "plan_groups"]
 
@@ -118,6 +123,10 @@ class FailureAware:
         ]
         #: Per robot, the last step at which it received the team's broadcasts.
         self.heard = np.zeros(sc.M, dtype=int)
+        #: Group planners by :func:`~scp_dzone.problem.team.shape_key`: one model per shape.
+        self._planners: dict[tuple, Planner] = {}
+        # Whether the last step was planned in groups (the team's warm start is then stale).
+        self._split = False
 
     # -- what a robot knows -------------------------------------------------------------
     def last_broadcast(self, k: int, until: int) -> Broadcast:
@@ -127,9 +136,151 @@ class FailureAware:
                 return b
         return self.log[k][0]
 
+    def outside_of(
+        self, members: np.ndarray, t: int, x: np.ndarray, sensor_ok: np.ndarray, jammed: np.ndarray
+    ) -> list[Outside]:
+        """What the group ``members`` knows at step t of every teammate outside it.
+
+        A group that is not jammed receives the broadcasts of step t: the current position
+        of every teammate that is not jammed (staleness 0) and whether its sensor works;
+        their plans of step t are made at the same time, so the planned positions come from
+        the broadcasts before. Of a jammed teammate, and of everyone when the group is jammed
+        (a lone robot), it knows the last broadcast it received."""
+        receives = not jammed[members].any()
+        until = t if receives else int(self.heard[members].min())
+        out = []
+        for k in range(self.scenario.M):
+            if k in members:
+                continue
+            if receives and not jammed[k]:
+                before = self.last_broadcast(k, t - 1)
+                out.append(
+                    Outside(
+                        index=k,
+                        position=x[k],
+                        planned=before.predicted(t),
+                        staleness=0,
+                        sensing=bool(sensor_ok[k]),
+                    )
+                )
+                continue
+            b = self.last_broadcast(k, until)
+            out.append(
+                Outside(
+                    index=k,
+                    position=b.x,
+                    planned=b.predicted(t),
+                    staleness=t - b.step,
+                    sensing=b.sensing,
+                )
+            )
+        return out
+
+    def _group_planner(self, local: Scenario) -> Planner:
+        """The base formulation's planner on a group's local scenario; one model per shape."""
+        key = shape_key(local)
+        built = self._planners.get(key)
+        if built is None:
+            base = self.planner
+            values = {
+                f.name: getattr(obj, f.name)
+                for obj in (base.settings, base.formulation.settings)
+                for f in dataclasses.fields(obj)
+            }
+            built = self._planners[key] = Planner(
+                local, type(base.formulation), **values, failure_aware=False
+            )
+            return built
+        return built.rebind(local)
+
     def plan(
         self, t: int, x: np.ndarray, z_hat: np.ndarray, P: np.ndarray, danger: DangerStep
     ) -> PlanStep:
         """Plan step t from positions ``x`` and the team's estimate, given the danger the
-        robots know at ``x`` (``danger``: the tracker's record of this step)."""
-        raise NotImplementedError
+        robots know at ``x`` (``danger``: the tracker's record of this step).
+
+        Returns
+        -------
+        PlanStep
+            The team's step; ``info["group"]`` (M,) is each robot's group (its lowest
+            robot index) and ``info["groups"]`` the groups as lists. Its status is the worst
+            of the groups' (a fallback, then elastic, then an early stop; else the first
+            group's), its iterations, violation and failed solves the groups' sums.
+        """
+        t0 = time.perf_counter()
+        sc, M = self.scenario, self.scenario.M
+        x = np.asarray(x, dtype=float)
+        sensor_ok = np.asarray(danger.sensor_ok, dtype=bool)
+        jammed = jammed_robots(sc, danger)
+        groups = plan_groups(sensor_ok, jammed)
+        label = np.empty(M, dtype=int)
+        for g in groups:
+            label[g] = g[0]
+        if len(groups) == 1 and sensor_ok.all():
+            # Nobody is hit: the team's own step (the warm start only if the last was too).
+            step = self.planner.plan(x, z_hat, P, warm_start=not self._split)
+            self._split = False
+            step.info.update({GROUP: label, "groups": [g.tolist() for g in groups]})
+            self._broadcast(t, x, sensor_ok, jammed, self._paths(x, step.plan))
+            return step
+        self._split = True
+        state = StepState.from_arrays(sc, x, z_hat, P)
+        H = self.planner.formulation.horizon
+        U = np.zeros((H, M, 2))
+        steps = []
+        for g in groups:
+            outside = self.outside_of(g, t, x, sensor_ok, jammed)
+            sensing = bool(sensor_ok[g].any())
+            local = local_scenario(sc, g, outside, x=x, sensing=sensing)
+            lstate = local_state(sc, state, g, outside)
+            sub = self._group_planner(local)
+            P_local = lstate.P_prior - sc.estimator.process_noise * np.eye(2)
+            # The planner predicts P⁻ = P + qI itself: this P gives it the folded prior.
+            step = sub.plan(lstate.x, z_hat, P_local, warm_start=False)
+            U[:, g] = step.plan
+            steps.append(step)
+        u = U[0]
+        statuses = [s.status for s in steps]
+        status = next((s for s in _STATUS_ORDER if s in statuses), statuses[0])
+        status = next((s for s in statuses if s.startswith("fallback")), status)
+        errors = [str(s.info["error"]) for s in steps if "error" in s.info]
+        info: dict[str, Any] = {
+            GROUP: label,
+            "groups": [g.tolist() for g in groups],
+            "failed_solves": sum(0 if s.scp is None else s.scp.failed_solves for s in steps),
+        }
+        if errors:
+            info["error"] = "; ".join(errors)
+        team = PlanStep(
+            u=u,
+            objective=paper_objective(sc, state, u),
+            x_next=next_positions(sc, x, u),
+            status=status,
+            iterations=sum(s.iterations for s in steps),
+            violation=float(sum(s.violation for s in steps)),
+            solve_ms=1e3 * (time.perf_counter() - t0),
+            solvers=sorted({v for s in steps for v in s.solvers}),
+            plan=U,
+            scp=None,
+            info=info,
+        )
+        self._broadcast(t, x, sensor_ok, jammed, self._paths(x, U))
+        return team
+
+    def _paths(self, x: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Positions x_{t+1} … x_{t+H} of every robot under the planned controls, (H, M, 2)."""
+        X, pos = np.empty(U.shape), x
+        for h in range(U.shape[0]):
+            pos = X[h] = next_positions(self.scenario, pos, U[h])
+        return X
+
+    def _broadcast(
+        self, t: int, x: np.ndarray, sensor_ok: np.ndarray, jammed: np.ndarray, X: np.ndarray
+    ) -> None:
+        """Every robot that is not jammed sends its position and plan of step t, and hears
+        the others'."""
+        for k in np.flatnonzero(~jammed):
+            self.log[k].append(
+                Broadcast(step=t, x=x[k].copy(), sensing=bool(sensor_ok[k]), path=X[:, k].copy())
+            )
+            self.heard[k] = t

@@ -15,6 +15,7 @@ is in :attr:`PlanStep.status`; no solver trouble raises out of :meth:`Planner.pl
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import time
 from collections.abc import Mapping
@@ -246,6 +247,12 @@ class Planner:
         merged = {**defaults, **settings}
         #: Plan around lost sensors and jammed robots (:mod:`scp_dzone.loop.aware`).
         self.failure_aware = _failure_aware(self.scenario, merged.pop(FAILURE_AWARE, False))
+        if self.failure_aware and not getattr(cls, "splittable", True):
+            rule = (
+                f"cannot be used with {cls.name!r}: its model holds the zones as constants, "
+                "so a group of robots cannot plan with it"
+            )
+            raise SettingsError(FAILURE_AWARE, True, rule)
         self.settings, own = split_settings(cls, merged)
         self.formulation = cls.from_settings(self.scenario, **own)
         self.name = cls.name
@@ -291,6 +298,23 @@ class Planner:
     def reset(self) -> None:
         """Forget the warm start carried from the previous step."""
         self._previous = None
+
+    def rebind(self, scenario: Scenario) -> Planner:
+        """This planner on another scenario whose model is this one's: a group's local
+        scenario at a later step (:func:`scp_dzone.problem.team.shape_key` equal).
+
+        A new formulation instance with the same settings, sharing this planner's built
+        model (built here if it was not yet), without a warm start and not failure-aware.
+        Only for a formulation whose model holds the zones as parameters (``splittable``).
+        """
+        other = copy.copy(self)
+        other._model = self.model
+        other.scenario = load_scenario(scenario)
+        other.formulation = type(self.formulation)(other.scenario, self.formulation.settings)
+        other._engine = other.formulation.engine()
+        other._previous = None
+        other.failure_aware = False
+        return other
 
     def plan(self, x: Any, z_hat: Any, P: Any, *, warm_start: bool = True) -> PlanStep:
         """Choose the controls for the current step.

@@ -226,6 +226,7 @@ class _Recorder:
         if step is not None:
             solver, error = ",".join(step.solvers), str(step.info.get("error", ""))
             failed = 0 if step.scp is None else step.scp.failed_solves
+            failed = step.info.get("failed_solves", failed)  # a step planned in groups
             row = (
                 float(step.objective),
                 int(step.iterations),

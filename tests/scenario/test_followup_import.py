@@ -55,7 +55,12 @@ def test_each_config_maps_its_values_and_runs_closed_loop(path):
         assert z.delta == zn["typeII_delta"][k]
         np.testing.assert_allclose(z.eps, 1 - zn["eps2"])  # their eps2 is a confidence
     keys = {n.key for n in res.notes}
-    assert {"Problem.N", "Problem.weights", "Zones.attack_*"} <= keys
+    assert {"Problem.N", "Problem.weights", "Zones.attack_*", "failures"} <= keys
+    # Their replanning around attacks: failure-aware planning on realised danger.
+    assert sc.planner.settings["failure_aware"] is True
+    sim = sc.simulation
+    assert (sim.danger, sim.source, sim.sensor_failure) == ("realised", "per-step", "while-inside")
+    assert sd.Planner(sc).failure_aware
     assert ("Problem.task_assignment_matrix" in keys) == bool(
         np.any(np.array(pb["task_assignment_matrix"]) != 1)
     )
@@ -115,6 +120,11 @@ def test_more_stages_become_multi_step_with_the_trace_at_the_last():
     cfg["Problem"]["N"] = 4
     sc = convert_followup_config(cfg).scenario
     assert sc.planner.formulation == "multi-step"
-    assert sc.planner.settings == {"horizon": 3, "stage_cost": "terminal", "effort": "squared"}
+    assert sc.planner.settings == {
+        "horizon": 3,
+        "stage_cost": "terminal",
+        "effort": "squared",
+        "failure_aware": True,
+    }
     planner = sd.Planner(sc)
     assert planner.formulation.horizon == 3
