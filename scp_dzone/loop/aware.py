@@ -20,7 +20,17 @@ measurement nor sends or receives a message). Then the team splits into groups
   does within its control box since its last broadcast. So every executed step keeps each
   robot's exact risk at most its ε, as the base formulation's step does.
 
-When nobody is hit the team is one group and the step is
+**Hazards.** A lost sensor also says where the danger is. With a persistent source
+(``[simulation] source = "per-run"``), a robot whose sensor failed at x_f inside sensing zone
+l tells the team that the source lies within r_l of x_f, so a robot farther than 2·r_l from
+x_f cannot be hit by it. Every group then keeps that clearance: a sensing zone of radius
+2·r_l centred at x_f with a vanishing covariance (:data:`HAZARD_COV`), added to the zones it
+plans with. An added constraint only shrinks the feasible set, so every promise of the
+scenario's own zones holds as before; a robot that is nearer than the clearance when it is
+learnt is moved out by the elastic mode (the scenario's rows stay hard there). With
+``"per-step"`` sources a hit says nothing about the next draw, and nothing is learnt.
+
+When nobody has been hit the team is one group and the step is
 :meth:`~scp_dzone.loop.planner.Planner.plan`'s, bit for bit: a failure-aware run equals the
 unaware one up to its first failure.
 
@@ -48,12 +58,16 @@ from scp_dzone.loop.danger import DangerStep
 from scp_dzone.loop.planner import Planner, PlanStep
 from scp_dzone.problem.step import StepState, next_positions, paper_objective
 from scp_dzone.problem.team import Outside, local_scenario, local_state, shape_key
-from scp_dzone.scenario import Scenario
+from scp_dzone.scenario import Scenario, SensingZone
 
-__all__ = ["GROUP", "Broadcast", "FailureAware", "plan_groups"]
+__all__ = ["GROUP", "HAZARD_COV", "Broadcast", "FailureAware", "jammed_robots", "plan_groups"]
 
 #: The robots-frame column (and :attr:`PlanStep.info` key) naming each robot's group.
 GROUP = "group"
+
+#: Covariance (·I) of a hazard's zone: its source is the failure point, so the row is the
+#: clearance ‖x − x_f‖ ≥ 2 r_l up to Φ⁻¹(1 − ε)·1e-4.
+HAZARD_COV = 1e-8
 
 #: How a combined step's status is chosen: the first of these that some group has, else
 #: the main group's (a fallback anywhere is what the record must show).
@@ -127,6 +141,11 @@ class FailureAware:
         self._planners: dict[tuple, Planner] = {}
         # Whether the last step was planned in groups (the team's warm start is then stale).
         self._split = False
+        #: A persistent source (``[simulation] source = "per-run"``) stays where it hit.
+        self.persistent = sc.simulation.source == "per-run"
+        #: The clearances learnt from lost sensors, as sensing zones (:meth:`world`).
+        self.hazards: list[SensingZone] = []
+        self._sensing = np.ones(sc.M, dtype=bool)
 
     # -- what a robot knows -------------------------------------------------------------
     def last_broadcast(self, k: int, until: int) -> Broadcast:
@@ -216,7 +235,8 @@ class FailureAware:
         label = np.empty(M, dtype=int)
         for g in groups:
             label[g] = g[0]
-        if len(groups) == 1 and sensor_ok.all():
+        self._learn_hazards(x, sensor_ok, danger)
+        if len(groups) == 1 and sensor_ok.all() and not self.hazards:
             # Nobody is hit: the team's own step (the warm start only if the last was too).
             step = self.planner.plan(x, z_hat, P, warm_start=not self._split)
             self._split = False
@@ -228,10 +248,11 @@ class FailureAware:
         H = self.planner.formulation.horizon
         U = np.zeros((H, M, 2))
         steps = []
+        world = self.world()
         for g in groups:
             outside = self.outside_of(g, t, x, sensor_ok, jammed)
             sensing = bool(sensor_ok[g].any())
-            local = local_scenario(sc, g, outside, x=x, sensing=sensing)
+            local = local_scenario(world, g, outside, x=x, sensing=sensing)
             lstate = local_state(sc, state, g, outside)
             sub = self._group_planner(local)
             P_local = lstate.P_prior - sc.estimator.process_noise * np.eye(2)
@@ -266,6 +287,38 @@ class FailureAware:
         )
         self._broadcast(t, x, sensor_ok, jammed, self._paths(x, U))
         return team
+
+    def _learn_hazards(self, x: np.ndarray, sensor_ok: np.ndarray, danger: DangerStep) -> None:
+        """A sensor newly lost inside sensing zone l at x_f: with a persistent source, the
+        source lies within r_l of x_f, so no robot farther than 2 r_l from x_f can be hit
+        there again (module docstring)."""
+        lost = self._sensing & ~sensor_ok
+        self._sensing = sensor_ok.copy()
+        if not self.persistent or not lost.any():
+            return
+        for k in np.flatnonzero(lost):
+            for zone, hit in zip(self.scenario.sensing_zones, danger.inside[k], strict=False):
+                # A second failure at the same place adds nothing (and no model shape).
+                if hit and not any(
+                    h.radius == 2.0 * zone.radius
+                    and np.linalg.norm(h.mean - x[k]) <= 0.1 * zone.radius
+                    for h in self.hazards
+                ):
+                    self.hazards.append(
+                        SensingZone(
+                            mean=x[k].copy(),
+                            cov=HAZARD_COV * np.eye(2),
+                            radius=2.0 * zone.radius,
+                            eps=zone.eps,
+                        )
+                    )
+
+    def world(self) -> Scenario:
+        """The team's scenario with a sensing zone for every hazard learnt so far."""
+        if not self.hazards:
+            return self.scenario
+        zones = (*self.scenario.sensing_zones, *self.hazards)
+        return self.scenario.replace(sensing_zones=zones)
 
     def _paths(self, x: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Positions x_{t+1} … x_{t+H} of every robot under the planned controls, (H, M, 2)."""

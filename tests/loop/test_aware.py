@@ -38,9 +38,12 @@ def realised(name_or_scenario, *, source="per-step", **sim) -> sd.Scenario:
 
 
 def danger_step(sc, sensor_ok, jammed) -> DangerStep:
-    """What the tracker would report: sensing disks as the lost sensors, jamming as given."""
+    """What the tracker would report: a lost sensor inside the first sensing disk, jamming
+    as given."""
     L, K = len(sc.sensing_zones), len(sc.comm_zones)
     inside = np.zeros((sc.M, L + K), dtype=bool)
+    if L:
+        inside[:, 0] = ~np.asarray(sensor_ok)
     if K:
         inside[:, L] = jammed
     return DangerStep(inside=inside, sensor_ok=np.asarray(sensor_ok), delivered=sensor_ok & ~jammed)
@@ -159,16 +162,17 @@ def _knowledge(rng, sc):
 
 def test_random_instances_with_random_failures_keep_exact_risk_below_eps():
     """A closed loop without the filter on random binding instances: random lost sensors
-    (permanent) and jammed robots every step; every step that every group planned from a
-    feasible start keeps the true team's exact risk ≤ ε."""
+    (permanent) and jammed robots every step, persistent sources (hazards learnt) or fresh
+    ones; every step that every group planned from a feasible start keeps the true team's
+    exact risk ≤ ε."""
     rng = np.random.default_rng(7)
-    checked = split = 0
-    for _ in range(40):
+    checked = split = learnt = 0
+    for n in range(40):
         inst = random_instance(rng)
         if inst is None:
             continue
         sc, z_hat, P = inst
-        sc = realised(sc)
+        sc = realised(sc, source=("per-run", "per-step")[n % 2])
         aware = FailureAware(Planner(sc, failure_aware=True))
         x = np.array(sc.robots.start)
         ok = np.ones(sc.M, dtype=bool)
@@ -181,7 +185,36 @@ def test_random_instances_with_random_failures_keep_exact_risk_below_eps():
             if step.status in PLANNED:
                 checked += 1
                 assert exact_risk_excess(sc, x) <= RISK_TOL, (t, step.info["groups"])
-    assert checked >= 60 and split >= 30, (checked, split)
+        learnt += bool(aware.hazards)
+    assert checked >= 60 and split >= 30 and learnt >= 5, (checked, split, learnt)
+
+
+def test_a_sensor_lost_to_a_persistent_source_leaves_a_clearance_the_team_keeps():
+    """The source lies within r of where the sensor failed, so the others keep 2r from that
+    point once they have been moved out (elastic steps), and no second sensor is lost."""
+    sc = realised("paper-sensing-1", source="per-run", source_seed=10)
+    r = simulate(sc, steps=60, failure_aware=True)
+    rob = r.robots.set_index(["step", "robot"])
+    lost = r.robots[~r.robots["sensor_ok"]]
+    f, k = int(lost["step"].min()), int(lost.loc[lost["step"].idxmin(), "robot"])
+    assert lost["robot"].nunique() == 1  # the other robot kept its sensor
+    x_f = rob.loc[(f, k), ["x", "y"]].to_numpy(dtype=float)
+    clearance = 2 * sc.sensing_zones[0].radius
+    status = r.steps.set_index("step")["status"]
+    settled = [s for s in range(f + 1, r.n_steps + 1) if status[s] == "optimal"]
+    assert settled and status[settled[0] - 1] == "elastic"  # moved out first
+    for s in range(settled[0], r.n_steps + 1):
+        d = np.linalg.norm(rob.loc[(s, 1 - k), ["x", "y"]].to_numpy(dtype=float) - x_f)
+        assert d >= clearance - 1e-6, (s, d)
+    # The same failure with sources drawn afresh every step teaches nothing.
+    sc2 = realised("paper-sensing-1", source="per-step")
+    aware = FailureAware(Planner(sc2, failure_aware=True))
+    inside = np.zeros((2, 1), dtype=bool)
+    inside[0, 0] = True
+    d = DangerStep(inside=inside, sensor_ok=np.array([False, True]), delivered=np.array([0, 1]))
+    x0 = np.array(sc2.robots.start)
+    aware.plan(0, x0, sc2.target_positions(0), np.repeat(np.eye(2)[None], 2, axis=0), d)
+    assert aware.hazards == []
 
 
 # ----------------------------------------------------------------------- the record
