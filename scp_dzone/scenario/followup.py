@@ -196,8 +196,7 @@ def convert_followup_config(cfg: Mapping[str, Any], *, source: str = "exp.yaml")
     zt.done()
 
     horizon = stages - 1
-    # Their replanning around attacks (module docstring) is failure-aware planning.
-    planner: dict[str, Any] = {"effort": "squared", "failure_aware": True}
+    planner: dict[str, Any] = {"effort": "squared"}
     if horizon > 1:
         planner = {
             "formulation": "multi-step",
@@ -251,7 +250,9 @@ def convert_followup_config(cfg: Mapping[str, Any], *, source: str = "exp.yaml")
             "source": "per-step",
             "sensor_failure": "while-inside",
         },
-        "planner": planner,
+        # Their replanning around attacks (module docstring) is failure-aware planning, for
+        # their central solver; their per-robot solvers plan every robot alone anyway.
+        "planner": planner if central is False else {**planner, "failure_aware": True},
     }
     scenario = parse_scenario(d, source=source)
     _notes(
@@ -379,16 +380,23 @@ def _notes(
         "of the true source every step, memoryless as theirs) and sensor_failure = "
         "'while-inside' (a sensor works again outside the true disk)",
     )
-    r.note(
-        "failures",
-        "their replanning around attacks → [planner] failure_aware = true: a robot that "
-        "lost its sensor adds no information to the planned trace (their EKF drops an "
-        "attacked robot; their planned trace drops it only when it is attacked in both kinds "
-        "of zone) and a jammed robot plans alone from its teammates' last broadcasts (their "
-        "single-robot solver); their jammed robot keeps its own estimate, merged back by "
-        "covariance intersection on recovery, where the toolkit keeps one team filter that "
-        "the jammed robot's measurements do not reach",
-    )
+    if central is False:
+        r.note(
+            "failures",
+            "their per-robot solvers (use_cent_solver = False) plan around attacks robot by "
+            "robot: [planner] failure_aware is set for their central solver only",
+        )
+    else:
+        r.note(
+            "failures",
+            "their replanning around attacks → [planner] failure_aware = true: a robot that "
+            "lost its sensor adds no information to the planned trace (their EKF drops an "
+            "attacked robot; their planned trace drops it only when it is attacked in both kinds "
+            "of zone) and a jammed robot plans alone from its teammates' last broadcasts (their "
+            "single-robot solver); their jammed robot keeps its own estimate, merged back by "
+            "covariance intersection on recovery, where the toolkit keeps one team filter that "
+            "the jammed robot's measurements do not reach",
+        )
     r.note(
         "Zones.eps2_single",
         "dropped: the comm bound of their single-robot solver; a jammed robot planning alone "

@@ -56,11 +56,13 @@ def test_each_config_maps_its_values_and_runs_closed_loop(path):
         np.testing.assert_allclose(z.eps, 1 - zn["eps2"])  # their eps2 is a confidence
     keys = {n.key for n in res.notes}
     assert {"Problem.N", "Problem.weights", "Zones.attack_*", "failures"} <= keys
-    # Their replanning around attacks: failure-aware planning on realised danger.
-    assert sc.planner.settings["failure_aware"] is True
+    # Their replanning around attacks: failure-aware planning on realised danger (for their
+    # central solver; their per-robot solvers are the decentralised mode).
+    central = pb["use_cent_solver"] is not False
+    assert sc.planner.settings.get("failure_aware", False) is central
     sim = sc.simulation
     assert (sim.danger, sim.source, sim.sensor_failure) == ("realised", "per-step", "while-inside")
-    assert sd.Planner(sc).failure_aware
+    assert sd.Planner(sc).failure_aware is central
     assert ("Problem.task_assignment_matrix" in keys) == bool(
         np.any(np.array(pb["task_assignment_matrix"]) != 1)
     )
