@@ -135,8 +135,8 @@ class FailureAware:
             [Broadcast(step=0, x=start[k], sensing=True, path=np.repeat(start[k][None], H, 0))]
             for k in range(sc.M)
         ]
-        #: Per robot, the last step at which it received the team's broadcasts.
-        self.heard = np.zeros(sc.M, dtype=int)
+        #: Per robot, the steps at which it received the team's broadcasts.
+        self.heard: list[set[int]] = [set() for _ in range(sc.M)]
         #: Group planners by :func:`~scp_dzone.problem.team.shape_key`: one model per shape.
         self._planners: dict[tuple, Planner] = {}
         # Whether the last step was planned in groups (the team's warm start is then stale).
@@ -148,10 +148,10 @@ class FailureAware:
         self._sensing = np.ones(sc.M, dtype=bool)
 
     # -- what a robot knows -------------------------------------------------------------
-    def last_broadcast(self, k: int, until: int) -> Broadcast:
-        """Robot k's latest broadcast of a step ≤ ``until``."""
-        for b in reversed(self.log[k]):
-            if b.step <= until:
+    def last_broadcast(self, k: int, heard: set[int]) -> Broadcast:
+        """Robot k's latest broadcast of one of the steps ``heard`` (else the start)."""
+        for b in reversed(self.log[k][1:]):
+            if b.step in heard:
                 return b
         return self.log[k][0]
 
@@ -164,15 +164,15 @@ class FailureAware:
         of every teammate that is not jammed (staleness 0) and whether its sensor works;
         their plans of step t are made at the same time, so the planned positions come from
         the broadcasts before. Of a jammed teammate, and of everyone when the group is jammed
-        (a lone robot), it knows the last broadcast it received."""
+        (a lone robot), it knows the last broadcast that one of its members received."""
         receives = not jammed[members].any()
-        until = t if receives else int(self.heard[members].min())
+        heard = set().union(*(self.heard[i] for i in members))
         out = []
         for k in range(self.scenario.M):
             if k in members:
                 continue
             if receives and not jammed[k]:
-                before = self.last_broadcast(k, t - 1)
+                before = self.last_broadcast(k, heard)
                 out.append(
                     Outside(
                         index=k,
@@ -183,7 +183,7 @@ class FailureAware:
                     )
                 )
                 continue
-            b = self.last_broadcast(k, until)
+            b = self.last_broadcast(k, heard)
             out.append(
                 Outside(
                     index=k,
@@ -336,4 +336,4 @@ class FailureAware:
             self.log[k].append(
                 Broadcast(step=t, x=x[k].copy(), sensing=bool(sensor_ok[k]), path=X[:, k].copy())
             )
-            self.heard[k] = t
+            self.heard[k].add(t)

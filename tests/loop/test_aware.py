@@ -100,6 +100,16 @@ def test_a_jammed_robot_knows_its_teammates_last_broadcasts_and_they_know_its():
     np.testing.assert_array_equal(k0.position, x0[0])
     # The pair itself broadcast at step 1 and robot 2 did not.
     assert aware.log[0][-1].step == 1 and aware.log[2][-1].step == 0
+    # Step 2: robot 0 is jammed, robot 2 free again. Robot 0 heard steps 0 and 1, and robot
+    # 2 sent nothing at step 1: robot 0 knows it as of step 0. The pair (1, 2) knows robot 0
+    # as of step 1 (robot 1 heard it then).
+    x2 = next_positions(sc, x1, s1.u)
+    jam0 = np.array([True, False, False])
+    (k1, k2) = aware.outside_of(np.array([0]), 2, x2, ok, jam0)
+    assert (k1.staleness, k2.staleness) == (1, 2)
+    (k0,) = aware.outside_of(np.array([1, 2]), 2, x2, ok, jam0)
+    assert k0.staleness == 1
+    np.testing.assert_array_equal(k0.position, x1[0])
 
 
 def test_a_lost_sensor_adds_nothing_and_a_lone_sensorless_robot_weighs_effort_only():
