@@ -170,33 +170,51 @@ def _knowledge(rng, sc):
     return ok, jam
 
 
+def _failure_loop(rng, sc, z_hat, P, steps):
+    """A closed loop without the filter: random lost sensors (permanent) and jammed robots
+    every step; asserts that every step every group planned from a feasible start keeps the
+    true team's exact risk ≤ ε. Returns (steps checked, steps split, hazards learnt)."""
+    aware = FailureAware(Planner(sc, failure_aware=True))
+    x = np.array(sc.robots.start)
+    ok = np.ones(sc.M, dtype=bool)
+    checked = split = 0
+    for t in range(steps):
+        lost, jam = _knowledge(rng, sc)
+        ok &= lost
+        step = aware.plan(t, x, z_hat, P, danger_step(sc, ok, jam))
+        x = next_positions(sc, x, step.u)
+        split += len(step.info["groups"]) > 1
+        if step.status in PLANNED:
+            checked += 1
+            assert exact_risk_excess(sc, x) <= RISK_TOL, (t, step.info["groups"])
+    return checked, split, bool(aware.hazards)
+
+
 def test_random_instances_with_random_failures_keep_exact_risk_below_eps():
-    """A closed loop without the filter on random binding instances: random lost sensors
-    (permanent) and jammed robots every step, persistent sources (hazards learnt) or fresh
-    ones; every step that every group planned from a feasible start keeps the true team's
-    exact risk ≤ ε."""
+    """Random binding instances, persistent sources (hazards learnt) or fresh ones."""
     rng = np.random.default_rng(7)
-    checked = split = learnt = 0
+    total = np.zeros(3, dtype=int)
     for n in range(40):
         inst = random_instance(rng)
         if inst is None:
             continue
         sc, z_hat, P = inst
         sc = realised(sc, source=("per-run", "per-step")[n % 2])
-        aware = FailureAware(Planner(sc, failure_aware=True))
-        x = np.array(sc.robots.start)
-        ok = np.ones(sc.M, dtype=bool)
-        for t in range(4):
-            lost, jam = _knowledge(rng, sc)
-            ok &= lost
-            step = aware.plan(t, x, z_hat, P, danger_step(sc, ok, jam))
-            x = next_positions(sc, x, step.u)
-            split += len(step.info["groups"]) > 1
-            if step.status in PLANNED:
-                checked += 1
-                assert exact_risk_excess(sc, x) <= RISK_TOL, (t, step.info["groups"])
-        learnt += bool(aware.hazards)
-    assert checked >= 60 and split >= 30 and learnt >= 5, (checked, split, learnt)
+        total += _failure_loop(rng, sc, z_hat, P, 4)
+    checked, split, learnt = total
+    assert checked >= 60 and split >= 30 and learnt >= 5, total
+
+
+@pytest.mark.parametrize("name", sd.builtin_scenarios())
+def test_builtins_with_random_failures_keep_exact_risk_below_eps(name):
+    """Every built-in (the comm ones too, whose robots the realised runs above rarely jam)
+    under random lost sensors and jamming, from its start and the true targets (sources
+    drawn afresh: no hazards)."""
+    rng = np.random.default_rng(3)
+    sc = realised(name, source="per-step")
+    P = np.repeat(sc.estimator.initial_cov * np.eye(2)[None], sc.N, axis=0)
+    checked, split, _ = _failure_loop(rng, sc, sc.target_positions(0), P, 6)
+    assert checked >= 3 and split >= 3, (checked, split)
 
 
 def test_a_sensor_lost_to_a_persistent_source_leaves_a_clearance_the_team_keeps():
