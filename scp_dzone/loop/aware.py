@@ -2,9 +2,9 @@
 
 With ``[planner] failure_aware = true`` (it needs ``[simulation] danger = "realised"``) the
 closed loop tells the planner at every step t what the robots themselves know of the danger
-at their current positions: whose sensor is lost (:attr:`DangerStep.sensor_ok
-<scp_dzone.loop.danger.DangerStep>`) and who is jammed (inside a comm zone's true jamming
-disk, :func:`~scp_dzone.loop.danger.zone_events`: this step it neither delivers a
+at their current positions: whose sensor is lost (``sensor_ok`` of
+:class:`~scp_dzone.loop.danger.DangerStep`) and who is jammed (inside a comm zone's true
+jamming disk, :func:`~scp_dzone.loop.danger.zone_events`: this step it neither delivers a
 measurement nor sends or receives a message). Then the team splits into groups
 (:func:`plan_groups`):
 
@@ -14,7 +14,7 @@ measurement nor sends or receives a message). Then the team splits into groups
   last broadcast positions and plans), a robot without a sensor with no information of its
   own in the predicted trace (it still moves and keeps its chance constraints);
 * each group sees the teammates outside it only through what it last received, as the team
-  primitive (:mod:`scp_dzone.loop.team`) describes: the information of an outside teammate
+  primitive (:mod:`scp_dzone.problem.team`) describes: the information of an outside teammate
   that has a sensor enters the prior at its last broadcast planned position, a lost sensor
   adds nothing, and the comm constraint is kept conservative whatever an outside teammate
   does within its control box since its last broadcast. So every executed step keeps each
@@ -62,7 +62,7 @@ from scp_dzone.scenario import Scenario, SensingZone
 
 __all__ = ["GROUP", "HAZARD_COV", "Broadcast", "FailureAware", "jammed_robots", "plan_groups"]
 
-#: The robots-frame column (and :attr:`PlanStep.info` key) naming each robot's group.
+#: The robots-frame column (and ``PlanStep.info`` key) naming each robot's group.
 GROUP = "group"
 
 #: Covariance (·I) of a hazard's zone: its source is the failure point, so the row is the
@@ -120,8 +120,9 @@ class FailureAware:
     Parameters
     ----------
     planner : Planner
-        The team's planner: its formulation is the base one, and its :meth:`Planner.plan`
-        plans the step whenever nobody is hit.
+        The team's planner: its formulation is the base one, and its
+        :meth:`~scp_dzone.loop.planner.Planner.plan` plans the step whenever nobody has
+        been hit.
     """
 
     def __init__(self, planner: Planner):
