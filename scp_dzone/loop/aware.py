@@ -23,9 +23,10 @@ measurement nor sends or receives a message). Then the team splits into groups
 **Hazards.** A lost sensor also says where the danger is. With a persistent source
 (``[simulation] source = "per-run"``), a robot whose sensor failed at x_f inside sensing zone
 l tells the team that the source lies within r_l of x_f, so a robot farther than 2·r_l from
-x_f cannot be hit by it. Every group then keeps that clearance: a sensing zone of radius
-2·r_l centred at x_f with a vanishing covariance (:data:`HAZARD_COV`), added to the zones it
-plans with. An added constraint only shrinks the feasible set, so every promise of the
+x_f cannot be hit by it. Every group with a working sensor then keeps that clearance (and,
+when sensors recover, ``sensor_failure = "while-inside"``, every group): a sensing zone of
+radius 2·r_l centred at x_f with a vanishing covariance (:data:`HAZARD_COV`), added to the
+zones it plans with. An added constraint only shrinks the feasible set, so every promise of the
 scenario's own zones holds as before; a robot that is nearer than the clearance when it is
 learnt is moved out by the elastic mode (the scenario's rows stay hard there). With
 ``"per-step"`` sources a hit says nothing about the next draw, and nothing is learnt.
@@ -146,6 +147,8 @@ class FailureAware:
         self.persistent = sc.simulation.source == "per-run"
         #: The clearances learnt from lost sensors, as sensing zones (:meth:`world`).
         self.hazards: list[SensingZone] = []
+        # A lost sensor stays lost (``sensor_failure = "permanent"``).
+        self.permanent = sc.simulation.sensor_failure == "permanent"
         self._sensing = np.ones(sc.M, dtype=bool)
 
     # -- what a robot knows -------------------------------------------------------------
@@ -253,7 +256,10 @@ class FailureAware:
         for g in groups:
             outside = self.outside_of(g, t, x, sensor_ok, jammed)
             sensing = bool(sensor_ok[g].any())
-            local = local_scenario(world, g, outside, x=x, sensing=sensing)
+            # A sensor lost for good has nothing left to lose to a sensing source: the
+            # clearances are for the robots that still sense (or may again).
+            keeps = sensing or not self.permanent
+            local = local_scenario(world if keeps else sc, g, outside, x=x, sensing=sensing)
             lstate = local_state(sc, state, g, outside)
             sub = self._group_planner(local)
             P_local = lstate.P_prior - sc.estimator.process_noise * np.eye(2)

@@ -234,6 +234,9 @@ def test_a_sensor_lost_to_a_persistent_source_leaves_a_clearance_the_team_keeps(
     for s in range(settled[0], r.n_steps + 1):
         d = np.linalg.norm(rob.loc[(s, 1 - k), ["x", "y"]].to_numpy(dtype=float) - x_f)
         assert d >= clearance - 1e-6, (s, d)
+    # The robot without a sensor (lost for good) keeps no clearance: effort only, it stays.
+    u_lost = r.robots[(r.robots["robot"] == k) & (r.robots["step"] > f + 1)][["ux", "uy"]]
+    assert np.abs(u_lost.to_numpy()).max() < 1e-6
     # The same failure with sources drawn afresh every step teaches nothing.
     sc2 = realised("paper-sensing-1", source="per-step")
     aware = FailureAware(Planner(sc2, failure_aware=True))
