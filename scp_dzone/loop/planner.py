@@ -15,6 +15,7 @@ is in :attr:`PlanStep.status`; no solver trouble raises out of :meth:`Planner.pl
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import time
 from collections.abc import Mapping
@@ -40,6 +41,7 @@ from scp_dzone.problem.restriction import (
 from scp_dzone.problem.risk_model import Promise
 from scp_dzone.problem.step import StepState, next_positions, paper_objective
 from scp_dzone.scenario import Scenario, load_scenario
+from scp_dzone.scenario.model import FAILURE_AWARE, failure_aware_rule
 
 __all__ = [
     "DEFAULT_FORMULATION",
@@ -174,6 +176,7 @@ def planner_defaults(scenario: Scenario, formulation: str | type | None):
     if cls.name == named:
         return cls, dict(table.settings)
     accepted = SCPSettings.field_names() | {f.name for f in dataclasses.fields(cls.Settings)}
+    accepted.add(FAILURE_AWARE)  # the planner's own: it applies to every formulation
     return cls, {k: v for k, v in table.settings.items() if k in accepted}
 
 
@@ -228,7 +231,11 @@ class Planner:
         engine it names (``"reference-nlp"``: IPOPT in place of SCP).
     **settings
         Engine settings (fields of :class:`~scp_dzone.engine.settings.SCPSettings`) and formulation
-        settings, by name; they override the scenario's ``planner.settings``.
+        settings, by name; they override the scenario's ``planner.settings``. One setting is the
+        planner's own: ``failure_aware`` (bool, default False), which the closed loop
+        (:func:`~scp_dzone.loop.simulate.simulate`) reads to plan around lost sensors and
+        jammed robots (:mod:`scp_dzone.loop.aware`); it needs ``[simulation] danger =
+        "realised"``.
 
     Examples
     --------
@@ -245,7 +252,16 @@ class Planner:
     ):
         self.scenario = load_scenario(scenario)
         cls, defaults = planner_defaults(self.scenario, formulation)
-        self.settings, own = split_settings(cls, {**defaults, **settings})
+        merged = {**defaults, **settings}
+        #: Plan around lost sensors and jammed robots (:mod:`scp_dzone.loop.aware`).
+        self.failure_aware = _failure_aware(self.scenario, merged.pop(FAILURE_AWARE, False))
+        if self.failure_aware and not getattr(cls, "splittable", True):
+            rule = (
+                f"cannot be used with {cls.name!r}: its model holds the zones as constants, "
+                "so a group of robots cannot plan with it"
+            )
+            raise SettingsError(FAILURE_AWARE, True, rule)
+        self.settings, own = split_settings(cls, merged)
         self.formulation = cls.from_settings(self.scenario, **own)
         self.name = cls.name
         self._engine = self.formulation.engine()
@@ -260,13 +276,13 @@ class Planner:
         dict
             ``{"formulation": name, "engine": {...}, "settings": {...}}``: the fields of
             :class:`~scp_dzone.engine.settings.SCPSettings` and of the formulation's settings
-            dataclass (:func:`plain_settings`).
+            dataclass (:func:`plain_settings`), and ``failure_aware = true`` among the
+            settings when it is on.
         """
-        return {
-            "formulation": self.name,
-            "engine": plain_settings(self.settings),
-            "settings": plain_settings(self.formulation.settings),
-        }
+        own = plain_settings(self.formulation.settings)
+        if self.failure_aware:  # recorded only when on, so other runs keep their records
+            own[FAILURE_AWARE] = True
+        return {"formulation": self.name, "engine": plain_settings(self.settings), "settings": own}
 
     @property
     def model(self):
@@ -290,6 +306,23 @@ class Planner:
     def reset(self) -> None:
         """Forget the warm start carried from the previous step."""
         self._previous = None
+
+    def rebind(self, scenario: Scenario) -> Planner:
+        """This planner on another scenario whose model is this one's: a group's local
+        scenario at a later step (:func:`scp_dzone.problem.team.shape_key` equal).
+
+        A new formulation instance with the same settings, sharing this planner's built
+        model (built here if it was not yet), without a warm start and not failure-aware.
+        Only for a formulation whose model holds the zones as parameters (``splittable``).
+        """
+        other = copy.copy(self)
+        other._model = self.model
+        other.scenario = load_scenario(scenario)
+        other.formulation = type(self.formulation)(other.scenario, self.formulation.settings)
+        other._engine = other.formulation.engine()
+        other._previous = None
+        other.failure_aware = False
+        return other
 
     def plan(self, x: Any, z_hat: Any, P: Any, *, warm_start: bool = True) -> PlanStep:
         """Choose the controls for the current step.
@@ -402,6 +435,20 @@ class Planner:
         step.solve_ms = 1e3 * (time.perf_counter() - t0)
         self._previous = step
         return step
+
+
+def _failure_aware(scenario: Scenario, value: Any) -> bool:
+    """The ``failure_aware`` setting, checked: a bool, and true only under realised danger.
+
+    TOML's spellings ``"true"`` / ``"false"`` are accepted too: ``--set failure_aware=true``
+    hands the word over as a string."""
+    value = {"true": True, "false": False}.get(value, value) if isinstance(value, str) else value
+    if not isinstance(value, bool | np.bool_):
+        raise SettingsError(FAILURE_AWARE, value, "must be true or false")
+    danger = scenario.simulation.danger
+    if value and danger != "realised":
+        raise SettingsError(FAILURE_AWARE, bool(value), failure_aware_rule(danger))
+    return bool(value)
 
 
 def _plan(form: Any, iterate: np.ndarray) -> np.ndarray:

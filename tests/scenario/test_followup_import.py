@@ -55,7 +55,14 @@ def test_each_config_maps_its_values_and_runs_closed_loop(path):
         assert z.delta == zn["typeII_delta"][k]
         np.testing.assert_allclose(z.eps, 1 - zn["eps2"])  # their eps2 is a confidence
     keys = {n.key for n in res.notes}
-    assert {"Problem.N", "Problem.weights", "Zones.attack_*"} <= keys
+    assert {"Problem.N", "Problem.weights", "Zones.attack_*", "failures"} <= keys
+    # Their replanning around attacks: failure-aware planning on realised danger (for their
+    # central solver; their per-robot solvers are the decentralised mode).
+    central = pb["use_cent_solver"] is not False
+    assert sc.planner.settings.get("failure_aware", False) is central
+    sim = sc.simulation
+    assert (sim.danger, sim.source, sim.sensor_failure) == ("realised", "per-step", "while-inside")
+    assert sd.Planner(sc).failure_aware is central
     assert ("Problem.task_assignment_matrix" in keys) == bool(
         np.any(np.array(pb["task_assignment_matrix"]) != 1)
     )
@@ -115,6 +122,11 @@ def test_more_stages_become_multi_step_with_the_trace_at_the_last():
     cfg["Problem"]["N"] = 4
     sc = convert_followup_config(cfg).scenario
     assert sc.planner.formulation == "multi-step"
-    assert sc.planner.settings == {"horizon": 3, "stage_cost": "terminal", "effort": "squared"}
+    assert sc.planner.settings == {
+        "horizon": 3,
+        "stage_cost": "terminal",
+        "effort": "squared",
+        "failure_aware": True,
+    }
     planner = sd.Planner(sc)
     assert planner.formulation.horizon == 3
