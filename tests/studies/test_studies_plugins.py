@@ -129,12 +129,13 @@ def test_a_variant_with_settings_runs_with_those_settings(plugin_file, tmp_path)
     }
     for name, run in runs.items():
         assert run.ok, run.results["error"].tolist()
-        res = run.results.set_index("formulation")
-        settings = json.loads(res.loc[text, "settings"])
-        engine = json.loads(res.loc[text, "engine"])
-        assert settings["shift"] == 0.5 and settings["effort"] == "norm", name
-        assert engine["max_iterations"] == 3, name
-        assert res.loc[text, "mean_iterations" if name == "tradeoff" else "robot_steps"] > 0
+        rows = run.results[run.results["formulation"] == text]
+        assert len(rows) >= 1, name  # resilience: an unaware and a failure-aware run
+        for _, row in rows.iterrows():
+            settings, engine = json.loads(row["settings"]), json.loads(row["engine"])
+            assert settings["shift"] == 0.5 and settings["effort"] == "norm", name
+            assert engine["max_iterations"] == 3, name
+            assert row["mean_iterations" if name == "tradeoff" else "robot_steps"] > 0
         table = next(iter(run.tables.values()))
         assert text in set(table["formulation"]), name
         doc = tomllib.loads((run.out / "study.toml").read_text())
