@@ -28,6 +28,7 @@ def register(cls: type) -> type:
 
 from .bonferroni import Bonferroni  # noqa: E402
 from .cantelli import Cantelli  # noqa: E402
+from .decentralised import Decentralised  # noqa: E402
 from .deterministic import Deterministic  # noqa: E402
 from .exact_integral import ExactIntegral  # noqa: E402
 from .multi_step import MultiStep  # noqa: E402
@@ -44,5 +45,6 @@ for _cls in (
     Deterministic,
     Cantelli,
     Bonferroni,
+    Decentralised,
 ):
     register(_cls)

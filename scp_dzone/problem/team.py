@@ -25,6 +25,12 @@ received from it (:class:`Outside`). Three pieces make the local step the team's
    copy* of the comm zone with radius δ·c̄ (same source, same ε) together bound the true
    team's jamming risk by ε. A lone robot (M_S = 1) has only the copy.
 
+A zone far from the group can be left out (``prune``, :func:`far_zone`): when the base's row
+(a tangent half-space with margin factor k(ε) of its risk model) holds at every point within
+one step of every member, whatever the direction, every position the group can reach keeps
+P ≤ ε in it, with or without the row. The shape then depends on how many zones are near;
+models are cached by :func:`shape_key` all the same.
+
 ``min_separation`` is kept between members only: a pair split across groups is not
 guarded (the local scenario cannot see an outside teammate's next position).
 """
@@ -40,6 +46,7 @@ import numpy as np
 
 from scp_dzone.errors import SettingsError
 from scp_dzone.maths.sensing.trace import posterior_covariance
+from scp_dzone.problem.risk_model import RiskModel
 from scp_dzone.problem.step import StepState
 from scp_dzone.scenario import CommZone, Robots, Scenario, SensingZone
 
@@ -47,6 +54,7 @@ __all__ = [
     "Outside",
     "comm_bound",
     "displacement_bound",
+    "far_zone",
     "fold_prior",
     "local_scenario",
     "local_state",
@@ -99,7 +107,45 @@ def displacement_bound(scenario: Scenario) -> float | None:
     dyn = scenario.dynamics
     if not np.array_equal(dyn.Phi, np.eye(2)):
         return None
-    return math.sqrt(2.0) * scenario.robots.u_max * float(np.linalg.norm(dyn.Lambda, 2))
+    # ‖Λ‖₂ = √λ_max(ΛᵀΛ), written out for the 2×2 case (called once per group and step).
+    G = dyn.Lambda.T @ dyn.Lambda
+    half_trace, det = 0.5 * (G[0, 0] + G[1, 1]), G[0, 0] * G[1, 1] - G[0, 1] * G[1, 0]
+    lam = half_trace + math.sqrt(max(half_trace * half_trace - det, 0.0))
+    return math.sqrt(2.0) * scenario.robots.u_max * math.sqrt(lam)
+
+
+def far_zone(
+    mean: np.ndarray,
+    cov: np.ndarray,
+    radius: float,
+    eps: np.ndarray,
+    x: np.ndarray,
+    reach: float,
+    risk_model: RiskModel,
+) -> bool:
+    """Whether the zone's row holds at every point within ``reach`` of every position ``x``.
+
+    For y with ‖y − x_i‖ ≤ reach and a = (μ − y)/‖μ − y‖ the row's margin is
+    aᵀ(μ − y) − ρ − k(ε_i)·√(aᵀΣa) ≥ ‖μ − x_i‖ − reach − ρ − k(ε_i)·σ, with σ = √λ_max(Σ)
+    for k ≥ 0 (√λ_min for k < 0); the zone is far when that bound is ≥ 0 for every i.
+
+    Parameters
+    ----------
+    mean, cov, radius
+        The zone's μ (2,), Σ (2, 2) and radius ρ.
+    eps : ndarray (M_S,)
+        ε per position.
+    x : ndarray (M_S, 2)
+    reach : float
+        r ≥ 0, how far a position can move.
+    risk_model : RiskModel
+        k(ε) of the rows that would be left out.
+    """
+    k = np.asarray(risk_model.quantile(np.asarray(eps, dtype=float)), dtype=float)
+    lam = np.linalg.eigvalsh(np.asarray(cov, dtype=float))
+    sigma = np.where(k >= 0, math.sqrt(lam[-1]), math.sqrt(max(lam[0], 0.0)))
+    d = np.linalg.norm(np.asarray(mean) - np.asarray(x, dtype=float), axis=-1)
+    return bool(np.all(d - reach - radius - k * sigma >= 0.0))
 
 
 def comm_bound(scenario: Scenario, x: np.ndarray, outside: Sequence[Outside]) -> float:
@@ -134,6 +180,20 @@ def comm_bound(scenario: Scenario, x: np.ndarray, outside: Sequence[Outside]) ->
             "comm_range", c_max, "must be finite for a group with an unknown outside teammate"
         )
     return bound
+
+
+def _far_mask(zones, radii, idx, x, reach, risk_model) -> np.ndarray:
+    """:func:`far_zone` for every zone at once (Z,)."""
+    mu = np.stack([z.mean for z in zones])
+    S = np.stack([z.cov for z in zones])
+    eps = np.stack([np.asarray(z.eps)[idx] for z in zones])  # (Z, M_S)
+    k = np.asarray(risk_model.quantile(eps), dtype=float).reshape(eps.shape)
+    half, det = 0.5 * (S[:, 0, 0] + S[:, 1, 1]), S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] ** 2
+    root = np.sqrt(np.maximum(half * half - det, 0.0))
+    lo, hi = np.sqrt(np.maximum(half - root, 0.0)), np.sqrt(half + root)
+    sigma = np.where(k >= 0, hi[:, None], lo[:, None])
+    d = np.linalg.norm(mu[:, None, :] - x[None], axis=-1)  # (Z, M_S)
+    return np.all(d - reach - radii[:, None] - k * sigma >= 0.0, axis=1)
 
 
 def _checked_members(scenario: Scenario, members: Sequence[int]) -> np.ndarray:
@@ -173,6 +233,7 @@ def local_scenario(
     *,
     x: np.ndarray,
     sensing: bool = True,
+    prune: RiskModel | None = None,
 ) -> Scenario:
     """The scenario a group S plans on (module docstring, 1 and 3).
 
@@ -191,6 +252,11 @@ def local_scenario(
     sensing : bool
         Whether the group's objective weighs the trace (False: the effort only, w1 = 0; for
         a group without a working sensor).
+    prune : RiskModel, optional
+        Leave out every sensing zone (and sensing copy) that is far from every member for
+        rows with this risk model's k(ε) (:func:`far_zone`, reach r of
+        :func:`displacement_bound`; nothing is left out when Φ ≠ I). Only for a base whose
+        ε per zone does not depend on the other zones (no budget split).
 
     Returns
     -------
@@ -213,11 +279,23 @@ def local_scenario(
         min_separation=rb.min_separation,
         workspace=rb.workspace,
     )
-    zones = [_sliced(z, idx) for z in scenario.sensing_zones]
-    comm = [_sliced(z, idx) for z in scenario.comm_zones] if idx.size > 1 else []
+    sens = list(scenario.sensing_zones)
+    radii = [z.radius for z in sens]
     if outside and scenario.comm_zones:
         c_bar = comm_bound(scenario, x_s, outside)
-        zones += [_sensing_copy(z, z.delta * c_bar, idx) for z in scenario.comm_zones]
+        sens += list(scenario.comm_zones)
+        radii += [z.delta * c_bar for z in scenario.comm_zones]
+    reach = None if prune is None else displacement_bound(scenario)
+    keep = np.ones(len(sens), dtype=bool)
+    if reach is not None and sens:
+        keep = ~_far_mask(sens, np.array(radii), idx, x_s, reach, prune)
+    n_own = len(scenario.sensing_zones)
+    zones = [
+        _sliced(z, idx) if k < n_own else _sensing_copy(z, radii[k], idx)
+        for k, z in enumerate(sens)
+        if keep[k]
+    ]
+    comm = [_sliced(z, idx) for z in scenario.comm_zones] if idx.size > 1 else []
     weights = scenario.weights if sensing else dataclasses.replace(scenario.weights, trace=0.0)
     return scenario.replace(
         robots=robots, sensing_zones=tuple(zones), comm_zones=tuple(comm), weights=weights
