@@ -134,10 +134,13 @@ def _light(step: GroupStep) -> GroupStep:
 
 def _plan_robots(task) -> list[GroupStep]:
     """Plan robots ``robots`` in a worker (the Jacobi round's share of one worker)."""
-    state, robots, outsides, settings = task
+    state, robots, outsides, starts, settings = task
     groups: GroupPlanner = _WORKER["groups"]
     groups.engine_settings = settings
-    return [_light(groups.plan(state, [i], out)) for i, out in zip(robots, outsides, strict=True)]
+    return [
+        _light(groups.plan(state, [i], out, iterate0=it0))
+        for i, out, it0 in zip(robots, outsides, starts, strict=True)
+    ]
 
 
 class TeamModels:
@@ -154,8 +157,12 @@ class TeamModels:
     def pool(self) -> ProcessPoolExecutor:
         if self._pool is None:
             import multiprocessing
+            import sys
 
-            ctx = multiprocessing.get_context("forkserver")
+            # Forked on Linux (the workers inherit the imported toolkit), spawned elsewhere,
+            # as the studies' local pool.
+            method = "fork" if sys.platform.startswith("linux") else "spawn"
+            ctx = multiprocessing.get_context(method)
             self._pool = ProcessPoolExecutor(
                 self.workers, mp_context=ctx, initializer=_init_worker, initargs=self._init
             )
@@ -277,14 +284,17 @@ def solve_decentralised(
     for sweep in range(s.sweeps):
         if s.scheme == "jacobi":
             outs = [_outside(sc, x, known, planned, i) for i in range(M)]
+            starts = [None if st is None else st.plan.reshape(H, 2) for st in steps]
             if parallel:
                 chunks = np.array_split(np.arange(M), model.workers)
                 tasks = [
-                    (state, c.tolist(), [outs[i] for i in c], settings) for c in chunks if c.size
+                    (state, c.tolist(), [outs[i] for i in c], [starts[i] for i in c], settings)
+                    for c in chunks
+                    if c.size
                 ]
                 done = [st for part in model.pool.map(_plan_robots, tasks) for st in part]
             else:
-                done = [groups.plan(state, [i], outs[i]) for i in range(M)]
+                done = [groups.plan(state, [i], outs[i], iterate0=starts[i]) for i in range(M)]
             for i, st in enumerate(done):
                 steps[i] = st
             planned = planned.copy()
@@ -292,7 +302,11 @@ def solve_decentralised(
                 planned[i] = x[i] @ sc.dynamics.Phi.T + st.u[0] @ sc.dynamics.Lambda.T
         else:
             for i in range(M):
-                st = groups.plan(state, [i], _outside(sc, x, known, planned, i))
+                # From its own plan of the last round: that plan is feasible for the robot's
+                # rows (they depend on the positions now only), and SCP accepts only steps
+                # that lower the merit, so every update lowers the team's objective.
+                start = None if steps[i] is None else steps[i].plan.reshape(H, 2)
+                st = groups.plan(state, [i], _outside(sc, x, known, planned, i), iterate0=start)
                 steps[i] = st
                 planned[i] = x[i] @ sc.dynamics.Phi.T + st.u[0] @ sc.dynamics.Lambda.T
         iterations += sum(st.iterations for st in steps)
