@@ -8,6 +8,7 @@ all). :func:`register` adds a study at run time.
 from __future__ import annotations
 
 from .compare import FORMULATIONS, TRADEOFF
+from .decentralised import STUDY as DECENTRALISED
 from .paper import COMM, SENSING
 from .performance import SCALING, SOLVERS
 from .resilience import STUDY as RESILIENCE
@@ -44,6 +45,7 @@ for _study in (
     SCALING,
     RESILIENCE,
     RISK_MODELS,
+    DECENTRALISED,
 ):
     register(_study)
 

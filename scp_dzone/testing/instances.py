@@ -30,7 +30,6 @@ __all__ = [
     "identity_covariances",
     "make_scenario",
     "random_instance",
-    "team_scenario",
 ]
 
 #: Statuses of a plan that ended feasible (those of the contract checks).
@@ -198,70 +197,3 @@ def exact_risk_excess(sc, x1, promise=None) -> float:
         worst = max(worst, np.max(p - eps))
     return worst
 
-
-def team_scenario(M: int, N: int | None = None, seed: int = 0, steps: int = 60) -> sd.Scenario:
-    """M robots and N (default M) targets at the density of :func:`bench_scenario`'s field:
-    per three robots, 36 m² of field, three targets, two sensing zones and one comm zone.
-
-    The field is a square of side 6·√(M/3) m; zone means are drawn at least 2.5 m apart,
-    targets move at 0.05 m/s in random directions, and every robot starts outside every
-    zone's deterministic margin (the paper's rows), at least 0.3 m from the others.
-    """
-    rng = np.random.default_rng(seed)
-    N = M if N is None else N
-    side = 6.0 * np.sqrt(M / 3.0)
-    half = side / 2.0
-    n_s, n_c = max(1, round(2 * M / 3)), max(1, round(M / 3)) if M > 1 else 0
-    means: list[np.ndarray] = []
-    while len(means) < n_s + n_c:
-        m = rng.uniform(-half + 0.8, half - 0.8, 2)
-        if all(np.linalg.norm(m - p) >= 2.5 for p in means) or rng.random() < 0.02:
-            means.append(m)
-    zones = [
-        {
-            "mean": means[k].tolist(),
-            "cov": [[0.04, 0.01], [0.01, 0.05]] if k % 2 else [[0.05, 0.0], [0.0, 0.05]],
-            "radius": float(rng.uniform(0.5, 0.8)),
-            "eps": 0.2,
-        }
-        for k in range(n_s)
-    ]
-    comm = [
-        {
-            "mean": means[n_s + k].tolist(),
-            "cov": [[0.01, 0.0], [0.0, 0.01]],
-            "delta": 0.6,
-            "eps": 0.3,
-        }
-        for k in range(n_c)
-    ]
-    angles = rng.uniform(0, 2 * np.pi, N)
-    targets = [
-        {
-            "start": rng.uniform(-half + 0.5, half - 0.5, 2).tolist(),
-            "motion": "constant-velocity",
-            "velocity": (0.05 * np.array([np.cos(a), np.sin(a)])).tolist(),
-        }
-        for a in angles
-    ]
-    base = {
-        "name": f"team-{M}x{N}",
-        "dt": 0.75,
-        "steps": steps,
-        "robots": {"start": [[0.0, 0.0]] * M, "u_max": 0.3, "comm_range": 1.2},
-        "targets": targets,
-        "sensing_zones": zones,
-        "comm_zones": comm,
-    }
-    sc = sd.parse_scenario(base)
-    x = rng.uniform(-half, half, (M, 2))
-    for _ in range(1000):
-        d = np.linalg.norm(x[:, None] - x[None], axis=-1) + np.eye(M)
-        bad = planner.escape_control(sc, x)[1] | (d.min(axis=1) < 0.3)
-        if not bad.any():
-            break
-        x[bad] = rng.uniform(-half, half, (int(bad.sum()), 2))
-    else:
-        raise RuntimeError(f"no feasible start for {M} robots (seed {seed})")
-    base["robots"]["start"] = x.tolist()
-    return sd.parse_scenario(base)

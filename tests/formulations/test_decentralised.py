@@ -18,13 +18,13 @@ from scp_dzone.formulations.decentralised import Decentralised, neighbours
 from scp_dzone.problem.restriction import row_margins
 from scp_dzone.problem.step import StepState
 from scp_dzone.problem.team import Outside, local_scenario, local_state
+from scp_dzone.studies.decentralised import team_scenario
 from scp_dzone.testing.checks import RISK_TOL, risk_instances
 from scp_dzone.testing.instances import (
     OK,
     bench_scenario,
     exact_risk_excess,
     feasible_instances,
-    team_scenario,
 )
 
 SCHEMES = [("jacobi", 1), ("jacobi", 2), ("gauss-seidel", 1), ("gauss-seidel", 2)]
