@@ -53,8 +53,13 @@ from scp_dzone.engine.iterate import SCPResult
 from scp_dzone.engine.settings import SCPSettings
 from scp_dzone.errors import SettingsError
 from scp_dzone.loop.team import GroupPlanner, GroupStep
-from scp_dzone.problem.formulation import Formulation
-from scp_dzone.problem.registry import formulation_names, load_plugins, loaded_plugins
+from scp_dzone.problem.formulation import Formulation, unknown_setting
+from scp_dzone.problem.registry import (
+    formulation_names,
+    load_plugins,
+    loaded_plugins,
+    resolve_formulation,
+)
 from scp_dzone.problem.risk_model import Promise
 from scp_dzone.problem.step import StepState
 from scp_dzone.problem.team import Outside, displacement_bound
@@ -82,12 +87,17 @@ class DecentralisedSettings:
     workers : int
         0: the robots' problems run in this process; n ≥ 2: a Jacobi round runs on a
         persistent pool of n worker processes.
+    base_settings : tuple of (name, value) pairs
+        Settings of the base formulation (``effort``, ``horizon``, …). A keyword setting
+        that is not one of the above goes here (:meth:`Decentralised.from_settings`), so a
+        run records it and a rerun restores it.
     """
 
     scheme: str = "jacobi"
     sweeps: int = 1
     base: str = "paper-baseline"
     workers: int = 0
+    base_settings: tuple = ()
 
     def __post_init__(self) -> None:
         if self.scheme not in SCHEMES:
@@ -104,6 +114,29 @@ class DecentralisedSettings:
         w = self.workers
         if isinstance(w, bool) or not isinstance(w, int) or w < 0 or w == 1:
             raise SettingsError("workers", w, "must be 0 (in process) or an integer >= 2")
+        object.__setattr__(self, "base_settings", _pairs(self.base_settings))
+
+    def base_kwargs(self) -> dict[str, Any]:
+        """The base's settings as keywords."""
+        return dict(self.base_settings)
+
+
+def _frozen(v: Any) -> Any:
+    return tuple(_frozen(x) for x in v) if isinstance(v, list | tuple) else v
+
+
+def _pairs(value: Any) -> tuple:
+    """``base_settings`` as a tuple of (name, value) pairs, sorted by name."""
+    items = value.items() if isinstance(value, dict) else value
+    try:
+        pairs = [(k, _frozen(v)) for k, v in items]
+    except (TypeError, ValueError):
+        raise SettingsError(
+            "base_settings", value, "must be a list of [name, value] pairs"
+        ) from None
+    if not all(isinstance(k, str) for k, _ in pairs) or len({k for k, _ in pairs}) != len(pairs):
+        raise SettingsError("base_settings", value, "must be [name, value] pairs, names distinct")
+    return tuple(sorted(pairs))
 
 
 def neighbours(scenario: Scenario, x: np.ndarray) -> np.ndarray:
@@ -204,10 +237,30 @@ class Decentralised(Formulation):
     Settings = DecentralisedSettings
     risk_aware = True
 
+    @classmethod
+    def from_settings(cls, scenario: Scenario, **values: Any) -> Decentralised:
+        """Build from keyword settings: those of :class:`DecentralisedSettings` are its own,
+        every other one is the base's (``base_settings``); a key that neither takes is a
+        one-line SettingsError."""
+        own_names = set(cls.setting_names())
+        own = {k: v for k, v in values.items() if k in own_names}
+        extra = {k: v for k, v in values.items() if k not in own_names}
+        if extra:
+            given = dict(_pairs(own.get("base_settings", ())))
+            own["base_settings"] = tuple({**given, **extra}.items())
+        settings = cls.Settings(**own)
+        base = resolve_formulation(settings.base)
+        allowed = set(base.setting_names())
+        for key, value in settings.base_settings:
+            if key not in allowed:
+                names = sorted(own_names - {"base_settings"}) + sorted(allowed)
+                raise unknown_setting(cls.name, key, value, names)
+        return cls(scenario, settings)
+
     def __init__(self, scenario: Scenario, settings: DecentralisedSettings):
         super().__init__(scenario, settings)
         # The base on the whole team: its evaluation, horizon and rows (the promise's basis).
-        self.groups = GroupPlanner(scenario, settings.base)
+        self.groups = GroupPlanner(scenario, settings.base, **settings.base_kwargs())
         self.own = self.groups.own
         self.inner = self.groups.cls.from_settings(scenario, **self.own)
         self.risk_aware = bool(self.groups.cls.risk_aware)
@@ -242,7 +295,7 @@ class Decentralised(Formulation):
 
     def build(self, scenario: Scenario) -> TeamModels:
         """The robots' models (built on first use, by shape) and the worker pool."""
-        return TeamModels(scenario, self.settings, self.own)
+        return TeamModels(scenario, self.settings, self.settings.base_kwargs())
 
     def engine(self):
         return solve_decentralised

@@ -197,6 +197,9 @@ def convert_followup_config(cfg: Mapping[str, Any], *, source: str = "exp.yaml")
             "stage_cost": "terminal",
             **planner,
         }
+    if central is False:  # their per-robot solvers: each robot plans its own step
+        base = planner.pop("formulation", "paper-baseline")
+        planner = {"formulation": "decentralised", "base": base, **planner}
     d = {
         "name": Path(source).stem,
         "dt": dt,
@@ -349,8 +352,10 @@ def _notes(
     if central is False:
         r.note(
             "Problem.use_cent_solver",
-            "False: their decentralised per-robot solvers; imported for the toolkit's "
-            "centralised planner",
+            'False → formulation = "decentralised" (one Jacobi sweep, each robot solving '
+            "the base alone); theirs plans each robot with its own filter and no teammate, "
+            "here a robot folds in the teammates within comm range and the team keeps one "
+            "filter",
         )
     r.note(
         "Zones",

@@ -196,4 +196,3 @@ def exact_risk_excess(sc, x1, promise=None) -> float:
         p = risk.jamming_probability(x1, z.mean, z.cov, z.delta, sc.robots.comm_range)
         worst = max(worst, np.max(p - eps))
     return worst
-
