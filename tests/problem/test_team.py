@@ -208,3 +208,31 @@ def test_bad_members_are_one_error_line(members):
     sc = bench_scenario(M=3, N=1, seed=0)
     with pytest.raises(SettingsError, match="members"):
         local_scenario(sc, members, [], x=sc.robots.start)
+
+
+def test_a_far_zone_keeps_every_reachable_point_below_eps():
+    """far_zone's bound: wherever it says far, the exact probability at every point within
+    reach is at most ε; near the boundary of its test it does say near."""
+    from scp_dzone.problem.risk_model import GAUSSIAN
+    from scp_dzone.problem.team import far_zone
+
+    rng = np.random.default_rng(13)
+    said = {True: 0, False: 0}
+    for _ in range(300):
+        s = 10 ** rng.uniform(-2.5, -0.5)
+        A = rng.normal(size=(2, 2)) * np.sqrt(s)
+        cov = A @ A.T + s * np.eye(2)
+        mean, radius = rng.uniform(-1, 1, 2), rng.uniform(0.2, 1.0)
+        eps = rng.uniform(0.02, 0.45, 2)
+        x = mean + rng.uniform(-3, 3, (2, 2))
+        reach = rng.uniform(0.0, 0.5)
+        far = far_zone(mean, cov, radius, eps, x, reach, GAUSSIAN)
+        said[far] += 1
+        if not far:
+            continue
+        angle = rng.uniform(0, 2 * np.pi, (2, 50))
+        length = reach * np.sqrt(rng.uniform(0, 1, (2, 50)))
+        y = x[:, None] + length[..., None] * np.stack([np.cos(angle), np.sin(angle)], -1)
+        p = risk.sensing_probability(y, mean, cov, radius)
+        assert np.all(p <= eps[:, None] + RISK_TOL)
+    assert min(said.values()) > 30
