@@ -65,7 +65,14 @@ from scp_dzone.problem.step import StepState
 from scp_dzone.problem.team import Outside, displacement_bound
 from scp_dzone.scenario import Scenario
 
-__all__ = ["SCHEMES", "Decentralised", "DecentralisedSettings", "neighbours"]
+__all__ = [
+    "SCHEMES",
+    "Decentralised",
+    "DecentralisedSettings",
+    "TeamModels",
+    "neighbours",
+    "solve_decentralised",
+]
 
 #: Values of ``DecentralisedSettings.scheme``.
 SCHEMES = ("jacobi", "gauss-seidel")
