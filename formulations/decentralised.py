@@ -177,10 +177,14 @@ def _plan_robots(task) -> list[GroupStep]:
     state, robots, outsides, starts, settings = task
     groups: GroupPlanner = _WORKER["groups"]
     groups.engine_settings = settings
-    return [
-        _light(groups.plan(state, [i], out, iterate0=it0))
-        for i, out, it0 in zip(robots, outsides, starts, strict=True)
+    cpu = time.process_time()
+    out = [
+        _light(groups.plan(state, [i], o, iterate0=it0))
+        for i, o, it0 in zip(robots, outsides, starts, strict=True)
     ]
+    for st in out:  # the worker's CPU time of the task, for the pool's record
+        st.info["worker_cpu_ms"] = 1e3 * (time.process_time() - cpu) / len(out)
+    return out
 
 
 class TeamModels:
