@@ -32,10 +32,15 @@ an elastic step, status ``"elastic"``, as any infeasible start).
 decision); the workspace is.
 
 Work. The convex model of one robot's problem has the same shape for every robot and step
-and is built once (per worker). A robot's problem weighs every target (linear in N) and every
-zone. The robots of a Jacobi round are independent; with ``workers`` ≥ 2 they run on a
-persistent process pool of that many workers, each holding its own models (Gauss–Seidel is
-sequential).
+with the same number of near zones and is built once per shape (per worker). A robot's problem
+weighs every target: its evaluation and linearisation are linear in N (the information sums),
+and its convex model does not grow with N (two variables for a one-step base; the trace enters
+as a gradient and a 2×2 curvature). Zones that cannot bind within one step are left out
+(:func:`~scp_dzone.problem.team.far_zone`), so the rows are those of the zones near the robot.
+The robots of a Jacobi round are independent; with ``workers`` ≥ 2 they run on a persistent
+process pool of that many workers, each holding its own models (Gauss–Seidel is sequential).
+The default is in process: on two shared cores the pool took 0.79 to 1.37 times the
+in-process wall time per step at M = 6 … 48, two runs (``benchmarks/NOTES.md``).
 """
 
 from __future__ import annotations
@@ -45,7 +50,7 @@ import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -247,6 +252,8 @@ class Decentralised(Formulation):
     name = NAME
     Settings = DecentralisedSettings
     risk_aware = True
+    #: ``min_separation`` is not kept between robots (module docstring).
+    keeps_separation: ClassVar[bool] = False
 
     @classmethod
     def from_settings(cls, scenario: Scenario, **values: Any) -> Decentralised:

@@ -37,7 +37,7 @@ def test_scenarios_lists_every_builtin(capsys):
 
 def test_formulations_lists_the_registry(capsys):
     expected = {"paper-baseline", "multi-step", "exact-integral", "reference-nlp"}
-    expected |= {"risk-neutral", "deterministic", "cantelli", "bonferroni"}
+    expected |= {"risk-neutral", "deterministic", "cantelli", "bonferroni", "decentralised"}
     assert set(sd.formulation_names()) == expected
     assert main(["formulations"]) == 0
     listed = {line.split()[0] for line in capsys.readouterr().out.splitlines() if line.strip()}

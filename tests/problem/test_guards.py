@@ -24,6 +24,9 @@ from scp_dzone.testing.instances import identity_covariances, make_scenario
 NAMES = sd.formulation_names()
 #: Solved by SCP: the formulations that linearise (reference-nlp's engine is IPOPT).
 SCP_NAMES = [n for n in NAMES if formulation_class(n).linearize is not Formulation.linearize]
+#: Those that keep min_separation between every pair (``decentralised`` does not: a robot
+#: planning alone cannot see its teammates' next positions; its class says so).
+SEPARATING = [n for n in NAMES if getattr(formulation_class(n), "keeps_separation", True)]
 #: IPOPT's tol (1e-10) and the SCP's tol_decrease (1e-7 relative) are both far below the
 #: 0.1 % asked for.
 AGREE = 1e-3
@@ -79,7 +82,7 @@ def _accepted_margins(planner, step, sc, args):
     return [guard_values(lay, form.path(state, it)).margin for it in step.scp.path]
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", SEPARATING)
 def test_separation_binds_holds_and_agrees_with_reference_nlp(name):
     free_sc, free_args = _separation_instance(None)
     free = _plan(free_sc, free_args, "paper-baseline")[1]
