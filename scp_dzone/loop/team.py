@@ -81,7 +81,8 @@ class GroupPlanner:
         ``"paper-baseline"``), with the scenario's ``[planner]`` settings that it accepts.
     prune : bool
         Leave out the zones far from the group (``prune`` of
-        :func:`~scp_dzone.problem.team.local_scenario`, with the base's risk model); only
+        :func:`~scp_dzone.problem.team.local_scenario`, with the base's risk model, over the
+        H steps of the base's plan); only
         for a base without a budget split of ε (its ``enforced_eps`` is the default), else
         ignored.
     **settings
@@ -108,6 +109,7 @@ class GroupPlanner:
         team = self.cls.from_settings(scenario, **self.own)
         split = type(team).enforced_eps is not Formulation.enforced_eps
         self.prune = team.risk_model if prune and not split else None
+        self.horizon = team.horizon  # a plan's reach: H steps
         self.models: dict[tuple, Any] = {}
 
     def formulation(self, local: Scenario):
@@ -144,7 +146,13 @@ class GroupPlanner:
         t0 = time.perf_counter()
         idx = np.asarray(members, dtype=int)
         local = local_scenario(
-            self.scenario, idx, outside, x=state.x, sensing=sensing, prune=self.prune
+            self.scenario,
+            idx,
+            outside,
+            x=state.x,
+            sensing=sensing,
+            prune=self.prune,
+            prune_steps=self.horizon,
         )
         lstate = local_state(self.scenario, state, idx, outside)
         form = self.formulation(local)

@@ -234,6 +234,7 @@ def local_scenario(
     x: np.ndarray,
     sensing: bool = True,
     prune: RiskModel | None = None,
+    prune_steps: int = 1,
 ) -> Scenario:
     """The scenario a group S plans on (module docstring, 1 and 3).
 
@@ -257,6 +258,9 @@ def local_scenario(
         rows with this risk model's k(ε) (:func:`far_zone`, reach r of
         :func:`displacement_bound`; nothing is left out when Φ ≠ I). Only for a base whose
         ε per zone does not depend on the other zones (no budget split).
+    prune_steps : int
+        The reach is ``prune_steps``·r: the stages of a horizon formulation's plan (the
+        executed first stage needs 1).
 
     Returns
     -------
@@ -286,6 +290,8 @@ def local_scenario(
         sens += list(scenario.comm_zones)
         radii += [z.delta * c_bar for z in scenario.comm_zones]
     reach = None if prune is None else displacement_bound(scenario)
+    if reach is not None:
+        reach *= prune_steps
     keep = np.ones(len(sens), dtype=bool)
     if reach is not None and sens:
         keep = ~_far_mask(sens, np.array(radii), idx, x_s, reach, prune)
