@@ -28,8 +28,13 @@ start that satisfies the promise is feasible for every robot. This is not recurs
 teammate moving away can leave the next start outside a robot's row (its margin then starts
 an elastic step, status ``"elastic"``, as any infeasible start).
 
-``min_separation`` is not kept between robots (each robot sees only its own position as a
-decision); the workspace is.
+``min_separation`` d is kept by splitting: robots i and k closer than d + 2r now keep to
+their sides of the line through their midpoint normal to x_i − x_k, each at d/2 from it
+(:func:`separation_zones`; both compute the same line from the positions now), so
+‖x_i' − x_k'‖ ≥ d whatever each does on its side. It is conservative (the pair cannot turn
+about each other within one step), recursively feasible (a start at separation d satisfies
+both sides), and sound when every such pair knows each other: d + 2r ≤ c_max, or no comm
+range. With Φ ≠ I it is not kept. The workspace is kept.
 
 Work. The convex model of one robot's problem has the same shape for every robot and step
 with the same number of near zones and is built once per shape (per worker). A robot's problem
@@ -58,6 +63,7 @@ from scp_dzone.engine.iterate import SCPResult
 from scp_dzone.engine.settings import SCPSettings
 from scp_dzone.errors import SettingsError
 from scp_dzone.loop.team import GroupPlanner, GroupStep
+from scp_dzone.maths import kernels
 from scp_dzone.problem.formulation import Formulation, unknown_setting
 from scp_dzone.problem.registry import (
     formulation_names,
@@ -67,8 +73,8 @@ from scp_dzone.problem.registry import (
 )
 from scp_dzone.problem.risk_model import Promise
 from scp_dzone.problem.step import StepState
-from scp_dzone.problem.team import Outside, displacement_bound
-from scp_dzone.scenario import Scenario
+from scp_dzone.problem.team import Outside, displacement_bound, half_plane_zone
+from scp_dzone.scenario import Scenario, SensingZone
 
 __all__ = [
     "SCHEMES",
@@ -179,13 +185,13 @@ def _light(step: GroupStep) -> GroupStep:
 
 def _plan_robots(task) -> list[GroupStep]:
     """Plan robots ``robots`` in a worker (the Jacobi round's share of one worker)."""
-    state, robots, outsides, starts, settings = task
+    state, robots, outsides, starts, extras, settings = task
     groups: GroupPlanner = _WORKER["groups"]
     groups.engine_settings = settings
     cpu = time.process_time()
     out = [
-        _light(groups.plan(state, [i], o, iterate0=it0))
-        for i, o, it0 in zip(robots, outsides, starts, strict=True)
+        _light(groups.plan(state, [i], o, iterate0=it0, extra=ex))
+        for i, o, it0, ex in zip(robots, outsides, starts, extras, strict=True)
     ]
     for st in out:  # the worker's CPU time of the task, for the pool's record
         st.info["worker_cpu_ms"] = 1e3 * (time.process_time() - cpu) / len(out)
@@ -252,8 +258,8 @@ class Decentralised(Formulation):
     name = NAME
     Settings = DecentralisedSettings
     risk_aware = True
-    #: ``min_separation`` is not kept between robots (module docstring).
-    keeps_separation: ClassVar[bool] = False
+    #: ``min_separation`` is kept by splitting each close pair by a line (module docstring).
+    separation_split: ClassVar[bool] = True
 
     @classmethod
     def from_settings(cls, scenario: Scenario, **values: Any) -> Decentralised:
@@ -322,6 +328,32 @@ class Decentralised(Formulation):
         return self.inner.initial_iterate(state, None)
 
 
+def separation_zones(
+    sc: Scenario, x: np.ndarray, known: np.ndarray, i: int, H: int
+) -> list[SensingZone]:
+    """The half-planes that keep robot i at ``min_separation`` d from its known teammates
+    (:func:`~scp_dzone.problem.team.half_plane_zone`): one per teammate k closer than
+    d + 2r now (farther ones cannot come within d in one step), with the normal
+    a = (x_i − x_k)/‖x_i − x_k‖ taken from the lower index so that both robots split the
+    pair by the same line."""
+    d = sc.robots.min_separation
+    r = displacement_bound(sc)
+    if d is None or r is None:  # Φ ≠ I: no bound on a step, no half-plane (not kept)
+        return []
+    out = []
+    for k in np.flatnonzero(known[i]):
+        gap = float(np.linalg.norm(x[i] - x[k]))
+        if gap >= d + 2.0 * r:
+            continue
+        lo, hi = (i, k) if i < k else (k, i)
+        a = kernels.unit_or_e1((x[lo] - x[hi])[None])[0] * (1.0 if i == lo else -1.0)
+        point = 0.5 * (x[i] + x[k]) + 0.5 * d * a
+        # every position of the plan lies within ‖x_i − point‖ + H·r of the point
+        reach = float(np.linalg.norm(x[i] - point)) + H * r
+        out.append(half_plane_zone(a, point, reach, 1))
+    return out
+
+
 def _outside(sc: Scenario, x: np.ndarray, known: np.ndarray, planned: np.ndarray, i: int):
     """What robot i knows of its teammates: the known ones' positions and plans."""
     return [
@@ -344,6 +376,7 @@ def solve_decentralised(
     M, H = sc.M, form.horizon
     x = state.x
     known = neighbours(sc, x)
+    extras = [separation_zones(sc, x, known, i, H) for i in range(M)]
     U0 = np.asarray(iterate0, dtype=float).reshape(H, M, 2)
     planned = form.inner.next_positions(state, U0[0])
     groups = model.groups
@@ -359,13 +392,23 @@ def solve_decentralised(
             if parallel:
                 chunks = np.array_split(np.arange(M), model.workers)
                 tasks = [
-                    (state, c.tolist(), [outs[i] for i in c], [starts[i] for i in c], settings)
+                    (
+                        state,
+                        c.tolist(),
+                        [outs[i] for i in c],
+                        [starts[i] for i in c],
+                        [extras[i] for i in c],
+                        settings,
+                    )
                     for c in chunks
                     if c.size
                 ]
                 done = [st for part in model.pool.map(_plan_robots, tasks) for st in part]
             else:
-                done = [groups.plan(state, [i], outs[i], iterate0=starts[i]) for i in range(M)]
+                done = [
+                    groups.plan(state, [i], outs[i], iterate0=starts[i], extra=extras[i])
+                    for i in range(M)
+                ]
             for i, st in enumerate(done):
                 steps[i] = st
             planned = planned.copy()
@@ -377,7 +420,8 @@ def solve_decentralised(
                 # rows (they depend on the positions now only), and SCP accepts only steps
                 # that lower the merit, so every update lowers the team's objective.
                 start = None if steps[i] is None else steps[i].plan.reshape(H, 2)
-                st = groups.plan(state, [i], _outside(sc, x, known, planned, i), iterate0=start)
+                out = _outside(sc, x, known, planned, i)
+                st = groups.plan(state, [i], out, iterate0=start, extra=extras[i])
                 steps[i] = st
                 planned[i] = x[i] @ sc.dynamics.Phi.T + st.u[0] @ sc.dynamics.Lambda.T
         iterations += sum(st.iterations for st in steps)

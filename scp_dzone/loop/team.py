@@ -23,7 +23,7 @@ from scp_dzone.loop.planner import escape_control, planner_defaults, split_setti
 from scp_dzone.problem.formulation import Formulation
 from scp_dzone.problem.step import StepState
 from scp_dzone.problem.team import Outside, local_scenario, local_state, shape_key
-from scp_dzone.scenario import Scenario
+from scp_dzone.scenario import Scenario, SensingZone
 
 __all__ = ["GroupPlanner", "GroupStep"]
 
@@ -131,6 +131,7 @@ class GroupPlanner:
         *,
         sensing: bool = True,
         iterate0: np.ndarray | None = None,
+        extra: Sequence[SensingZone] = (),
     ) -> GroupStep:
         """The group's step from the team's ``state`` (module docstring).
 
@@ -142,6 +143,9 @@ class GroupPlanner:
             As in :func:`~scp_dzone.problem.team.local_scenario`.
         iterate0 : ndarray (H·M_S, 2), optional
             The first iterate (default the base's own, u = 0 for one-step formulations).
+        extra : sequence of SensingZone
+            More zones for the group (``extra`` of
+            :func:`~scp_dzone.problem.team.local_scenario`).
         """
         t0 = time.perf_counter()
         idx = np.asarray(members, dtype=int)
@@ -153,6 +157,7 @@ class GroupPlanner:
             sensing=sensing,
             prune=self.prune,
             prune_steps=self.horizon,
+            extra=extra,
         )
         lstate = local_state(self.scenario, state, idx, outside)
         form = self.formulation(local)

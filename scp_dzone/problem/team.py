@@ -31,8 +31,10 @@ one step of every member, whatever the direction, every position the group can r
 P ≤ ε in it, with or without the row. The shape then depends on how many zones are near;
 models are cached by :func:`shape_key` all the same.
 
-``min_separation`` is kept between members only: a pair split across groups is not
-guarded (the local scenario cannot see an outside teammate's next position).
+``min_separation`` is kept between members by the base's rows; a pair split across groups is
+guarded only when both sides keep to the line that splits it (:func:`half_plane_zone`, passed
+as ``extra`` zones: the ``decentralised`` formulation does), since the local scenario cannot
+see an outside teammate's next position.
 """
 
 from __future__ import annotations
@@ -56,6 +58,7 @@ __all__ = [
     "displacement_bound",
     "far_zone",
     "fold_prior",
+    "half_plane_zone",
     "local_scenario",
     "local_state",
     "shape_key",
@@ -182,6 +185,47 @@ def comm_bound(scenario: Scenario, x: np.ndarray, outside: Sequence[Outside]) ->
     return bound
 
 
+#: The distance L of a half-plane zone's centre (:func:`half_plane_zone`): large enough that
+#: the disk's boundary is the line to R²/(2L) (2.5e-8 m at R = 0.7 m, below the engine's
+#: feasibility tolerance), small enough that the row's right-hand side aᵀμ − ρ, a difference
+#: of two numbers of size L, keeps 1e-9 m.
+HALF_PLANE_L = 1e7
+
+
+def half_plane_zone(normal: np.ndarray, point: np.ndarray, reach: float, m: int) -> SensingZone:
+    """A sensing zone whose outside, within ``reach`` of ``point``, lies in the half-plane
+    nᵀ(x − point) ≥ 0 (n = ``normal``, a unit vector).
+
+    The zone is the disk of radius ρ = L + R²/(2L) about μ = point − L·n, with R = ``reach``
+    and L = :data:`HALF_PLANE_L`, of zero covariance weight (Σ = 1e-12·I, ε = ½: γ = 0). For
+    ‖x − point‖ ≤ R, ‖x − μ‖² = L² + 2L·nᵀ(x − point) + ‖x − point‖², so ‖x − μ‖ ≥ ρ
+    implies nᵀ(x − point) ≥ 0. The base's restriction of the zone (a tangent half-space at
+    the iterate) implies ‖x − μ‖ ≥ ρ. A planner keeps ``min_separation`` d between robots i
+    and k that cannot see each other's next position this way: robot i keeps
+    aᵀ(x_i − m) ≥ d/2 and robot k keeps −aᵀ(x_k − m) ≥ d/2, with m the midpoint and
+    a = (x_i − x_k)/‖x_i − x_k‖ of the positions now (``point`` = m + (d/2)·a for robot i),
+    so aᵀ(x_i − x_k) ≥ d and ‖x_i − x_k‖ ≥ d.
+
+    Parameters
+    ----------
+    normal : ndarray (2,)
+    point : ndarray (2,)
+    reach : float
+        R: how far from ``point`` the positions of interest lie.
+    m : int
+        M_S, the group's size (the length of ε).
+    """
+    n = np.asarray(normal, dtype=float)
+    n = n / np.linalg.norm(n)
+    L = HALF_PLANE_L
+    return SensingZone(
+        mean=np.asarray(point, dtype=float) - L * n,
+        cov=1e-12 * np.eye(2),
+        radius=L + reach * reach / (2.0 * L),
+        eps=np.full(m, 0.5),
+    )
+
+
 def _far_mask(zones, radii, idx, x, reach, risk_model) -> np.ndarray:
     """:func:`far_zone` for every zone at once (Z,)."""
     mu = np.stack([z.mean for z in zones])
@@ -235,6 +279,7 @@ def local_scenario(
     sensing: bool = True,
     prune: RiskModel | None = None,
     prune_steps: int = 1,
+    extra: Sequence[SensingZone] = (),
 ) -> Scenario:
     """The scenario a group S plans on (module docstring, 1 and 3).
 
@@ -261,6 +306,9 @@ def local_scenario(
     prune_steps : int
         The reach is ``prune_steps``·r: the stages of a horizon formulation's plan (the
         executed first stage needs 1).
+    extra : sequence of SensingZone
+        More sensing zones for the group, with ε of shape (M_S,), after the copies (e.g.
+        the half-planes of :func:`half_plane_zone`).
 
     Returns
     -------
@@ -301,6 +349,9 @@ def local_scenario(
         for k, z in enumerate(sens)
         if keep[k]
     ]
+    for z in extra:
+        if reach is None or not far_zone(z.mean, z.cov, z.radius, z.eps, x_s, reach, prune):
+            zones.append(z)
     comm = [_sliced(z, idx) for z in scenario.comm_zones] if idx.size > 1 else []
     weights = scenario.weights if sensing else dataclasses.replace(scenario.weights, trace=0.0)
     return scenario.replace(

@@ -8,6 +8,8 @@ steps for both schemes on instances built to make the rows bind, and the worker 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -163,3 +165,46 @@ def test_a_closed_loop_records_no_risk_violation_on_a_built_in():
     res = sd.simulate("paper-mixed", formulation="decentralised", steps=12)
     assert res.summary()["fallbacks"] == {}
     assert all(z["violated_steps"] == 0 for z in res.summary()["max_risk"].values())
+
+
+@pytest.mark.parametrize(("scheme", "sweeps"), [("jacobi", 1), ("gauss-seidel", 2)])
+def test_min_separation_holds_at_every_executed_step(scheme, sweeps):
+    """Robots pulled together by targets between them keep d apart: each keeps to its side
+    of the line that splits the pair."""
+    rng = np.random.default_rng(5)
+    for seed in range(3):
+        start = rng.uniform(-1.5, 1.5, (4, 2))
+        while np.min(np.linalg.norm(start[:, None] - start[None], axis=-1) + 9 * np.eye(4)) < 0.7:
+            start = rng.uniform(-1.5, 1.5, (4, 2))
+        targets = [
+            {
+                "start": rng.uniform(-0.3, 0.3, 2).tolist(),
+                "motion": "constant-velocity",
+                "velocity": [0.0, 0.0],
+            }
+            for _ in range(3)
+        ]
+        sc = sd.parse_scenario(
+            {
+                "name": f"huddle-{seed}",
+                "dt": 0.75,
+                "steps": 8,
+                "robots": {"start": start.tolist(), "u_max": 0.3, "min_separation": 0.7},
+                "targets": targets,
+            }
+        )
+        run = sd.simulate(sc, "decentralised", scheme=scheme, sweeps=sweeps)
+        rob = run.robots
+        X = np.stack(
+            [rob[rob.robot == i].sort_values("step")[["x", "y"]].to_numpy() for i in range(4)], 1
+        )
+        gap = np.linalg.norm(X[:, :, None] - X[:, None], axis=-1) + 9 * np.eye(4)
+        assert gap.min() >= 0.7 - 1e-7
+        free = sd.simulate(
+            sc.replace(robots=dataclasses.replace(sc.robots, min_separation=None)), "decentralised"
+        )
+        fr = free.robots
+        F = np.stack(
+            [fr[fr.robot == i].sort_values("step")[["x", "y"]].to_numpy() for i in range(4)], 1
+        )
+        assert (np.linalg.norm(F[:, :, None] - F[:, None], axis=-1) + 9 * np.eye(4)).min() < 0.6

@@ -26,7 +26,11 @@ NAMES = sd.formulation_names()
 SCP_NAMES = [n for n in NAMES if formulation_class(n).linearize is not Formulation.linearize]
 #: Those that keep min_separation between every pair (``decentralised`` does not: a robot
 #: planning alone cannot see its teammates' next positions; its class says so).
-SEPARATING = [n for n in NAMES if getattr(formulation_class(n), "keeps_separation", True)]
+#: Those that keep it by the team's own rows; a class with ``separation_split`` keeps it by
+#: splitting each pair by a line through their midpoint (``decentralised``: a robot planning
+#: alone cannot see its teammate's next position), a conservative restriction.
+SEPARATING = [n for n in NAMES if not getattr(formulation_class(n), "separation_split", False)]
+SPLITTING = [n for n in NAMES if getattr(formulation_class(n), "separation_split", False)]
 #: IPOPT's tol (1e-10) and the SCP's tol_decrease (1e-7 relative) are both far below the
 #: 0.1 % asked for.
 AGREE = 1e-3
@@ -96,6 +100,16 @@ def test_separation_binds_holds_and_agrees_with_reference_nlp(name):
             assert np.all(margin >= 0)
     ref = _plan(sc, args, "reference-nlp")[1]
     assert step.objective == pytest.approx(ref.objective, rel=AGREE)
+
+
+@pytest.mark.parametrize("name", SPLITTING)
+def test_a_split_separation_holds_and_costs_at_least_the_reference(name):
+    sc, args = _separation_instance()
+    step = _plan(sc, args, name)[1]
+    assert step.status == "optimal" and step.violation == 0
+    assert _separation(step.x_next) >= 1.4 - 1e-7  # FEASIBILITY_TOL
+    ref = _plan(sc, args, "reference-nlp")[1]
+    assert step.objective >= ref.objective * (1 - AGREE)
 
 
 @pytest.mark.parametrize("name", NAMES)

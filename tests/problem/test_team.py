@@ -236,3 +236,27 @@ def test_a_far_zone_keeps_every_reachable_point_below_eps():
         p = risk.sensing_probability(y, mean, cov, radius)
         assert np.all(p <= eps[:, None] + RISK_TOL)
     assert min(said.values()) > 30
+
+
+def test_outside_a_half_plane_zone_is_the_half_plane_within_its_reach():
+    from scp_dzone.problem.team import half_plane_zone
+
+    rng = np.random.default_rng(17)
+    inside_half = 0
+    for _ in range(200):
+        n = rng.normal(size=2)
+        n /= np.linalg.norm(n)
+        point, reach = rng.uniform(-3, 3, 2), rng.uniform(0.05, 3.0)
+        z = half_plane_zone(n, point, reach, 1)
+        v = rng.normal(size=(100, 2))
+        x = (
+            point
+            + reach * np.sqrt(rng.uniform(0, 1, (100, 1))) * v / np.linalg.norm(v, axis=1)[:, None]
+        )
+        outside = np.linalg.norm(x - z.mean, axis=1) >= z.radius
+        side = (x - point) @ n
+        assert np.all(side[outside] >= -1e-9)
+        inside_half += int(np.sum(side >= 1e-3))
+        # and the zone gives up at most R²/(2L) of the half-plane
+        assert np.all(outside[side >= 2 * reach * reach / (2 * 1e7) + 1e-9])
+    assert inside_half > 1000
