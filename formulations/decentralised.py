@@ -82,6 +82,7 @@ __all__ = [
     "DecentralisedSettings",
     "TeamModels",
     "neighbours",
+    "separation_zones",
     "solve_decentralised",
 ]
 

@@ -53,6 +53,7 @@ from scp_dzone.problem.step import StepState
 from scp_dzone.scenario import CommZone, Robots, Scenario, SensingZone
 
 __all__ = [
+    "HALF_PLANE_L",
     "Outside",
     "comm_bound",
     "displacement_bound",
