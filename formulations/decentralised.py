@@ -51,6 +51,7 @@ in-process wall time per step at M = 6 … 48, two runs (``benchmarks/NOTES.md``
 from __future__ import annotations
 
 import atexit
+import multiprocessing
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -105,7 +106,8 @@ class DecentralisedSettings:
         The registered formulation each robot solves (not ``decentralised``).
     workers : int
         0: the robots' problems run in this process; n ≥ 2: a Jacobi round runs on a
-        persistent pool of n worker processes.
+        persistent pool of n worker processes (not inside a worker process, such as a
+        study's cell on a local pool: there the robots run in that process).
     base_settings : tuple of (name, value) pairs
         Settings of the base formulation (``effort``, ``horizon``, …). A keyword setting
         that is not one of the above goes here (:meth:`Decentralised.from_settings`), so a
@@ -212,7 +214,6 @@ class TeamModels:
     @property
     def pool(self) -> ProcessPoolExecutor:
         if self._pool is None:
-            import multiprocessing
             import sys
 
             # Forked on Linux (the workers inherit the imported toolkit), spawned elsewhere,
@@ -385,7 +386,10 @@ def solve_decentralised(
     steps: list[GroupStep | None] = [None] * M
     records: list[dict] = []
     iterations = 0
-    parallel = s.scheme == "jacobi" and model.workers >= 2 and M > 1
+    # No pool inside a worker process (a study's cell): a pool nested in a pool's worker
+    # hung (forked or spawned); the robots then run in that process.
+    nested = multiprocessing.parent_process() is not None
+    parallel = s.scheme == "jacobi" and model.workers >= 2 and M > 1 and not nested
     for sweep in range(s.sweeps):
         if s.scheme == "jacobi":
             outs = [_outside(sc, x, known, planned, i) for i in range(M)]

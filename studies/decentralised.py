@@ -18,7 +18,8 @@ the per-robot ratio of M = 48 to M = 6; and the figures of the issue's goals.
 The centralised plan of a team larger than ``central_max`` robots (default 24) is not run:
 at M = 48 its convex model has 48·47·16 comm rows and cvxpy's canonicalisation asks for some
 40 GiB. ``decentralised`` with ``workers = 2`` runs its Jacobi rounds on a pool of two worker
-processes (variant ``…:workers=2``).
+processes (variant ``…:workers=2``) when the cells run in one process (``--jobs 1``); in a
+worker of the study's pool it runs them in that worker.
 
 Axes: ``scenario``, ``variant`` (a variant text, :mod:`~scp_dzone.studies.variants`),
 ``steps``, ``seed`` (noise, and the draw of a random team), ``central_max``. The full grid is
