@@ -25,8 +25,16 @@ received from it (:class:`Outside`). Three pieces make the local step the team's
    copy* of the comm zone with radius δ·c̄ (same source, same ε) together bound the true
    team's jamming risk by ε. A lone robot (M_S = 1) has only the copy.
 
-``min_separation`` is kept between members only: a pair split across groups is not
-guarded (the local scenario cannot see an outside teammate's next position).
+A zone far from the group can be left out (``prune``, :func:`far_zone`): when the base's row
+(a tangent half-space with margin factor k(ε) of its risk model) holds at every point within
+one step of every member, whatever the direction, every position the group can reach keeps
+P ≤ ε in it, with or without the row. The shape then depends on how many zones are near;
+models are cached by :func:`shape_key` all the same.
+
+``min_separation`` is kept between members by the base's rows; a pair split across groups is
+guarded only when both sides keep to the line that splits it (:func:`half_plane_zone`, passed
+as ``extra`` zones: the ``decentralised`` formulation does), since the local scenario cannot
+see an outside teammate's next position.
 """
 
 from __future__ import annotations
@@ -40,14 +48,18 @@ import numpy as np
 
 from scp_dzone.errors import SettingsError
 from scp_dzone.maths.sensing.trace import posterior_covariance
+from scp_dzone.problem.risk_model import RiskModel
 from scp_dzone.problem.step import StepState
 from scp_dzone.scenario import CommZone, Robots, Scenario, SensingZone
 
 __all__ = [
+    "HALF_PLANE_L",
     "Outside",
     "comm_bound",
     "displacement_bound",
+    "far_zone",
     "fold_prior",
+    "half_plane_zone",
     "local_scenario",
     "local_state",
     "shape_key",
@@ -99,7 +111,45 @@ def displacement_bound(scenario: Scenario) -> float | None:
     dyn = scenario.dynamics
     if not np.array_equal(dyn.Phi, np.eye(2)):
         return None
-    return math.sqrt(2.0) * scenario.robots.u_max * float(np.linalg.norm(dyn.Lambda, 2))
+    # ‖Λ‖₂ = √λ_max(ΛᵀΛ), written out for the 2×2 case (called once per group and step).
+    G = dyn.Lambda.T @ dyn.Lambda
+    half_trace, det = 0.5 * (G[0, 0] + G[1, 1]), G[0, 0] * G[1, 1] - G[0, 1] * G[1, 0]
+    lam = half_trace + math.sqrt(max(half_trace * half_trace - det, 0.0))
+    return math.sqrt(2.0) * scenario.robots.u_max * math.sqrt(lam)
+
+
+def far_zone(
+    mean: np.ndarray,
+    cov: np.ndarray,
+    radius: float,
+    eps: np.ndarray,
+    x: np.ndarray,
+    reach: float,
+    risk_model: RiskModel,
+) -> bool:
+    """Whether the zone's row holds at every point within ``reach`` of every position ``x``.
+
+    For y with ‖y − x_i‖ ≤ reach and a = (μ − y)/‖μ − y‖ the row's margin is
+    aᵀ(μ − y) − ρ − k(ε_i)·√(aᵀΣa) ≥ ‖μ − x_i‖ − reach − ρ − k(ε_i)·σ, with σ = √λ_max(Σ)
+    for k ≥ 0 (√λ_min for k < 0); the zone is far when that bound is ≥ 0 for every i.
+
+    Parameters
+    ----------
+    mean, cov, radius
+        The zone's μ (2,), Σ (2, 2) and radius ρ.
+    eps : ndarray (M_S,)
+        ε per position.
+    x : ndarray (M_S, 2)
+    reach : float
+        r ≥ 0, how far a position can move.
+    risk_model : RiskModel
+        k(ε) of the rows that would be left out.
+    """
+    k = np.asarray(risk_model.quantile(np.asarray(eps, dtype=float)), dtype=float)
+    lam = np.linalg.eigvalsh(np.asarray(cov, dtype=float))
+    sigma = np.where(k >= 0, math.sqrt(lam[-1]), math.sqrt(max(lam[0], 0.0)))
+    d = np.linalg.norm(np.asarray(mean) - np.asarray(x, dtype=float), axis=-1)
+    return bool(np.all(d - reach - radius - k * sigma >= 0.0))
 
 
 def comm_bound(scenario: Scenario, x: np.ndarray, outside: Sequence[Outside]) -> float:
@@ -134,6 +184,61 @@ def comm_bound(scenario: Scenario, x: np.ndarray, outside: Sequence[Outside]) ->
             "comm_range", c_max, "must be finite for a group with an unknown outside teammate"
         )
     return bound
+
+
+#: The distance L of a half-plane zone's centre (:func:`half_plane_zone`): large enough that
+#: the disk's boundary is the line to R²/(2L) (2.5e-8 m at R = 0.7 m, below the engine's
+#: feasibility tolerance), small enough that the row's right-hand side aᵀμ − ρ, a difference
+#: of two numbers of size L, keeps 1e-9 m.
+HALF_PLANE_L = 1e7
+
+
+def half_plane_zone(normal: np.ndarray, point: np.ndarray, reach: float, m: int) -> SensingZone:
+    """A sensing zone whose outside, within ``reach`` of ``point``, lies in the half-plane
+    nᵀ(x − point) ≥ 0 (n = ``normal``, a unit vector).
+
+    The zone is the disk of radius ρ = L + R²/(2L) about μ = point − L·n, with R = ``reach``
+    and L = :data:`HALF_PLANE_L`, of zero covariance weight (Σ = 1e-12·I, ε = ½: γ = 0). For
+    ‖x − point‖ ≤ R, ‖x − μ‖² = L² + 2L·nᵀ(x − point) + ‖x − point‖², so ‖x − μ‖ ≥ ρ
+    implies nᵀ(x − point) ≥ 0. The base's restriction of the zone (a tangent half-space at
+    the iterate) implies ‖x − μ‖ ≥ ρ. A planner keeps ``min_separation`` d between robots i
+    and k that cannot see each other's next position this way: robot i keeps
+    aᵀ(x_i − m) ≥ d/2 and robot k keeps −aᵀ(x_k − m) ≥ d/2, with m the midpoint and
+    a = (x_i − x_k)/‖x_i − x_k‖ of the positions now (``point`` = m + (d/2)·a for robot i),
+    so aᵀ(x_i − x_k) ≥ d and ‖x_i − x_k‖ ≥ d.
+
+    Parameters
+    ----------
+    normal : ndarray (2,)
+    point : ndarray (2,)
+    reach : float
+        R: how far from ``point`` the positions of interest lie.
+    m : int
+        M_S, the group's size (the length of ε).
+    """
+    n = np.asarray(normal, dtype=float)
+    n = n / np.linalg.norm(n)
+    L = HALF_PLANE_L
+    return SensingZone(
+        mean=np.asarray(point, dtype=float) - L * n,
+        cov=1e-12 * np.eye(2),
+        radius=L + reach * reach / (2.0 * L),
+        eps=np.full(m, 0.5),
+    )
+
+
+def _far_mask(zones, radii, idx, x, reach, risk_model) -> np.ndarray:
+    """:func:`far_zone` for every zone at once (Z,)."""
+    mu = np.stack([z.mean for z in zones])
+    S = np.stack([z.cov for z in zones])
+    eps = np.stack([np.asarray(z.eps)[idx] for z in zones])  # (Z, M_S)
+    k = np.asarray(risk_model.quantile(eps), dtype=float).reshape(eps.shape)
+    half, det = 0.5 * (S[:, 0, 0] + S[:, 1, 1]), S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] ** 2
+    root = np.sqrt(np.maximum(half * half - det, 0.0))
+    lo, hi = np.sqrt(np.maximum(half - root, 0.0)), np.sqrt(half + root)
+    sigma = np.where(k >= 0, hi[:, None], lo[:, None])
+    d = np.linalg.norm(mu[:, None, :] - x[None], axis=-1)  # (Z, M_S)
+    return np.all(d - reach - radii[:, None] - k * sigma >= 0.0, axis=1)
 
 
 def _checked_members(scenario: Scenario, members: Sequence[int]) -> np.ndarray:
@@ -173,6 +278,9 @@ def local_scenario(
     *,
     x: np.ndarray,
     sensing: bool = True,
+    prune: RiskModel | None = None,
+    prune_steps: int = 1,
+    extra: Sequence[SensingZone] = (),
 ) -> Scenario:
     """The scenario a group S plans on (module docstring, 1 and 3).
 
@@ -191,6 +299,17 @@ def local_scenario(
     sensing : bool
         Whether the group's objective weighs the trace (False: the effort only, w1 = 0; for
         a group without a working sensor).
+    prune : RiskModel, optional
+        Leave out every sensing zone (and sensing copy) that is far from every member for
+        rows with this risk model's k(ε) (:func:`far_zone`, reach r of
+        :func:`displacement_bound`; nothing is left out when Φ ≠ I). Only for a base whose
+        ε per zone does not depend on the other zones (no budget split).
+    prune_steps : int
+        The reach is ``prune_steps``·r: the stages of a horizon formulation's plan (the
+        executed first stage needs 1).
+    extra : sequence of SensingZone
+        More sensing zones for the group, with ε of shape (M_S,), after the copies (e.g.
+        the half-planes of :func:`half_plane_zone`).
 
     Returns
     -------
@@ -213,11 +332,28 @@ def local_scenario(
         min_separation=rb.min_separation,
         workspace=rb.workspace,
     )
-    zones = [_sliced(z, idx) for z in scenario.sensing_zones]
-    comm = [_sliced(z, idx) for z in scenario.comm_zones] if idx.size > 1 else []
+    sens = list(scenario.sensing_zones)
+    radii = [z.radius for z in sens]
     if outside and scenario.comm_zones:
         c_bar = comm_bound(scenario, x_s, outside)
-        zones += [_sensing_copy(z, z.delta * c_bar, idx) for z in scenario.comm_zones]
+        sens += list(scenario.comm_zones)
+        radii += [z.delta * c_bar for z in scenario.comm_zones]
+    reach = None if prune is None else displacement_bound(scenario)
+    if reach is not None:
+        reach *= prune_steps
+    keep = np.ones(len(sens), dtype=bool)
+    if reach is not None and sens:
+        keep = ~_far_mask(sens, np.array(radii), idx, x_s, reach, prune)
+    n_own = len(scenario.sensing_zones)
+    zones = [
+        _sliced(z, idx) if k < n_own else _sensing_copy(z, radii[k], idx)
+        for k, z in enumerate(sens)
+        if keep[k]
+    ]
+    for z in extra:
+        if reach is None or not far_zone(z.mean, z.cov, z.radius, z.eps, x_s, reach, prune):
+            zones.append(z)
+    comm = [_sliced(z, idx) for z in scenario.comm_zones] if idx.size > 1 else []
     weights = scenario.weights if sensing else dataclasses.replace(scenario.weights, trace=0.0)
     return scenario.replace(
         robots=robots, sensing_zones=tuple(zones), comm_zones=tuple(comm), weights=weights
