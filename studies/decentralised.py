@@ -13,7 +13,8 @@ and the run's wall time.
 :func:`reduce_decentralised` gives three tables: per scenario and variant the trace gap to
 the centralised run of the same scenario and seed; per variant the growth exponents b of
 ms ∝ M^b over the random teams, for the team and per robot (least squares in log–log), with
-the per-robot ratio of M = 48 to M = 6; and the figures of the issue's goals.
+the per-robot ratio of M = 48 to M = 6; and the goals table (the targets the study was
+built to check).
 
 The centralised plan of a team larger than ``central_max`` robots (default 24) is not run:
 at M = 48 its convex model has 48·47·16 comm rows and cvxpy's canonicalisation asks for some
