@@ -57,9 +57,10 @@ import numpy as np
 
 from scp_dzone.loop.danger import DangerStep
 from scp_dzone.loop.planner import Planner, PlanStep
+from scp_dzone.loop.team import GroupPlanner
 from scp_dzone.problem.step import StepState, next_positions, paper_objective
-from scp_dzone.problem.team import Outside, local_scenario, local_state, shape_key
-from scp_dzone.scenario import Scenario, SensingZone
+from scp_dzone.problem.team import Outside
+from scp_dzone.scenario import SensingZone
 
 __all__ = ["GROUP", "HAZARD_COV", "Broadcast", "FailureAware", "jammed_robots", "plan_groups"]
 
@@ -139,13 +140,20 @@ class FailureAware:
         ]
         #: Per robot, the steps at which it received the team's broadcasts.
         self.heard: list[set[int]] = [set() for _ in range(sc.M)]
-        #: Group planners by :func:`~scp_dzone.problem.team.shape_key`: one model per shape.
-        self._planners: dict[tuple, Planner] = {}
+        # The groups' steps: the base formulation with the planner's settings, one model per
+        # group shape. No zone is left out (``prune``), so a group plans with every zone the
+        # team does.
+        values = {
+            f.name: getattr(obj, f.name)
+            for obj in (planner.settings, planner.formulation.settings)
+            for f in dataclasses.fields(obj)
+        }
+        self.groups = GroupPlanner(sc, type(planner.formulation), prune=False, **values)
         # Whether the last step was planned in groups (the team's warm start is then stale).
         self._split = False
         #: A persistent source (``[simulation] source = "per-run"``) stays where it hit.
         self.persistent = sc.simulation.source == "per-run"
-        #: The clearances learnt from lost sensors, as sensing zones (:meth:`world`).
+        #: The clearances learnt from lost sensors, as sensing zones (ε per team robot).
         self.hazards: list[SensingZone] = []
         # A lost sensor stays lost (``sensor_failure = "permanent"``).
         self.permanent = sc.simulation.sensor_failure == "permanent"
@@ -199,23 +207,6 @@ class FailureAware:
             )
         return out
 
-    def _group_planner(self, local: Scenario) -> Planner:
-        """The base formulation's planner on a group's local scenario; one model per shape."""
-        key = shape_key(local)
-        built = self._planners.get(key)
-        if built is None:
-            base = self.planner
-            values = {
-                f.name: getattr(obj, f.name)
-                for obj in (base.settings, base.formulation.settings)
-                for f in dataclasses.fields(obj)
-            }
-            built = self._planners[key] = Planner(
-                local, type(base.formulation), **values, failure_aware=False
-            )
-            return built
-        return built.rebind(local)
-
     def plan(
         self, t: int, x: np.ndarray, z_hat: np.ndarray, P: np.ndarray, danger: DangerStep
     ) -> PlanStep:
@@ -252,19 +243,14 @@ class FailureAware:
         H = self.planner.formulation.horizon
         U = np.zeros((H, M, 2))
         steps = []
-        world = self.world()
         for g in groups:
             outside = self.outside_of(g, t, x, sensor_ok, jammed)
             sensing = bool(sensor_ok[g].any())
             # A sensor lost for good has nothing left to lose to a sensing source: the
             # clearances are for the robots that still sense (or may again).
             keeps = sensing or not self.permanent
-            local = local_scenario(world if keeps else sc, g, outside, x=x, sensing=sensing)
-            lstate = local_state(sc, state, g, outside)
-            sub = self._group_planner(local)
-            P_local = lstate.P_prior - sc.estimator.process_noise * np.eye(2)
-            # The planner predicts P⁻ = P + qI itself: this P gives it the folded prior.
-            step = sub.plan(lstate.x, z_hat, P_local, warm_start=False)
+            hazards = [_for_group(h, g) for h in self.hazards] if keeps else []
+            step = self.groups.plan(state, g, outside, sensing=sensing, extra=hazards)
             U[:, g] = step.plan
             steps.append(step)
         u = U[0]
@@ -320,13 +306,6 @@ class FailureAware:
                         )
                     )
 
-    def world(self) -> Scenario:
-        """The team's scenario with a sensing zone for every hazard learnt so far."""
-        if not self.hazards:
-            return self.scenario
-        zones = (*self.scenario.sensing_zones, *self.hazards)
-        return self.scenario.replace(sensing_zones=zones)
-
     def _paths(self, x: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Positions x_{t+1} … x_{t+H} of every robot under the planned controls, (H, M, 2)."""
         X, pos = np.empty(U.shape), x
@@ -344,3 +323,8 @@ class FailureAware:
                 Broadcast(step=t, x=x[k].copy(), sensing=bool(sensor_ok[k]), path=X[:, k].copy())
             )
             self.heard[k].add(t)
+
+
+def _for_group(zone: SensingZone, members: np.ndarray) -> SensingZone:
+    """A hazard's zone with its ε per robot sliced to a group's members."""
+    return dataclasses.replace(zone, eps=np.asarray(zone.eps, dtype=float)[members])

@@ -15,7 +15,6 @@ is in :attr:`PlanStep.status`; no solver trouble raises out of :meth:`Planner.pl
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import time
 from collections.abc import Mapping
@@ -306,23 +305,6 @@ class Planner:
     def reset(self) -> None:
         """Forget the warm start carried from the previous step."""
         self._previous = None
-
-    def rebind(self, scenario: Scenario) -> Planner:
-        """This planner on another scenario whose model is this one's: a group's local
-        scenario at a later step (:func:`scp_dzone.problem.team.shape_key` equal).
-
-        A new formulation instance with the same settings, sharing this planner's built
-        model (built here if it was not yet), without a warm start and not failure-aware.
-        Only for a formulation whose model holds the zones as parameters (``splittable``).
-        """
-        other = copy.copy(self)
-        other._model = self.model
-        other.scenario = load_scenario(scenario)
-        other.formulation = type(self.formulation)(other.scenario, self.formulation.settings)
-        other._engine = other.formulation.engine()
-        other._previous = None
-        other.failure_aware = False
-        return other
 
     def plan(self, x: Any, z_hat: Any, P: Any, *, warm_start: bool = True) -> PlanStep:
         """Choose the controls for the current step.

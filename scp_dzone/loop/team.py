@@ -24,6 +24,7 @@ from scp_dzone.problem.formulation import Formulation
 from scp_dzone.problem.step import StepState
 from scp_dzone.problem.team import Outside, local_scenario, local_state, shape_key
 from scp_dzone.scenario import Scenario, SensingZone
+from scp_dzone.scenario.model import FAILURE_AWARE
 
 __all__ = ["GroupPlanner", "GroupStep"]
 
@@ -104,7 +105,9 @@ class GroupPlanner:
     ):
         self.scenario = scenario
         self.cls, defaults = planner_defaults(scenario, base)
-        self.engine_settings, self.own = split_settings(self.cls, {**defaults, **settings})
+        merged = {**defaults, **settings}
+        merged.pop(FAILURE_AWARE, None)  # the closed loop's setting, not the base's
+        self.engine_settings, self.own = split_settings(self.cls, merged)
         # Check the base's settings now (one error line before any work).
         team = self.cls.from_settings(scenario, **self.own)
         split = type(team).enforced_eps is not Formulation.enforced_eps
