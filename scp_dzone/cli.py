@@ -341,7 +341,10 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="engine or formulation setting, repeatable (e.g. --set max_iterations=10)",
+        help=(
+            "engine or formulation setting, or localization_noise, actuation_noise, danger; "
+            "repeatable (e.g. --set max_iterations=10, --set danger=realised)"
+        ),
     )
     s.add_argument("--no-figure", action="store_true", help="skip the trajectory figure")
     add_plugin_option(s)

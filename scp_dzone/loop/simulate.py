@@ -62,6 +62,7 @@ from scp_dzone.problem.risk_model import Promise
 from scp_dzone.reporting.result import RISK_TOL, SimulationResult, frames_differ
 from scp_dzone.reporting.runs import DANGER_DEFAULTS, RunRecord, read_run_record
 from scp_dzone.scenario import Scenario, load_scenario
+from scp_dzone.scenario.model import DANGER_MODES
 
 __all__ = [
     "RISK_TOL",
@@ -77,6 +78,15 @@ __all__ = [
 #: Simulation settings that may be overridden by keyword (the rest of ``**settings`` go
 #: to the planner).
 _NOISE_KEYS = ("localization_noise", "actuation_noise")
+#: The danger mode may be overridden by keyword too (``--set danger=realised``): a built-in
+#: then runs under realised danger without a copy of its file.
+DANGER = "danger"
+
+
+def _danger(value: Any) -> str:
+    if value not in DANGER_MODES:
+        raise SettingsError(DANGER, value, f"must be one of {', '.join(DANGER_MODES)}")
+    return value
 
 
 def _count(name: str, value: Any) -> int:
@@ -361,6 +371,8 @@ def prepare(
     else:
         source_seed = sc.simulation.source_seed
     noise = {k: _noise(k, settings.pop(k)) for k in _NOISE_KEYS if k in settings}
+    if DANGER in settings:  # before the planner, whose failure_aware depends on it
+        noise[DANGER] = _danger(settings.pop(DANGER))
     # The scenario as run: its TOML reproduces the run (a 0-step run keeps the scenario's
     # own steps, since a scenario file needs steps >= 1; run.toml records the 0).
     sim = replace(sc.simulation, seed=seed, source_seed=source_seed, **noise)
@@ -456,7 +468,8 @@ def simulate(
         Its warm start is reset so that the run depends only on the seed.
     **settings
         ``localization_noise`` / ``actuation_noise`` override the scenario's simulation
-        settings (standard deviations ≥ 0); everything else goes to
+        settings (standard deviations ≥ 0), and ``danger`` its danger mode (one of
+        ``"none"``, ``"observe"``, ``"realised"``); everything else goes to
         ``Planner(scenario, formulation, **settings)``, over the scenario's ``[planner]``
         defaults.
 

@@ -123,6 +123,19 @@ def test_run_passes_settings_and_writes_a_figure(tmp_path):
     assert (out / "trajectories.png").stat().st_size > 10_000
 
 
+def test_a_builtin_runs_failure_aware_under_realised_danger(tmp_path):
+    out = tmp_path / "aware"
+    args = ["run", "paper-mixed", "--steps", "3", "--out", str(out), "--no-figure"]
+    assert main([*args, "--set", "danger=realised", "--set", "failure_aware=true"]) == 0
+    ran = sd.load_scenario(out / "scenario.toml")
+    assert ran.simulation.danger == "realised"
+    assert read_run_record(out).planner_settings()["failure_aware"] is True
+    robots = pd.read_parquet(out / "robots.parquet")
+    # Every robot planned in some group at every step after the start (-1: the start).
+    assert (robots.loc[robots.step > 0, "group"] >= 0).all()
+    assert (robots.loc[robots.step == 0, "group"] == -1).all()
+
+
 def test_import_config_writes_a_valid_scenario(tmp_path, capsys):
     dest = tmp_path / "imported.toml"
     assert main(["import-config", str(FIXTURES / "authors_config.json"), "-o", str(dest)]) == 0
@@ -141,6 +154,8 @@ def test_import_config_writes_a_valid_scenario(tmp_path, capsys):
         (["run", "paper-mixed", "--set", "shrink=3"], "shrink = 3"),
         (["run", "paper-mixed", "--set", "colour=1"], "colour = 1: not a setting"),
         (["run", "paper-mixed", "--set", "novalue"], "key=value"),
+        (["run", "paper-mixed", "--set", "danger=always"], "danger = 'always': must be one of"),
+        (["run", "paper-mixed", "--set", "failure_aware=true"], 'needs [simulation] danger = "'),
         (["show", str(FIXTURES / "authors_config.json")], "not valid TOML"),
     ],
 )
