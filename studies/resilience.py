@@ -25,10 +25,10 @@ and those after a first failure are conditioned on it, so the interval is only i
 
 The full grid is 5 scenarios × 5 formulations × unaware and failure-aware × 2 ε × 200 draws
 of a persistent source = 20 000 runs of 60 steps on 2 cores: the unaware half (``--set
-failure_aware=False``) about 80 minutes, the aware half more, since after a first failure
-its steps cost 0.9–1.8 times the unaware ones (four runs measured; the full grid was not
-timed); ``--set source=per-step`` or ``--set eps=…`` change it (each ε and source adds
-10 000 runs).
+failure_aware=False``) about 50 minutes (0.61 s per run, measured on 50 of its cells), the
+aware half more, since after a first failure its steps cost 0.9–1.8 times the unaware ones
+(seven runs measured; the full grid was not timed); ``--set source=per-step`` or ``--set
+eps=…`` change it (each ε and source adds 10 000 runs).
 
 Axes: ``scenario``, ``formulation`` (a variant text: any registered formulation, with
 settings as ``NAME:KEY=VALUE``, :mod:`~scp_dzone.studies.variants`), ``failure_aware``
