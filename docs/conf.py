@@ -69,7 +69,7 @@ nitpick_ignore_regex = [
         r"(numpy|np|scipy|pandas|pd|cvxpy|cp|matplotlib|casadi|dask|distributed|"
         r"pyarrow|argparse|pathlib|collections|typing|dataclasses|types|tomllib|concurrent|"
         r"importlib|datetime|enum|abc|os|io|logging|threading|multiprocessing|tqdm|"
-        r"hypothesis|clarabel|osqp)(\..*)?",
+        r"hypothesis|clarabel|osqp|filelock)(\..*)?",
     ),
     (
         r"py:.*",

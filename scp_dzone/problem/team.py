@@ -1,6 +1,6 @@
 """A group of robots that plans while its other teammates are outside the problem.
 
-A group S (``members``, |S| = M_S) solves the base formulation's step on a *local* scenario
+A group S (``members``, M_S robots) solves the base formulation's step on a *local* scenario
 of its own robots; every other teammate k is outside, known only through what S last
 received from it (:class:`Outside`). Three pieces make the local step the team's step
 (``docs/maths/decentralised.md``):
