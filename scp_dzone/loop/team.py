@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from scp_dzone.engine.iterate import SCPResult
+from scp_dzone.errors import SettingsError
 from scp_dzone.loop.planner import escape_control, planner_defaults, split_settings
 from scp_dzone.problem.formulation import Formulation
 from scp_dzone.problem.step import StepState
@@ -105,6 +106,11 @@ class GroupPlanner:
     ):
         self.scenario = scenario
         self.cls, defaults = planner_defaults(scenario, base)
+        if not getattr(self.cls, "splittable", True):
+            # Its model is built once per shape with the zones as constants: a group's zones
+            # change every step (the comm bound, the sliced ε), which that model would miss.
+            rule = "cannot plan a group: its model holds the zones as constants"
+            raise SettingsError("base", self.cls.name, rule)
         merged = {**defaults, **settings}
         merged.pop(FAILURE_AWARE, None)  # the closed loop's setting, not the base's
         self.engine_settings, self.own = split_settings(self.cls, merged)

@@ -41,6 +41,7 @@ SCHEMES = [("jacobi", 1), ("jacobi", 2), ("gauss-seidel", 1), ("gauss-seidel", 2
         ("sweeps", True),
         ("base", "decentralised"),
         ("base", "no-such"),
+        ("base", "reference-nlp"),  # its model holds the zones as constants
         ("workers", 1),
         ("workers", -2),
     ],
