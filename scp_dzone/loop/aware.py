@@ -59,7 +59,7 @@ from scp_dzone.loop.danger import DangerStep
 from scp_dzone.loop.planner import Planner, PlanStep
 from scp_dzone.loop.team import GroupPlanner
 from scp_dzone.problem.step import StepState, next_positions, paper_objective
-from scp_dzone.problem.team import Outside
+from scp_dzone.problem.team import Outside, sliced_zone
 from scp_dzone.scenario import SensingZone
 
 __all__ = ["GROUP", "HAZARD_COV", "Broadcast", "FailureAware", "jammed_robots", "plan_groups"]
@@ -249,7 +249,7 @@ class FailureAware:
             # A sensor lost for good has nothing left to lose to a sensing source: the
             # clearances are for the robots that still sense (or may again).
             keeps = sensing or not self.permanent
-            hazards = [_for_group(h, g) for h in self.hazards] if keeps else []
+            hazards = [sliced_zone(h, g) for h in self.hazards] if keeps else []
             step = self.groups.plan(state, g, outside, sensing=sensing, extra=hazards)
             U[:, g] = step.plan
             steps.append(step)
@@ -323,8 +323,3 @@ class FailureAware:
                 Broadcast(step=t, x=x[k].copy(), sensing=bool(sensor_ok[k]), path=X[:, k].copy())
             )
             self.heard[k].add(t)
-
-
-def _for_group(zone: SensingZone, members: np.ndarray) -> SensingZone:
-    """A hazard's zone with its ε per robot sliced to a group's members."""
-    return dataclasses.replace(zone, eps=np.asarray(zone.eps, dtype=float)[members])

@@ -63,6 +63,7 @@ __all__ = [
     "local_scenario",
     "local_state",
     "shape_key",
+    "sliced_zone",
 ]
 
 
@@ -252,7 +253,8 @@ def _checked_members(scenario: Scenario, members: Sequence[int]) -> np.ndarray:
     return idx
 
 
-def _sliced(zone, idx):
+def sliced_zone(zone: SensingZone | CommZone, idx: np.ndarray) -> SensingZone | CommZone:
+    """The zone with its per-robot ε sliced to the robots ``idx`` of a group."""
     return dataclasses.replace(zone, eps=np.asarray(zone.eps)[idx])
 
 
@@ -346,14 +348,14 @@ def local_scenario(
         keep = ~_far_mask(sens, np.array(radii), idx, x_s, reach, prune)
     n_own = len(scenario.sensing_zones)
     zones = [
-        _sliced(z, idx) if k < n_own else _sensing_copy(z, radii[k], idx)
+        sliced_zone(z, idx) if k < n_own else _sensing_copy(z, radii[k], idx)
         for k, z in enumerate(sens)
         if keep[k]
     ]
     for z in extra:
         if reach is None or not far_zone(z.mean, z.cov, z.radius, z.eps, x_s, reach, prune):
             zones.append(z)
-    comm = [_sliced(z, idx) for z in scenario.comm_zones] if idx.size > 1 else []
+    comm = [sliced_zone(z, idx) for z in scenario.comm_zones] if idx.size > 1 else []
     weights = scenario.weights if sensing else dataclasses.replace(scenario.weights, trace=0.0)
     return scenario.replace(
         robots=robots, sensing_zones=tuple(zones), comm_zones=tuple(comm), weights=weights
